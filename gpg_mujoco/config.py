@@ -1,0 +1,202 @@
+"""Plain configuration dataclasses for the disk-robot world, loaded from TOML.
+
+Everything that changes the physics, the sensing or the reward of a task lives here, so a
+task is fully described by one `WorldConfig` (the `tasks/*.toml` files are just these fields).
+Validation happens once, in `__post_init__`, and names the offending parameter.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+DYNAMICS = ("point_mass", "single_integrator")
+
+
+class ConfigError(ValueError):
+    """A configuration value is outside its allowed range."""
+
+
+def _require(cond: bool, message: str) -> None:
+    if not cond:
+        raise ConfigError(message)
+
+
+@dataclass(frozen=True)
+class FormationSpec:
+    """Where goals (or starts) are placed: a named formation and its parameters.
+
+    `scale` is the formation's characteristic size in metres (box side, line length, circle
+    radius, text height ...); `None` lets the world choose it from the robot density.
+    """
+
+    name: str = "random"
+    scale: float | None = None
+    center: tuple[float, ...] = (0.0, 0.0)
+    params: dict[str, Any] = field(default_factory=dict)
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any] | str | FormationSpec) -> FormationSpec:
+        if isinstance(d, FormationSpec):
+            return d
+        if isinstance(d, str):
+            return cls(name=d)
+        d = dict(d)
+        known = {"name", "scale", "center"}
+        params = {k: v for k, v in d.items() if k not in known}
+        params.update(d.get("params", {}))
+        params.pop("params", None)
+        center = tuple(float(c) for c in d.get("center", (0.0, 0.0)))
+        return cls(name=d.get("name", "random"), scale=d.get("scale"), center=center,
+                   params=params)
+
+
+@dataclass(frozen=True)
+class WorldConfig:
+    """One task's physical world, sensing and reward.
+
+    Units are SI. Actions are normalised: an action of norm 1 means `max_speed` (single
+    integrator) or `max_accel` (point mass); longer action vectors saturate at norm 1, as a
+    real actuator would.
+    """
+
+    n_robots: int = 5
+    dynamics: str = "single_integrator"
+    robot_radius: float = 0.1
+    goal_radius: float = 0.15          # R of the paper's eq. (2): a goal is covered within R
+    max_speed: float = 1.0             # m/s; the speed limit of both dynamics
+    max_accel: float = 2.0             # m/s^2; point-mass actuator limit
+    damping: float | None = None       # N s/m point-mass drag; None: top speed = max_speed
+    robot_mass: float = 1.0
+    velocity_gain: float = 50.0        # kv of the single-integrator velocity servo
+    physics_timestep: float = 0.01
+    control_substeps: int = 5          # control timestep = control_substeps * physics_timestep
+    episode_steps: int = 200
+    density: float = 0.5               # robots per m^2: sets default formation scales
+    n_obstacles: int = 0
+    obstacle_radius: float = 0.25
+    walls: bool = False
+    arena_size: float | None = None    # side of the square arena (walls, obstacle area)
+    sense_robots: int = 2              # M nearest other robots observed
+    sense_goals: int = 2               # M nearest goals observed
+    sense_obstacles: int = 0           # M nearest obstacles observed
+    sense_range: float | None = None   # entities farther than this are masked out (zeroed)
+    sense_clip: float | None = None    # relative vectors longer than this are shortened to it
+    degree: int = 2                    # communication graph: nearest robots besides self
+    goals: FormationSpec = field(default_factory=FormationSpec)
+    starts: FormationSpec = field(default_factory=FormationSpec)
+    min_goal_separation: float | None = None    # default 2 * goal_radius + margin
+    min_start_separation: float | None = None   # default 2 * robot_radius + margin
+    collision_tolerance: float = 0.005  # robots closer than 2r - tol are in collision
+    reward: str = "coverage"           # "coverage" (eq. 2) or "shaped" (training only)
+    collision_penalty: float = 1.0     # shaped reward: per collision onset
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.goals, FormationSpec):
+            object.__setattr__(self, "goals", FormationSpec.from_dict(self.goals))
+        if not isinstance(self.starts, FormationSpec):
+            object.__setattr__(self, "starts", FormationSpec.from_dict(self.starts))
+        _require(isinstance(self.n_robots, int) and self.n_robots >= 1,
+                 f"n_robots must be an integer >= 1, got {self.n_robots!r}")
+        _require(self.dynamics in DYNAMICS,
+                 f"dynamics must be one of {DYNAMICS}, got {self.dynamics!r}")
+        for name in ("robot_radius", "goal_radius", "max_speed", "max_accel", "robot_mass",
+                     "velocity_gain", "physics_timestep", "density", "obstacle_radius"):
+            v = getattr(self, name)
+            _require(isinstance(v, int | float) and math.isfinite(v) and v > 0,
+                     f"{name} must be a finite number > 0, got {v!r}")
+        _require(self.damping is None or self.damping >= 0,
+                 f"damping must be None or >= 0, got {self.damping!r}")
+        for name in ("sense_range", "sense_clip"):
+            v = getattr(self, name)
+            _require(v is None or (math.isfinite(v) and v > 0),
+                     f"{name} must be None or a finite number > 0, got {v!r}")
+        _require(isinstance(self.control_substeps, int) and self.control_substeps >= 1,
+                 f"control_substeps must be an integer >= 1, got {self.control_substeps!r}")
+        _require(isinstance(self.episode_steps, int) and self.episode_steps >= 1,
+                 f"episode_steps must be an integer >= 1, got {self.episode_steps!r}")
+        _require(isinstance(self.n_obstacles, int) and self.n_obstacles >= 0,
+                 f"n_obstacles must be an integer >= 0, got {self.n_obstacles!r}")
+        n = self.n_robots
+        _require(0 <= self.sense_robots <= n - 1,
+                 f"sense_robots must be in [0, n_robots - 1] = [0, {n - 1}], "
+                 f"got {self.sense_robots}")
+        _require(1 <= self.sense_goals <= n,
+                 f"sense_goals must be in [1, n_robots] = [1, {n}], got {self.sense_goals}")
+        _require(0 <= self.sense_obstacles <= self.n_obstacles,
+                 f"sense_obstacles must be in [0, n_obstacles] = [0, {self.n_obstacles}], "
+                 f"got {self.sense_obstacles}")
+        _require(0 <= self.degree <= n - 1,
+                 f"degree must be in [0, n_robots - 1] = [0, {n - 1}], got {self.degree}")
+        _require(self.reward in ("coverage", "shaped"),
+                 f"reward must be 'coverage' or 'shaped', got {self.reward!r}")
+        if self.arena_size is not None:
+            _require(self.arena_size > 4 * self.robot_radius,
+                     f"arena_size must be > 4 * robot_radius, got {self.arena_size}")
+        _require(self.collision_tolerance >= 0 and self.collision_tolerance < self.robot_radius,
+                 f"collision_tolerance must be in [0, robot_radius), got "
+                 f"{self.collision_tolerance}")
+
+    # Derived quantities ---------------------------------------------------------------
+    @property
+    def control_timestep(self) -> float:
+        return self.physics_timestep * self.control_substeps
+
+    @property
+    def drag(self) -> float:
+        """Point-mass joint damping; by default it makes max_speed the terminal velocity."""
+        if self.damping is not None:
+            return float(self.damping)
+        return self.robot_mass * self.max_accel / self.max_speed
+
+    @property
+    def action_limit(self) -> float:
+        """Physical magnitude of a unit action (m/s or m/s^2)."""
+        return self.max_speed if self.dynamics == "single_integrator" else self.max_accel
+
+    @property
+    def default_scale(self) -> float:
+        """Side of a square holding n_robots at the configured density."""
+        return math.sqrt(self.n_robots / self.density)
+
+    @property
+    def arena(self) -> float:
+        """Side of the square arena: explicit, or large enough for the default layouts."""
+        if self.arena_size is not None:
+            return float(self.arena_size)
+        return 2.0 * self.default_scale + 4.0 * self.robot_radius
+
+    @property
+    def goal_separation(self) -> float:
+        if self.min_goal_separation is not None:
+            return float(self.min_goal_separation)
+        return 2.0 * self.robot_radius + 0.05
+
+    @property
+    def start_separation(self) -> float:
+        if self.min_start_separation is not None:
+            return float(self.min_start_separation)
+        return 2.0 * self.robot_radius + 0.05
+
+    def replace(self, **changes: Any) -> WorldConfig:
+        return dataclasses.replace(self, **changes)
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> WorldConfig:
+        names = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(d) - names)
+        _require(not unknown, f"unknown world parameter(s) {unknown}; allowed: {sorted(names)}")
+        return cls(**d)
+
+
+def load_toml(path: str | Path) -> dict[str, Any]:
+    with open(path, "rb") as f:
+        return tomllib.load(f)

@@ -1,0 +1,77 @@
+"""PettingZoo ParallelEnv adapter: one agent per robot, all sharing the team reward.
+
+Agents never leave mid-episode (robots do not die), so `agents` stays `possible_agents` until
+the episode ends, when it empties as the PettingZoo API expects.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from pettingzoo import ParallelEnv
+
+from gpg_mujoco.config import WorldConfig
+from gpg_mujoco.tasks import task_config
+from gpg_mujoco.world import DiskWorld
+
+
+class DisksParallelEnv(ParallelEnv):
+    """N disk robots as N PettingZoo agents named robot_0 ... robot_{N-1}."""
+
+    metadata = {"render_modes": [], "name": "gpg_mujoco_disks_v0", "is_parallelizable": True}
+
+    def __init__(self, task: str = "single_integrator_5", config: WorldConfig | None = None,
+                 **overrides: Any) -> None:
+        self.config = config or task_config("disks", task, **overrides)
+        self.world = DiskWorld(self.config, 1)
+        self.possible_agents = [f"robot_{i}" for i in range(self.config.n_robots)]
+        self.agents: list[str] = []
+        d = self.world.layout.size
+        self._obs_space = gym.spaces.Box(-np.inf, np.inf, (d,), np.float32)
+        self._act_space = gym.spaces.Box(-1.0, 1.0, (2,), np.float32)
+
+    def observation_space(self, agent: str) -> gym.spaces.Box:
+        return self._obs_space
+
+    def action_space(self, agent: str) -> gym.spaces.Box:
+        return self._act_space
+
+    def _split(self, features: np.ndarray) -> dict[str, np.ndarray]:
+        return {a: features[i].copy() for i, a in enumerate(self.possible_agents)}
+
+    def reset(self, seed: int | None = None, options: dict[str, Any] | None = None
+              ) -> tuple[dict[str, np.ndarray], dict[str, dict]]:
+        if seed is not None:
+            self.world.rng = np.random.default_rng(seed)
+            self._act_space.seed(seed)
+            self._obs_space.seed(seed)
+        self.agents = list(self.possible_agents)
+        obs = self.world.reset()
+        graph = obs["graph"][0]
+        return self._split(obs["features"][0]), {
+            a: {"neighbours": graph[i].copy()} for i, a in enumerate(self.possible_agents)}
+
+    def step(self, actions: dict[str, np.ndarray]):
+        missing = [a for a in self.agents if a not in actions]
+        if missing:
+            raise ValueError(f"actions missing for agents {missing[:5]}"
+                             f"{' ...' if len(missing) > 5 else ''}")
+        a = np.stack([np.asarray(actions[name], dtype=np.float64) for name in
+                      self.possible_agents])
+        result = self.world.step(a[None])
+        obs = self._split(result.observation["features"][0])
+        reward = float(result.reward[0])
+        term = bool(result.info["physics_unstable"][0])
+        trunc = bool(result.done[0]) and not term
+        graph = result.observation["graph"][0]
+        infos = {name: {"neighbours": graph[i].copy(),
+                        "coverage": float(result.info["coverage"][0])}
+                 for i, name in enumerate(self.possible_agents)}
+        rewards = dict.fromkeys(self.possible_agents, reward)
+        terms = dict.fromkeys(self.possible_agents, term)
+        truncs = dict.fromkeys(self.possible_agents, trunc)
+        if term or trunc:
+            self.agents = []
+        return obs, rewards, terms, truncs, infos

@@ -1,0 +1,52 @@
+"""The paper's reward and the per-step safety quantities, from positions alone.
+
+- `coverage_reward`: eq. (2), the number of goals with at least one robot within R.
+- `shaped_reward`: a dense training signal (never used in evaluation): minus the mean over
+  goals of the distance to the nearest robot, minus `collision_penalty` per collision onset.
+- Collisions are counted geometrically, so every method (MuJoCo rollouts, CAPT, ORCA) is judged
+  by the same rule: two robots collide when their centres are closer than
+  2 * robot_radius - collision_tolerance; a robot hits an obstacle when closer than
+  robot_radius + obstacle_radius - collision_tolerance. The tolerance absorbs robots resting
+  exactly in contact. A *collision* is the onset of such a contact (a pair not in contact at
+  the previous control step and in contact now).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from gpg_mujoco.observation import DENSE_MAX
+
+
+def nearest_robot_distance(goals: np.ndarray, positions: np.ndarray) -> np.ndarray:
+    """Distance from each goal to its nearest robot: goals (B,G,d), positions (B,N,d) -> (B,G)."""
+    b, n = positions.shape[:2]
+    if n <= DENSE_MAX and goals.shape[1] <= DENSE_MAX:
+        diff = goals[:, :, None, :] - positions[:, None, :, :]
+        return np.sqrt(np.einsum("bgnd,bgnd->bgn", diff, diff).min(axis=2))
+    return np.stack([cKDTree(positions[e]).query(goals[e], k=1)[0] for e in range(b)])
+
+
+def coverage_reward(goals: np.ndarray, positions: np.ndarray, goal_radius: float) -> np.ndarray:
+    """Eq. (2): number of goals with a robot within `goal_radius`, per episode (B,)."""
+    return (nearest_robot_distance(goals, positions) <= goal_radius).sum(axis=1)
+
+
+def onsets(now: np.ndarray | list[np.ndarray], before: np.ndarray | list[np.ndarray]
+           ) -> np.ndarray:
+    """Contacts in `now` that were not in `before`, counted per episode (B,).
+
+    Takes the representations of `observation.Neighbourhoods`: bool arrays (B, ...) or
+    per-episode sorted code arrays.
+    """
+    if isinstance(now, np.ndarray):
+        return (now & ~before).reshape(len(now), -1).sum(axis=1)
+    return np.array([np.count_nonzero(~np.isin(a, p, assume_unique=True)) if len(a) else 0
+                     for a, p in zip(now, before, strict=True)], dtype=np.int64)
+
+
+def shaped_reward(goals: np.ndarray, positions: np.ndarray, collisions: np.ndarray,
+                  collision_penalty: float) -> np.ndarray:
+    """Dense training reward (B,): -mean_g min_n ||g - r_n|| - penalty * collision onsets."""
+    return -nearest_robot_distance(goals, positions).mean(axis=1) - collision_penalty * collisions

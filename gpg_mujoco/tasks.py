@@ -1,0 +1,41 @@
+"""Task definitions: the declarative TOML files in `tasks/` turned into `WorldConfig`s.
+
+A task is `[defaults]` of its domain file, then its own table, then the caller's overrides.
+Keeping every task in data (not code) means one place per task and nothing hidden in Python.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Any
+
+from gpg_mujoco.config import WorldConfig, load_toml
+
+_NON_WORLD_KEYS = ("tags", "description")
+
+
+def tasks_dir() -> Path:
+    """The `tasks/` folder: $GPG_MUJOCO_TASKS, or the one beside the package."""
+    env = os.environ.get("GPG_MUJOCO_TASKS")
+    return Path(env) if env else Path(__file__).resolve().parent.parent / "tasks"
+
+
+def domain_tasks(domain: str) -> dict[str, dict[str, Any]]:
+    """Raw task tables of a domain, each merged over the domain's defaults."""
+    path = tasks_dir() / f"{domain}.toml"
+    if not path.exists():
+        raise ValueError(f"no task file for domain {domain!r} at {path}")
+    data = load_toml(path)
+    defaults = data.get("defaults", {})
+    return {name: {**defaults, **table} for name, table in data.get("tasks", {}).items()}
+
+
+def task_config(domain: str, task: str, **overrides: Any) -> WorldConfig:
+    """The WorldConfig of `domain/task` with `overrides` applied (any WorldConfig field)."""
+    tasks = domain_tasks(domain)
+    if task not in tasks:
+        raise ValueError(f"unknown task {task!r} in domain {domain!r}; valid tasks: "
+                         f"{sorted(tasks)}")
+    table = {k: v for k, v in tasks[task].items() if k not in _NON_WORLD_KEYS}
+    return WorldConfig.from_dict({**table, **overrides})

@@ -1,0 +1,203 @@
+"""The batched disk-robot world: B independent episodes of N robots stepped as one MuJoCo model.
+
+Data flows one way: formation -> scene -> physics -> observation/graph -> (policy) -> action ->
+physics. This class owns the physics state and the per-episode bookkeeping (goals, obstacles,
+contacts, step counters); observation and reward are pure functions of positions in
+`observation.py` and `reward.py`. Every environment interface in the suite is this world with
+B = 1; training uses it with B = hundreds.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+
+from gpg_mujoco import reward as rw
+from gpg_mujoco.config import ConfigError, WorldConfig
+from gpg_mujoco.formations import sample_formation, validate_positions
+from gpg_mujoco.observation import ObservationLayout, neighbourhoods, observe
+from gpg_mujoco.scene import SceneLayout, compile_scene
+
+_MAX_OBSTACLE_TRIES = 50
+
+
+@dataclass
+class StepResult:
+    """What one control step of every episode returns (all arrays have leading dim B)."""
+
+    observation: dict[str, np.ndarray]
+    reward: np.ndarray          # (B,) training reward (eq. 2 unless config.reward == "shaped")
+    done: np.ndarray            # (B,) episode over: time limit or physics blow-up
+    info: dict[str, np.ndarray]
+
+
+class DiskWorld:
+    """B episodes of the same task in one compiled model, with per-episode reset.
+
+    `goals` / `starts`, when given, are fixed (N, 2) layouts used at every reset instead of the
+    configured formations (validated like the formations are).
+    """
+
+    def __init__(self, config: WorldConfig, batch_size: int = 1, seed: int | None = None,
+                 goals: np.ndarray | None = None, starts: np.ndarray | None = None) -> None:
+        self.config = config
+        self.batch_size = batch_size
+        self.model, self.scene = compile_scene(config, batch_size)
+        self.data = mujoco.MjData(self.model)
+        self.layout = ObservationLayout.from_config(config)
+        self.rng = np.random.default_rng(config.seed if seed is None else seed)
+        n = config.n_robots
+        self._fixed_goals = None if goals is None else validate_positions(
+            goals, n, config.goal_separation, name="goals")
+        self._fixed_starts = None if starts is None else validate_positions(
+            starts, n, config.start_separation, name="starts")
+        b, k = batch_size, config.n_obstacles
+        self.goals = np.zeros((b, n, 2))
+        self.obstacles = np.zeros((b, k, 2))
+        self.steps = np.zeros(b, dtype=np.int64)
+        self.episode_collisions = np.zeros(b, dtype=np.int64)
+        self._robot_contacts: np.ndarray | list[np.ndarray] = []
+        self._obstacle_contacts = np.zeros((b, n, k), dtype=bool)
+        self._unstable = np.zeros(b, dtype=bool)
+        self._qpos = self.data.qpos.reshape(b, n, 2)
+        self._qvel = self.data.qvel.reshape(b, n, 2)
+        self._ctrl = self.data.ctrl.reshape(b, n, 2)
+        self.observation: dict[str, np.ndarray] = {}
+
+    # State views ---------------------------------------------------------------------
+    @property
+    def positions(self) -> np.ndarray:
+        """(B, N, 2) robot positions in each arena's frame (a copy)."""
+        return self._qpos.copy()
+
+    @property
+    def velocities(self) -> np.ndarray:
+        return self._qvel.copy()
+
+    @property
+    def scene_layout(self) -> SceneLayout:
+        return self.scene
+
+    # Episodes ------------------------------------------------------------------------
+    def _sample_obstacles(self, goals: np.ndarray, starts: np.ndarray) -> np.ndarray:
+        """Obstacles uniform in the arena, clear of goals, starts and each other."""
+        cfg = self.config
+        k = cfg.n_obstacles
+        if k == 0:
+            return np.zeros((0, 2))
+        half = cfg.arena / 2 - cfg.obstacle_radius
+        clear = cfg.obstacle_radius + 2 * cfg.robot_radius + 0.05
+        gap = 2 * cfg.obstacle_radius + 4 * cfg.robot_radius  # robots fit between obstacles
+        placed: list[np.ndarray] = []
+        fixed = np.concatenate([goals, starts])
+        for _ in range(_MAX_OBSTACLE_TRIES):
+            cand = self.rng.uniform(-half, half, size=(4 * k, 2))
+            for c in cand:
+                if np.min(np.linalg.norm(fixed - c, axis=1)) < clear:
+                    continue
+                if placed and np.min(np.linalg.norm(np.array(placed) - c, axis=1)) < gap:
+                    continue
+                placed.append(c)
+                if len(placed) == k:
+                    return np.array(placed)
+        raise ConfigError(
+            f"could not place n_obstacles={k} obstacles of obstacle_radius="
+            f"{cfg.obstacle_radius} in an arena of side {cfg.arena:.2f} clear of goals and "
+            f"starts; lower n_obstacles or obstacle_radius, or raise arena_size")
+
+    def reset(self, episodes: np.ndarray | list[int] | None = None) -> dict[str, np.ndarray]:
+        """Re-initialise the given episodes (all by default) and return the observation."""
+        cfg, n = self.config, self.config.n_robots
+        idx = range(self.batch_size) if episodes is None else np.asarray(episodes).ravel()
+        for e in idx:
+            goals = self._fixed_goals if self._fixed_goals is not None else sample_formation(
+                cfg.goals, n, rng=self.rng, min_separation=cfg.goal_separation,
+                default_scale=cfg.default_scale)
+            starts = self._fixed_starts if self._fixed_starts is not None else sample_formation(
+                cfg.starts, n, rng=self.rng, min_separation=cfg.start_separation,
+                default_scale=cfg.default_scale)
+            self.goals[e] = goals[:, :2]
+            self.obstacles[e] = self._sample_obstacles(goals[:, :2], starts[:, :2])
+            self._qpos[e] = starts[:, :2]
+            self._qvel[e] = 0.0
+            self._ctrl[e] = 0.0
+            off = self.scene.arena_offsets[e]
+            self.data.mocap_pos[self.scene.goal_mocap[e], :2] = goals[:, :2] + off[:2]
+            if cfg.n_obstacles:
+                self.data.mocap_pos[self.scene.obstacle_mocap[e], :2] = (
+                    self.obstacles[e] + off[:2])
+            self.steps[e] = 0
+            self.episode_collisions[e] = 0
+            self._unstable[e] = False
+        mujoco.mj_forward(self.model, self.data)
+        pos = self._qpos.copy()
+        nb = neighbourhoods(cfg, pos, self.goals, self.obstacles)
+        # Robots spawned in contact are not collisions: only later onsets count.
+        self._robot_contacts, self._obstacle_contacts = nb.robot_contacts, nb.obstacle_contacts
+        self.observation = observe(cfg, pos, self._qvel.copy(), self.goals, self.obstacles, nb)
+        return self.observation
+
+    def _check_actions(self, actions: np.ndarray) -> np.ndarray:
+        a = np.asarray(actions, dtype=np.float64)
+        shape = (self.batch_size, self.config.n_robots, 2)
+        if a.shape == shape[1:] and self.batch_size == 1:
+            a = a[None]
+        if a.shape != shape:
+            raise ValueError(f"actions must have shape {shape} (batch, n_robots, 2)"
+                             f"{' or ' + str(shape[1:]) if self.batch_size == 1 else ''}, "
+                             f"got {np.shape(actions)}")
+        if not np.isfinite(a).all():
+            bad = np.argwhere(~np.isfinite(a))[0]
+            raise ValueError(f"actions must be finite; got {a[tuple(bad)]} at index "
+                             f"{tuple(int(x) for x in bad)}")
+        # Unit-norm saturation: a real actuator caps the magnitude, not each axis.
+        norm = np.linalg.norm(a, axis=2, keepdims=True)
+        return a / np.maximum(norm, 1.0)
+
+    def step(self, actions: np.ndarray) -> StepResult:
+        """Apply normalised actions (B, N, 2) for one control step of every episode."""
+        cfg = self.config
+        a = self._check_actions(actions)
+        limit = cfg.robot_mass * cfg.max_accel if cfg.dynamics == "point_mass" else cfg.max_speed
+        self._ctrl[:] = a * limit
+        mujoco.mj_step(self.model, self.data, nstep=cfg.control_substeps)
+        self.steps += 1
+
+        pos, vel = self._qpos.copy(), self._qvel.copy()
+        unstable = ~(np.isfinite(pos).all(axis=(1, 2)) & np.isfinite(vel).all(axis=(1, 2)))
+        unstable |= np.abs(pos).max(axis=(1, 2), initial=0.0) > 1e6
+        if unstable.any():  # keep garbage out of observations; the episode ends flagged
+            pos[unstable] = 0.0
+            vel[unstable] = 0.0
+        self._unstable |= unstable
+
+        nb = neighbourhoods(cfg, pos, self.goals, self.obstacles)
+        collisions = rw.onsets(nb.robot_contacts, self._robot_contacts)
+        obstacle_collisions = rw.onsets(nb.obstacle_contacts, self._obstacle_contacts)
+        self._robot_contacts, self._obstacle_contacts = nb.robot_contacts, nb.obstacle_contacts
+        self.episode_collisions += collisions + obstacle_collisions
+
+        nearest = nb.goal_nearest_robot
+        n_covered = (nearest <= cfg.goal_radius).sum(axis=1)
+        all_covered = n_covered == cfg.n_robots
+        if cfg.reward == "shaped":
+            reward = (-nearest.mean(axis=1)
+                      - cfg.collision_penalty * (collisions + obstacle_collisions))
+        else:
+            reward = n_covered.astype(np.float64)
+        done = (self.steps >= cfg.episode_steps) | self._unstable
+        info = {
+            "coverage_reward": n_covered.astype(np.float64),
+            "coverage": n_covered / cfg.n_robots,
+            "all_covered": all_covered,
+            "collisions": collisions,
+            "obstacle_collisions": obstacle_collisions,
+            "episode_collisions": self.episode_collisions.copy(),
+            "success": all_covered & (self.episode_collisions == 0),
+            "physics_unstable": self._unstable.copy(),
+            "step": self.steps.copy(),
+        }
+        self.observation = observe(cfg, pos, vel, self.goals, self.obstacles, nb)
+        return StepResult(self.observation, reward, done, info)
