@@ -91,7 +91,7 @@ class WorldConfig:
     starts: FormationSpec = field(default_factory=FormationSpec)
     min_goal_separation: float | None = None    # default 2 * goal_radius + margin
     min_start_separation: float | None = None   # default 2 * robot_radius + margin
-    collision_tolerance: float = 0.005  # robots closer than 2r - tol are in collision
+    collision_tolerance: float = 0.0   # in contact when centres are closer than 2r - tol
     reward: str = "coverage"           # "coverage" (eq. 2) or "shaped" (training only)
     collision_penalty: float = 1.0     # shaped reward: per collision onset
     seed: int = 0

@@ -173,6 +173,12 @@ def _pieces(lines: list[np.ndarray], cums: list[np.ndarray], pin_points: bool,
     polyline without pins is one piece with neither end pinned, sampled around.
     """
     closed = [len(p) > 2 and np.linalg.norm(p[0] - p[-1]) <= eps for p in lines]
+    lo = np.array([p.min(axis=0) for p in lines]) - eps
+    hi = np.array([p.max(axis=0) for p in lines]) + eps
+
+    def near(q: np.ndarray) -> np.ndarray:  # lines whose bounding box holds q
+        return np.flatnonzero(np.all((lo <= q) & (q <= hi), axis=1))
+
     pins: list[np.ndarray] = []
 
     def add_pin(q: np.ndarray) -> None:
@@ -195,13 +201,17 @@ def _pieces(lines: list[np.ndarray], cums: list[np.ndarray], pin_points: bool,
                     add_pin(verts[k])
             if not closed[li]:  # an end touching any stroke (itself included) is a junction
                 for end, seg in ((p[0], 0), (p[-1], len(p) - 2)):
-                    if any(_on_polyline(end, q, cq, eps, (seg,) if qi == li else ())
-                           for qi, (q, cq) in enumerate(zip(lines, cums, strict=True))):
+                    if any(_on_polyline(end, lines[qi], cums[qi], eps,
+                                        (seg,) if qi == li else ()) for qi in near(end)):
                         add_pin(end)
+    on_line: list[list[np.ndarray]] = [[] for _ in lines]
+    for q in pins:
+        for li in near(q):
+            on_line[li].append(q)
     pieces = []
     for li, (p, cum) in enumerate(zip(lines, cums, strict=True)):
         length = float(cum[-1])
-        cuts = sorted(t for q in pins for t in _on_polyline(q, p, cum, eps))
+        cuts = sorted(t for q in on_line[li] for t in _on_polyline(q, p, cum, eps))
         cuts = [t for k, t in enumerate(cuts) if k == 0 or t - cuts[k - 1] > eps]
         if closed[li]:
             if not cuts:

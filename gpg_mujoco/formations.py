@@ -142,7 +142,7 @@ def _dart_throw(n: int, side: float, sep: float,
     budget = _MAX_DRAWS_PER_POINT * n + 1000
     while len(pts) < n and budget > 0:
         need = n - len(pts)
-        m = min(max(2 * need, 1024), budget)
+        m = min(max(4 * need, 32), budget)  # small batches: small episodes reset often
         budget -= m
         cand = rng.uniform(-half, half, size=(m, 2))
         if len(pts):

@@ -69,8 +69,11 @@ def _select(dist2: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
 
 def pairwise_sq(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Squared distances (B,P,Q) between a (B,P,d) and b (B,Q,d)."""
-    diff = a[:, :, None, :] - b[:, None, :, :]
-    return np.einsum("bpqd,bpqd->bpq", diff, diff)
+    out = np.zeros((a.shape[0], a.shape[1], b.shape[1]))
+    for axis in range(a.shape[2]):  # per-axis broadcasting beats a 4-D einsum for d <= 3
+        diff = a[:, :, None, axis] - b[:, None, :, axis]
+        out += diff * diff
+    return out
 
 
 def knn(points: np.ndarray, queries: np.ndarray, k: int, exclude_self: bool

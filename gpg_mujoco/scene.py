@@ -77,6 +77,8 @@ def build_spec(config: WorldConfig, batch_size: int = 1) -> tuple[mujoco.MjSpec,
     spec.option.timestep = config.physics_timestep
     spec.option.gravity = [0.0, 0.0, 0.0]
     spec.option.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
+    # No silent auto-reset on a blow-up: the world flags the episode instead.
+    spec.option.disableflags |= mujoco.mjtDisableBit.mjDSBL_AUTORESET
     spec.memory = _memory_bytes(config, batch_size)
     spec.visual.global_.offwidth = 1280
     spec.visual.global_.offheight = 1280
@@ -168,7 +170,8 @@ def _physics_key(config: WorldConfig) -> tuple:
 
 @functools.lru_cache(maxsize=16)
 def _compile_cached(key: tuple, batch_size: int) -> tuple[mujoco.MjModel, SceneLayout]:
-    key = WorldConfig(**dict(zip(_PHYSICS_FIELDS, key, strict=True)))
+    key = WorldConfig(**dict(zip(_PHYSICS_FIELDS, key, strict=True)), sense_robots=0,
+                      sense_goals=1, sense_obstacles=0, degree=0)
     spec, layout = build_spec(key, batch_size)
     model = spec.compile()
 

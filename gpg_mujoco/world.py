@@ -131,12 +131,32 @@ class DiskWorld:
             self.steps[e] = 0
             self.episode_collisions[e] = 0
             self._unstable[e] = False
-        mujoco.mj_forward(self.model, self.data)
-        pos = self._qpos.copy()
-        nb = neighbourhoods(cfg, pos, self.goals, self.obstacles)
+        # No mj_forward here: observations read qpos directly, and the renderer runs the
+        # kinematics it needs. Only the reset episodes' observations are recomputed.
+        if episodes is None or not self.observation:
+            rows = np.arange(self.batch_size)
+        else:
+            rows = np.unique(np.asarray(list(idx), dtype=np.int64))
+        pos = self._qpos[rows].copy()
+        if not self.observation:
+            self._last_pos = self._qpos.copy()
+        self._last_pos[rows] = pos
+        nb = neighbourhoods(cfg, pos, self.goals[rows], self.obstacles[rows])
+        obs = observe(cfg, pos, self._qvel[rows].copy(), self.goals[rows], self.obstacles[rows],
+                      nb)
         # Robots spawned in contact are not collisions: only later onsets count.
-        self._robot_contacts, self._obstacle_contacts = nb.robot_contacts, nb.obstacle_contacts
-        self.observation = observe(cfg, pos, self._qvel.copy(), self.goals, self.obstacles, nb)
+        if len(rows) == self.batch_size:
+            self._robot_contacts, self._obstacle_contacts = nb.robot_contacts, nb.obstacle_contacts
+            self.observation = obs
+        else:
+            self._obstacle_contacts[rows] = nb.obstacle_contacts
+            if isinstance(self._robot_contacts, np.ndarray):
+                self._robot_contacts[rows] = nb.robot_contacts
+            else:
+                for j, e in enumerate(rows):
+                    self._robot_contacts[e] = nb.robot_contacts[j]
+            for key, value in obs.items():
+                self.observation[key][rows] = value
         return self.observation
 
     def _check_actions(self, actions: np.ndarray) -> np.ndarray:
@@ -168,10 +188,15 @@ class DiskWorld:
         pos, vel = self._qpos.copy(), self._qvel.copy()
         unstable = ~(np.isfinite(pos).all(axis=(1, 2)) & np.isfinite(vel).all(axis=(1, 2)))
         unstable |= np.abs(pos).max(axis=(1, 2), initial=0.0) > 1e6
-        if unstable.any():  # keep garbage out of observations; the episode ends flagged
-            pos[unstable] = 0.0
-            vel[unstable] = 0.0
+        if unstable.any():
+            # Park the episode at its last finite state so NaNs neither reach observations
+            # nor spread through the shared solver; it ends flagged and waits for a reset.
+            self._qpos[unstable] = self._last_pos[unstable]
+            self._qvel[unstable] = 0.0
+            self._ctrl[unstable] = 0.0
+            pos[unstable], vel[unstable] = self._last_pos[unstable], 0.0
         self._unstable |= unstable
+        self._last_pos = pos
 
         nb = neighbourhoods(cfg, pos, self.goals, self.obstacles)
         collisions = rw.onsets(nb.robot_contacts, self._robot_contacts)

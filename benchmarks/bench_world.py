@@ -1,0 +1,109 @@
+"""World throughput: robot-control-steps per second, end to end vs pure physics.
+
+For each B x N it measures, in the same run and on the same compiled scene:
+- physics: `mj_step(nstep=control_substeps)` alone;
+- end to end: `DiskWorld.step` (actions -> physics -> contacts, reward, kNN observations,
+  graph) plus the resets of finished episodes.
+Prints a table and writes JSON (default results/bench_world.json). One thread throughout.
+
+    python benchmarks/bench_world.py [--quick] [--json PATH]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import time
+from pathlib import Path
+
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+import mujoco  # noqa: E402
+import numpy as np  # noqa: E402
+
+from gpg_mujoco.tasks import task_config  # noqa: E402
+from gpg_mujoco.world import DiskWorld  # noqa: E402
+
+SIZES = [(256, 5), (256, 10), (1, 100), (1, 1000), (1, 10000)]
+
+
+def _time(fn, min_time: float) -> float:
+    """Seconds per call, measured over at least `min_time` seconds (best of two rounds)."""
+    best = np.inf
+    for _ in range(2):
+        calls, start = 0, time.perf_counter()
+        while True:
+            fn()
+            calls += 1
+            elapsed = time.perf_counter() - start
+            if elapsed >= min_time and calls >= 3:
+                break
+        best = min(best, elapsed / calls)
+    return best
+
+
+def bench(batch: int, n: int, min_time: float) -> dict:
+    cfg = task_config("disks", "random_swarm", n_robots=n, episode_steps=200)
+    t0 = time.perf_counter()
+    world = DiskWorld(cfg, batch_size=batch, seed=0)
+    compile_s = time.perf_counter() - t0
+    world.reset()
+    rng = np.random.default_rng(0)
+    actions = rng.uniform(-1, 1, (batch, n, 2))
+
+    def physics() -> None:
+        mujoco.mj_step(world.model, world.data, nstep=cfg.control_substeps)
+
+    def end_to_end() -> None:
+        res = world.step(actions)
+        if res.done.any():
+            world.reset(np.flatnonzero(res.done))
+
+    # Stagger the episodes so resets are spread out, as in training with auto-reset.
+    world.steps[:] = rng.integers(0, cfg.episode_steps, batch)
+    t_phys = _time(physics, min_time)
+    world.reset()
+    world.steps[:] = rng.integers(0, cfg.episode_steps, batch)
+    t_e2e = _time(end_to_end, min_time)
+    robots = batch * n
+    return {"batch": batch, "n_robots": n, "compile_s": compile_s,
+            "physics_ms": 1e3 * t_phys, "end_to_end_ms": 1e3 * t_e2e,
+            "physics_rate": robots / t_phys, "end_to_end_rate": robots / t_e2e,
+            "ratio": t_phys / t_e2e, "us_per_robot": 1e6 * t_e2e / robots,
+            "memory_arena_mb": world.model.narena / 1e6}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true", help="short timings, skip N=10000")
+    parser.add_argument("--json", default="results/bench_world.json")
+    args = parser.parse_args()
+    sizes = SIZES[:-1] if args.quick else SIZES
+    min_time = 0.3 if args.quick else 2.0
+    rows = []
+    print(f"{'B x N':>12} {'physics/s':>12} {'e2e/s':>12} {'e2e/phys':>9} "
+          f"{'ms/step':>8} {'us/robot':>9} {'compile s':>9}")
+    for b, n in sizes:
+        r = bench(b, n, min_time)
+        rows.append(r)
+        print(f"{b:>5} x {n:<5} {r['physics_rate']:>12,.0f} {r['end_to_end_rate']:>12,.0f} "
+              f"{r['ratio']:>9.2f} {r['end_to_end_ms']:>8.2f} {r['us_per_robot']:>9.3f} "
+              f"{r['compile_s']:>9.2f}", flush=True)
+    by_n = {(r["batch"], r["n_robots"]): r for r in rows}
+    summary = {}
+    if (1, 100) in by_n and (1, 10000) in by_n:
+        summary["per_robot_cost_10000_over_100"] = (by_n[1, 10000]["us_per_robot"]
+                                                    / by_n[1, 100]["us_per_robot"])
+        print(f"per-robot cost N=10000 / N=100: {summary['per_robot_cost_10000_over_100']:.2f}")
+    out = Path(args.json)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps({"rows": rows, "summary": summary, "mujoco": mujoco.__version__,
+                               "machine": platform.processor() or platform.machine(),
+                               "cores": os.cpu_count()}, indent=2))
+    print(f"wrote {out}")
+
+
+if __name__ == "__main__":
+    main()

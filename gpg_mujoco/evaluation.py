@@ -1,0 +1,451 @@
+"""Shared evaluation metrics: every method (GPG, VPG, CAPT, experts) is judged by one rollout.
+
+A *controller* is any callable ``(obs: dict, world: DiskWorld) -> actions (B, N, 2)``; learned
+policies plug in through `policy_controller`, baselines through `make_controller`. `rollout`
+runs episodes batched in one `DiskWorld` and always judges with the unshaped eq. (2) reward
+(``config.reward`` is forced to "coverage"), whatever reward a policy was trained on.
+
+Per-episode definitions (all collisions are contact *onsets*, robot-robot plus robot-obstacle):
+
+* ``coverage_success``: every goal has a robot within R at the final control step.
+* ``strict_success``: coverage_success AND zero collisions in the episode (the paper's success).
+* ``coverage``: fraction of goals covered at the final step.
+* ``time_to_goals``: first simulated second at which all goals are covered (NaN if never).
+* ``decision_time``: mean wall seconds per controller call (one call acts for the whole batch
+  of ``batch_size`` episodes; ``decision_time_per_episode`` divides by the batch).
+
+`summarize` reports means with 95% intervals: a Wilson score interval for success rates and a
+normal approximation (mean +- 1.96 s / sqrt(n)) for the other metrics.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from scipy.optimize import linear_sum_assignment
+from tqdm import tqdm
+
+from gpg_mujoco.baselines.capt import CAPTController, plan_capt
+from gpg_mujoco.baselines.experts import greedy_assignment
+from gpg_mujoco.config import WorldConfig
+from gpg_mujoco.world import DiskWorld
+
+Controller = Callable[[dict[str, np.ndarray], DiskWorld], np.ndarray]
+METHODS = ("gpg", "capt", "hungarian", "greedy", "capt_replan")
+
+
+# ------------------------------------------------------------------------------------------
+# Versions and tasks
+# ------------------------------------------------------------------------------------------
+
+
+def code_version() -> str:
+    """Package version plus the checked-out commit (read from .git, no subprocess)."""
+    from gpg_mujoco import __version__
+
+    root = Path(__file__).resolve().parent.parent / ".git"
+    try:
+        head = (root / "HEAD").read_text().strip()
+        if head.startswith("ref:"):
+            ref = head.split(None, 1)[1]
+            path = root / ref
+            if path.exists():
+                sha = path.read_text().strip()
+            else:  # packed refs
+                sha = next((line.split()[0] for line in (root / "packed-refs").read_text()
+                            .splitlines() if line.endswith(ref)), "")
+        else:
+            sha = head
+        return f"{__version__}+g{sha[:10]}" if sha else __version__
+    except OSError:
+        return __version__
+
+
+def parse_task(task: str) -> tuple[str, str]:
+    """'disks/single_integrator_5' -> ('disks', 'single_integrator_5')."""
+    if "/" not in task:
+        raise ValueError(f"task must be 'domain/name' (e.g. disks/single_integrator_5), "
+                         f"got {task!r}")
+    domain, name = task.split("/", 1)
+    return domain, name
+
+
+def load_task(task: str, **overrides: Any) -> WorldConfig:
+    from gpg_mujoco.tasks import task_config
+
+    domain, name = parse_task(task)
+    return task_config(domain, name, **overrides)
+
+
+# ------------------------------------------------------------------------------------------
+# Controllers
+# ------------------------------------------------------------------------------------------
+
+
+def policy_controller(policy: torch.nn.Module, deterministic: bool = True,
+                      generator: torch.Generator | None = None) -> Controller:
+    """Wrap a GraphPolicy/MLPPolicy as a controller (mean action when deterministic)."""
+
+    def control(obs: dict[str, np.ndarray], world: DiskWorld) -> np.ndarray:
+        feats = torch.from_numpy(obs["features"])
+        graph = torch.from_numpy(obs["graph"])
+        a = policy.act(feats, graph, deterministic=deterministic, generator=generator)
+        return a.numpy().astype(np.float64)
+
+    return control
+
+
+def velocity_command(world: DiskWorld, v_des: np.ndarray, k_v: float = 4.0) -> np.ndarray:
+    """Normalised action that makes the robots track the desired velocity v_des (B, N, 2) m/s.
+
+    Single integrator: the action *is* a velocity, u = v_des / max_speed. Point mass: a
+    first-order velocity loop with drag feed-forward, u = (drag v_des + k_v (v_des - v)) / a_max.
+    """
+    cfg = world.config
+    if cfg.dynamics == "single_integrator":
+        return v_des / cfg.max_speed
+    drag = cfg.drag / cfg.robot_mass
+    acc = drag * v_des + k_v * (v_des - world.velocities)
+    return acc / cfg.max_accel
+
+
+def _assign_batch(pos: np.ndarray, goals: np.ndarray, greedy: bool = False) -> np.ndarray:
+    """Goal of each robot (B, N, 2) under the squared-distance (or greedy) assignment."""
+    out = np.empty_like(pos)
+    for b in range(pos.shape[0]):
+        if greedy:
+            phi = greedy_assignment(pos[b], goals[b])
+        else:
+            d = goals[b][None, :, :] - pos[b][:, None, :]
+            rows, cols = linear_sum_assignment(np.einsum("ijk,ijk->ij", d, d))
+            phi = np.empty(len(rows), dtype=np.intp)
+            phi[rows] = cols
+        out[b] = goals[b][phi]
+    return out
+
+
+def _goal_seeking(delta: np.ndarray, speed: float, tau: float) -> np.ndarray:
+    """Velocity towards targets at `speed`, slowing as dist/tau when closer than speed*tau."""
+    dist = np.linalg.norm(delta, axis=-1, keepdims=True)
+    return delta / np.maximum(dist / speed, tau)
+
+
+def avoid_obstacles(world: DiskWorld, v: np.ndarray, margin: float = 0.3) -> np.ndarray:
+    """Remove the velocity component into nearby obstacles and slide along them instead."""
+    cfg = world.config
+    if cfg.n_obstacles == 0:
+        return v
+    pos = world.positions
+    speed = np.linalg.norm(v, axis=-1, keepdims=True)
+    for k in range(cfg.n_obstacles):
+        rel = pos - world.obstacles[:, None, k, :]
+        dist = np.linalg.norm(rel, axis=-1, keepdims=True)
+        n = rel / np.maximum(dist, 1e-9)
+        clearance = dist - (cfg.obstacle_radius + cfg.robot_radius)
+        w = np.clip(1.0 - clearance / margin, 0.0, 1.0)
+        inward = np.maximum(0.0, -(v * n).sum(-1, keepdims=True))
+        t = np.concatenate([-n[..., 1:], n[..., :1]], axis=-1)
+        side = np.where((v * t).sum(-1, keepdims=True) >= 0, 1.0, -1.0)
+        v = v + w * inward * (n + side * t)
+    norm = np.linalg.norm(v, axis=-1, keepdims=True)
+    return v * np.minimum(1.0, speed / np.maximum(norm, 1e-9))
+
+
+def separate_robots(world: DiskWorld, v: np.ndarray, margin: float = 0.12) -> np.ndarray:
+    """Remove the approaching component of velocity between robots closer than 2r + margin."""
+    cfg = world.config
+    pos = world.positions
+    rel = pos[:, :, None, :] - pos[:, None, :, :]           # i - j
+    dist = np.linalg.norm(rel, axis=-1, keepdims=True)
+    n_robots = pos.shape[1]
+    eye = np.eye(n_robots, dtype=bool)[None, :, :, None]
+    n = np.where(eye, 0.0, rel / np.maximum(dist, 1e-9))
+    clearance = dist - 2 * cfg.robot_radius
+    w = np.where(eye, 0.0, np.clip(1.0 - clearance / margin, 0.0, 1.0))
+    closing = np.maximum(0.0, -(v[:, :, None, :] * n).sum(-1, keepdims=True))
+    return v + (w * closing * n).sum(axis=2)
+
+
+def capt_replan_expert(world: DiskWorld, tau: float = 0.5, speed_fraction: float = 1.0,
+                       safety: bool = True) -> np.ndarray:
+    """Collision-aware imitation expert, re-planned from the current state every call.
+
+    CAPT from the current positions: squared-distance assignment and one shared time scaling
+    (every robot moves at dist_i / t_f with t_f = max_j dist_j / v), so robots arrive together;
+    near the goals the speed decays as dist / tau. Optionally adds a sliding rule around
+    obstacles and removes closing velocity between robots that are about to touch. Memoryless,
+    hence DAgger-friendly.
+    """
+    cfg = world.config
+    pos = world.positions
+    target = _assign_batch(pos, world.goals)
+    delta = target - pos
+    dist = np.linalg.norm(delta, axis=-1, keepdims=True)
+    v_max = cfg.max_speed * speed_fraction
+    t_f = np.maximum(dist.max(axis=1, keepdims=True) / v_max, tau)
+    v = delta / t_f
+    if safety:
+        v = avoid_obstacles(world, v)
+        v = separate_robots(world, v)
+    return velocity_command(world, v)
+
+
+def hungarian_controller(world: DiskWorld, tau: float | None = None) -> np.ndarray:
+    """Full-speed straight to the squared-distance assignment (re-solved each call)."""
+    cfg = world.config
+    pos = world.positions
+    delta = _assign_batch(pos, world.goals) - pos
+    return velocity_command(world, _goal_seeking(delta, cfg.max_speed,
+                                                 tau or cfg.control_timestep))
+
+
+def greedy_controller(world: DiskWorld, tau: float | None = None) -> np.ndarray:
+    cfg = world.config
+    pos = world.positions
+    delta = _assign_batch(pos, world.goals, greedy=True) - pos
+    return velocity_command(world, _goal_seeking(delta, cfg.max_speed,
+                                                 tau or cfg.control_timestep))
+
+
+class CAPTBaseline:
+    """The CAPT oracle: one plan per episode from its start, tracked open-loop in time."""
+
+    def __init__(self) -> None:
+        self.plans: dict[int, CAPTController] = {}
+
+    def __call__(self, obs: dict[str, np.ndarray], world: DiskWorld) -> np.ndarray:
+        cfg = world.config
+        pos, vel = world.positions, world.velocities
+        out = np.zeros_like(pos)
+        point_mass = cfg.dynamics == "point_mass"
+        for b in range(world.batch_size):
+            if world.steps[b] == 0 or b not in self.plans:
+                plan = plan_capt(pos[b], world.goals[b], v_max=0.9 * cfg.max_speed,
+                                 a_max=0.5 * cfg.max_accel if point_mass else None,
+                                 profile="cubic" if point_mass else "linear")
+                self.plans[b] = CAPTController.from_config(plan, cfg.replace(
+                    damping=cfg.drag) if point_mass else cfg)
+            t = world.steps[b] * cfg.control_timestep
+            out[b] = self.plans[b](t, pos[b], vel[b])
+        return out
+
+
+def make_controller(method: str, policy: torch.nn.Module | None = None,
+                    deterministic: bool = True) -> Controller:
+    """Controller for a method name (see METHODS); "gpg" needs a policy."""
+    if method == "gpg":
+        if policy is None:
+            raise ValueError("method 'gpg' needs --policy")
+        return policy_controller(policy, deterministic=deterministic)
+    if method == "capt":
+        return CAPTBaseline()
+    if method == "hungarian":
+        return lambda obs, world: hungarian_controller(world)
+    if method == "greedy":
+        return lambda obs, world: greedy_controller(world)
+    if method == "capt_replan":
+        return lambda obs, world: capt_replan_expert(world)
+    raise ValueError(f"unknown method {method!r}; choose from {METHODS}")
+
+
+# ------------------------------------------------------------------------------------------
+# Rollout and summary
+# ------------------------------------------------------------------------------------------
+
+
+def rollout(controller: Controller, config: WorldConfig, episodes: int = 100, seed: int = 0,
+            batch_size: int = 50, method: str = "controller", task: str | None = None,
+            progress: bool = False) -> list[dict[str, Any]]:
+    """Run `episodes` episodes of `config` (unshaped reward) and return one record each.
+
+    Episodes are run in chunks of `batch_size` in one DiskWorld; chunk c resets from the RNG
+    seeded with (seed, c), so the same seed gives every method the same start/goal layouts.
+    """
+    cfg = config.replace(reward="coverage")
+    batch_size = max(1, min(batch_size, episodes))
+    world = DiskWorld(cfg, batch_size=batch_size, seed=seed)
+    dt = cfg.control_timestep
+    version = code_version()
+    records: list[dict[str, Any]] = []
+    bar = tqdm(total=episodes, desc=f"evaluate {method}", disable=not progress, leave=False)
+    chunk = 0
+    while len(records) < episodes:
+        world.rng = np.random.default_rng([seed, chunk])
+        obs = world.reset()
+        b = batch_size
+        first_cover = np.full(b, np.nan)
+        finished = np.zeros(b, dtype=bool)
+        final: dict[str, np.ndarray] = {}
+        robot_coll = np.zeros(b, dtype=np.int64)
+        obst_coll = np.zeros(b, dtype=np.int64)
+        wall = 0.0
+        calls = 0
+        while not finished.all():
+            t0 = time.perf_counter()
+            actions = controller(obs, world)
+            wall += time.perf_counter() - t0
+            calls += 1
+            res = world.step(actions)
+            obs = res.observation
+            info = res.info
+            live = ~finished
+            robot_coll += np.where(live, info["collisions"], 0)
+            obst_coll += np.where(live, info["obstacle_collisions"], 0)
+            newly = live & info["all_covered"] & np.isnan(first_cover)
+            first_cover[newly] = info["step"][newly] * dt
+            ending = live & res.done
+            for key in ("all_covered", "coverage", "episode_collisions", "physics_unstable",
+                        "step"):
+                final.setdefault(key, np.zeros_like(info[key]))
+                final[key][ending] = info[key][ending]
+            finished |= res.done
+        for e in range(b):
+            if len(records) == episodes:
+                break
+            covered = bool(final["all_covered"][e]) and not bool(final["physics_unstable"][e])
+            collisions = int(robot_coll[e] + obst_coll[e])
+            records.append({
+                "method": method, "task": task, "n_robots": cfg.n_robots,
+                "seed": seed, "chunk": chunk, "episode": len(records),
+                "coverage_success": covered,
+                "strict_success": covered and collisions == 0,
+                "coverage": float(final["coverage"][e]),
+                "collisions": collisions,
+                "robot_collisions": int(robot_coll[e]),
+                "obstacle_collisions": int(obst_coll[e]),
+                "time_to_goals": float(first_cover[e]),
+                "decision_time": wall / calls,
+                "decision_time_per_episode": wall / calls / b,
+                "physics_unstable": bool(final["physics_unstable"][e]),
+                "steps": int(final["step"][e]),
+                "code_version": version,
+            })
+            bar.update(1)
+        chunk += 1
+    bar.close()
+    return records
+
+
+def wilson(k: int, n: int, z: float = 1.96) -> tuple[float, float]:
+    """Wilson score 95% interval of a binomial proportion k/n."""
+    if n == 0:
+        return (math.nan, math.nan)
+    p = k / n
+    denom = 1 + z * z / n
+    centre = (p + z * z / (2 * n)) / denom
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / denom
+    return (max(0.0, centre - half), min(1.0, centre + half))
+
+
+def _mean_ci(x: np.ndarray) -> dict[str, float]:
+    x = x[np.isfinite(x)]
+    if x.size == 0:
+        return {"mean": math.nan, "ci95": [math.nan, math.nan], "n": 0}
+    m = float(x.mean())
+    half = 1.96 * float(x.std(ddof=1)) / math.sqrt(x.size) if x.size > 1 else 0.0
+    return {"mean": m, "ci95": [m - half, m + half], "n": int(x.size)}
+
+
+def summarize(records: list[dict[str, Any]]) -> dict[str, Any]:
+    """Means and 95% intervals (Wilson for success rates, normal approx. for the rest)."""
+    if not records:
+        raise ValueError("summarize needs at least one record")
+    n = len(records)
+    out: dict[str, Any] = {
+        "episodes": n,
+        "method": records[0]["method"], "task": records[0]["task"],
+        "n_robots": records[0]["n_robots"], "seed": records[0]["seed"],
+        "code_version": records[0]["code_version"],
+        "interval": "95%: Wilson score for success rates, normal approximation otherwise",
+    }
+    for key in ("coverage_success", "strict_success"):
+        k = sum(bool(r[key]) for r in records)
+        out[key] = {"mean": k / n, "ci95": list(wilson(k, n)), "n": n}
+    for key in ("coverage", "collisions", "robot_collisions", "obstacle_collisions",
+                "time_to_goals", "decision_time", "decision_time_per_episode"):
+        out[key] = _mean_ci(np.array([r[key] for r in records], dtype=np.float64))
+    out["time_to_goals"]["never_covered"] = int(
+        sum(math.isnan(r["time_to_goals"]) for r in records))
+    out["physics_unstable"] = int(sum(r["physics_unstable"] for r in records))
+    return out
+
+
+def format_summary(s: dict[str, Any]) -> str:
+    rows = [f"{s['method']} on {s['task']} (N={s['n_robots']}, {s['episodes']} episodes, "
+            f"seed {s['seed']}, {s['code_version']})"]
+    for key in ("coverage_success", "strict_success", "coverage", "collisions",
+                "time_to_goals", "decision_time"):
+        v = s[key]
+        lo, hi = v["ci95"]
+        rows.append(f"  {key:18s} {v['mean']:10.4g}   95% [{lo:.4g}, {hi:.4g}]")
+    return "\n".join(rows)
+
+
+# ------------------------------------------------------------------------------------------
+# CLI: gpg-mujoco evaluate
+# ------------------------------------------------------------------------------------------
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--policy", default=None, help="policy checkpoint (policy.pt)")
+    parser.add_argument("--task", default=None,
+                        help="domain/task, e.g. disks/single_integrator_5; default: the "
+                             "checkpoint's training task (with its overrides)")
+    parser.add_argument("--episodes", type=int, default=100)
+    parser.add_argument("--n-robots", type=int, default=None)
+    parser.add_argument("--seed", type=int, default=12345,
+                        help="evaluation seed (training uses other streams)")
+    parser.add_argument("--batch-size", type=int, default=50)
+    parser.add_argument("--method", default="gpg", choices=METHODS)
+    parser.add_argument("--stochastic", action="store_true", help="sample policy actions")
+    parser.add_argument("--json", default=None, help="write summary + records here")
+
+
+def run(args: argparse.Namespace) -> int:
+    from gpg_mujoco.observation import ObservationLayout
+    from gpg_mujoco.policy import load_policy
+
+    torch.set_num_threads(1)
+    policy = None
+    overrides: dict[str, Any] = {}
+    task = args.task
+    if args.policy is not None:
+        _, ckpt = load_policy(args.policy)
+        meta = ckpt["metadata"]
+        if task is None:
+            task = meta.get("task")
+            overrides = dict(meta.get("task_overrides") or {})
+        elif task == meta.get("task"):
+            overrides = dict(meta.get("task_overrides") or {})
+    if task is None:
+        raise SystemExit("evaluate: give --task (or a --policy whose checkpoint stores one)")
+    if args.n_robots is not None:
+        overrides["n_robots"] = args.n_robots
+    config = load_task(task, **overrides)
+    if args.method == "gpg":
+        if args.policy is None:
+            raise SystemExit("evaluate --method gpg needs --policy")
+        layout = ObservationLayout.from_config(config).to_dict()
+        policy, _ = load_policy(args.policy, expected_layout=layout)
+        policy.eval()
+    controller = make_controller(args.method, policy, deterministic=not args.stochastic)
+    records = rollout(controller, config, args.episodes, args.seed, args.batch_size,
+                      method=args.method, task=task, progress=True)
+    summary = summarize(records)
+    summary["task_overrides"] = overrides
+    summary["policy"] = args.policy
+    print(format_summary(summary))
+    if args.json:
+        path = Path(args.json)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(json.dumps({"summary": summary, "records": records}, indent=1))
+        print(f"wrote {path}")
+    return 0

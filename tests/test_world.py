@@ -1,0 +1,244 @@
+"""The batched disk world: physics, observations, reward, collisions, errors, determinism."""
+
+import time
+
+import numpy as np
+import pytest
+
+from gpg_mujoco import observation as obs_mod
+from gpg_mujoco import reward as rw
+from gpg_mujoco.config import ConfigError, WorldConfig
+from gpg_mujoco.world import DiskWorld
+
+
+def cfg(**kw) -> WorldConfig:
+    base = dict(n_robots=3, sense_robots=2, sense_goals=2, degree=2, episode_steps=50)
+    base.update(kw)
+    return WorldConfig(**base)
+
+
+def test_coverage_reward_matches_eq2_on_hand_configuration():
+    goals = np.array([[[0.0, 0.0], [1.0, 0.0], [0.0, 1.0]]])
+    robots = np.array([[[0.1, 0.0], [0.14, 0.0], [0.5, 0.5]]])  # two near goal 0, none else
+    assert rw.coverage_reward(goals, robots, 0.15).tolist() == [1]
+    robots = np.array([[[0.0, 0.0], [1.0, 0.149], [0.0, 1.151]]])
+    assert rw.coverage_reward(goals, robots, 0.15).tolist() == [2]  # within R counts, beyond not
+    robots = goals.copy()
+    assert rw.coverage_reward(goals, robots, 0.15).tolist() == [3]
+
+
+def test_world_reward_counts_covered_goals_and_success():
+    goals = np.array([[0.0, 0.0], [2.0, 0.0], [0.0, 2.0]])
+    starts = np.array([[0.05, 0.0], [2.0, 0.1], [-1.0, -1.0]])
+    w = DiskWorld(cfg(), goals=goals, starts=starts)
+    w.reset()
+    res = w.step(np.zeros((1, 3, 2)))
+    assert res.reward.tolist() == [2.0]
+    assert res.info["coverage"][0] == pytest.approx(2 / 3)
+    assert not res.info["success"][0]
+    w2 = DiskWorld(cfg(), goals=goals, starts=goals + 0.01)
+    w2.reset()
+    res = w2.step(np.zeros((1, 3, 2)))
+    assert res.reward.tolist() == [3.0] and res.info["success"][0]
+
+
+def test_shaped_reward_definition():
+    goals = np.array([[0.0, 0.0], [3.0, 0.0], [0.0, 3.0]])
+    starts = np.array([[1.0, 0.0], [3.0, 0.0], [0.0, 0.0]])  # nearest dists 0, 0, 3 -> mean 1
+    w = DiskWorld(cfg(reward="shaped", collision_penalty=2.0), goals=goals, starts=starts)
+    w.reset()
+    res = w.step(np.zeros((1, 3, 2)))
+    assert res.reward[0] == pytest.approx(-1.0, abs=1e-6)
+    assert res.info["coverage_reward"][0] == 2.0  # eq. (2) is still reported
+
+
+def test_collision_onsets_counted_once_per_contact():
+    goals = np.array([[5.0, 0.0], [-5.0, 0.0], [0.0, 5.0]])
+    starts = np.array([[-0.5, 0.0], [0.5, 0.0], [0.0, -3.0]])
+    w = DiskWorld(cfg(), goals=goals, starts=starts)
+    w.reset()
+    push = np.array([[[1.0, 0.0], [-1.0, 0.0], [0.0, 0.0]]])
+    total = 0
+    for _ in range(30):  # pushing into each other: one onset, then sustained contact
+        res = w.step(push)
+        total += int(res.info["collisions"][0])
+    assert total == 1
+    assert res.info["episode_collisions"][0] == 1
+    pos = w.positions[0]
+    assert np.linalg.norm(pos[0] - pos[1]) > 0.15  # MuJoCo contact keeps the disks apart
+    for _ in range(10):  # separate, then meet again: a second onset
+        w.step(-push)
+    for _ in range(20):
+        total += int(w.step(push).info["collisions"][0])
+    assert total == 2
+
+
+def test_obstacles_block_robots_and_count_contacts():
+    c = cfg(n_robots=1, sense_robots=0, degree=0, sense_goals=1, n_obstacles=1,
+            sense_obstacles=1, obstacle_radius=0.3)
+    w = DiskWorld(c, goals=np.array([[5.0, 0.0]]), starts=np.array([[-1.0, 0.0]]))
+    w.reset()
+    w.obstacles[0] = [0.0, 0.0]
+    w.data.mocap_pos[w.scene.obstacle_mocap[0, 0], :2] = w.scene.arena_offsets[0, :2]
+    onsets = 0
+    for _ in range(60):
+        res = w.step(np.array([[[1.0, 0.0]]]))
+        onsets += int(res.info["obstacle_collisions"][0])
+    assert w.positions[0, 0, 0] < -0.35  # stopped by the obstacle
+    assert onsets == 1
+    o = res.observation
+    assert o["obstacles"][0, 0, 0, 0] == pytest.approx(-w.positions[0, 0, 0], abs=1e-9)
+
+
+def test_dynamics_limits():
+    w = DiskWorld(cfg(dynamics="point_mass"))
+    w.reset()
+    for _ in range(80):
+        w.step(np.tile([[3.0, 0.0]], (1, 3, 1)))  # saturates at norm 1
+    assert np.allclose(w.velocities[0, :, 0], 1.0, atol=0.01)  # drag sets top speed max_speed
+    w = DiskWorld(cfg(dynamics="single_integrator", max_speed=0.8))
+    w.reset()
+    for _ in range(5):
+        w.step(np.tile([[0.6, 0.8]], (1, 3, 1)) * 0.5)
+    assert np.allclose(w.velocities[0], [0.24, 0.32], atol=0.01)
+
+
+def test_observation_is_relative_and_graph_has_self_and_nearest():
+    goals = np.array([[0.0, 0.0], [2.0, 0.0], [0.0, 2.0]])
+    starts = np.array([[1.0, 1.0], [1.5, 1.0], [-1.0, 1.0]])
+    w = DiskWorld(cfg(degree=1, sense_robots=2), goals=goals, starts=starts)
+    o = w.reset()
+    assert o["graph"][0].tolist() == [[0, 1], [1, 0], [2, 0]]
+    np.testing.assert_allclose(o["robots"][0, 0], [[0.5, 0.0], [-2.0, 0.0]])
+    np.testing.assert_allclose(o["goals"][0, 1, 0], [0.5, -1.0])
+    layout = w.layout
+    assert o["features"].shape == (1, 3, layout.size)
+    assert layout.to_dict() == {"dim": 2, "sense_robots": 2, "sense_goals": 2,
+                                "sense_obstacles": 0}
+
+
+def test_sense_range_masks_far_entities():
+    goals = np.array([[0.0, 0.0], [9.0, 0.0], [0.0, 9.0]])
+    starts = np.array([[1.0, 0.0], [1.5, 0.0], [8.0, 8.0]])
+    w = DiskWorld(cfg(sense_range=2.0, arena_size=20.0), goals=goals, starts=starts)
+    o = w.reset()
+    assert o["robots_mask"][0, 0].tolist() == [1.0, 0.0]
+    assert np.all(o["robots"][0, 0, 1] == 0.0)
+
+
+def test_dense_and_kdtree_neighbourhoods_agree(monkeypatch):
+    rng = np.random.default_rng(3)
+    c = cfg(n_robots=60, sense_robots=3, degree=3, sense_goals=2)
+    pos = rng.uniform(-5, 5, (2, 60, 2))
+    goals = rng.uniform(-5, 5, (2, 60, 2))
+    obst = np.zeros((2, 0, 2))
+    dense = obs_mod.neighbourhoods(c, pos, goals, obst)
+    monkeypatch.setattr(obs_mod, "DENSE_MAX", 10)
+    tree = obs_mod.neighbourhoods(c, pos, goals, obst)
+    np.testing.assert_array_equal(dense.robot_idx, tree.robot_idx)
+    np.testing.assert_array_equal(dense.goal_idx, tree.goal_idx)
+    np.testing.assert_allclose(dense.goal_nearest_robot, tree.goal_nearest_robot)
+    for e in range(2):
+        i, j = np.nonzero(dense.robot_contacts[e])
+        np.testing.assert_array_equal(np.sort(i * 60 + j), tree.robot_contacts[e])
+
+
+def test_same_seed_same_rollout_and_batch_independence():
+    c = cfg(n_robots=5, sense_robots=2, degree=2, n_obstacles=2, sense_obstacles=1)
+    actions = np.random.default_rng(0).uniform(-1, 1, (20, 2, 5, 2))
+    runs = []
+    for _ in range(2):
+        w = DiskWorld(c, batch_size=2, seed=7)
+        w.reset()
+        for a in actions:
+            w.step(a)
+        runs.append((w.positions, w.goals.copy()))
+    np.testing.assert_array_equal(runs[0][0], runs[1][0])
+    np.testing.assert_array_equal(runs[0][1], runs[1][1])
+    w3 = DiskWorld(c, batch_size=2, seed=8)
+    w3.reset()
+    assert not np.allclose(w3.goals, runs[0][1])
+
+
+def test_per_episode_reset_leaves_other_episodes_alone():
+    w = DiskWorld(cfg(), batch_size=3, seed=1)
+    w.reset()
+    for _ in range(5):
+        w.step(np.full((3, 3, 2), 0.3))
+    before = w.positions
+    w.reset([1])
+    after = w.positions
+    np.testing.assert_array_equal(before[[0, 2]], after[[0, 2]])
+    assert w.steps.tolist() == [5, 0, 5]
+
+
+def test_episode_ends_at_time_limit():
+    w = DiskWorld(cfg(episode_steps=3))
+    w.reset()
+    dones = [bool(w.step(np.zeros((1, 3, 2))).done[0]) for _ in range(3)]
+    assert dones == [False, False, True]
+
+
+@pytest.mark.parametrize("bad", [np.nan, np.inf])
+def test_non_finite_actions_are_refused(bad):
+    w = DiskWorld(cfg())
+    w.reset()
+    a = np.zeros((1, 3, 2))
+    a[0, 1, 0] = bad
+    with pytest.raises(ValueError, match="finite"):
+        w.step(a)
+
+
+def test_wrong_action_shape_is_refused():
+    w = DiskWorld(cfg())
+    w.reset()
+    with pytest.raises(ValueError, match=r"shape \(1, 3, 2\)"):
+        w.step(np.zeros((3, 3)))
+
+
+def test_physics_blow_up_ends_episode_with_flag():
+    w = DiskWorld(cfg(), batch_size=2)
+    w.reset()
+    w.data.qvel[0] = np.nan  # episode 0 blows up; episode 1 keeps going
+    res = w.step(np.zeros((2, 3, 2)))
+    assert res.info["physics_unstable"].tolist()[0] is True
+    assert res.done[0]
+    assert np.isfinite(res.observation["features"]).all()
+    # A NaN can reach other arenas through the shared collision pass; whatever it reached is
+    # flagged and parked, never returned as garbage.
+    flagged = np.flatnonzero(res.info["physics_unstable"])
+    assert np.isfinite(w.data.qpos).all()
+    w.reset(flagged)
+    res = w.step(np.full((2, 3, 2), 0.5))
+    assert not res.info["physics_unstable"].any() and np.isfinite(w.data.qpos).all()
+
+
+@pytest.mark.parametrize("kw,match", [
+    (dict(n_robots=0), "n_robots"),
+    (dict(robot_radius=-0.1), "robot_radius"),
+    (dict(goal_radius=0.0), "goal_radius"),
+    (dict(sense_robots=3), r"sense_robots must be in \[0, n_robots - 1\]"),
+    (dict(sense_goals=4), "sense_goals"),
+    (dict(degree=5), "degree"),
+    (dict(sense_obstacles=1), "sense_obstacles"),
+    (dict(dynamics="teleport"), "dynamics"),
+    (dict(goals={"name": "spiral"}), "spiral"),
+])
+def test_bad_config_errors_name_the_parameter(kw, match):
+    with pytest.raises(ConfigError, match=match):
+        DiskWorld(cfg(**kw)).reset()
+
+
+def test_impossible_spawn_layout_fails_fast():
+    c = cfg(n_robots=200, sense_robots=2, degree=2, density=50.0)  # far too dense
+    t = time.perf_counter()
+    with pytest.raises(ConfigError, match="min_separation|scale"):
+        DiskWorld(c).reset()
+    assert time.perf_counter() - t < 5.0
+
+
+def test_user_layouts_are_validated():
+    with pytest.raises(ConfigError, match="goals"):
+        DiskWorld(cfg(), goals=np.zeros((3, 2)))
+    with pytest.raises(ConfigError, match="starts"):
+        DiskWorld(cfg(), starts=np.zeros((2, 2)))
