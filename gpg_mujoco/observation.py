@@ -153,9 +153,19 @@ class Neighbourhoods:
     obstacle_contacts: np.ndarray   # (B,N,K) bool
 
 
+def kdtree(points: np.ndarray) -> cKDTree:
+    # Unbalanced trees build ~2x faster and query as fast on spread-out points.
+    return cKDTree(points, balanced_tree=False, compact_nodes=False)
+
+
 def neighbourhoods(config: WorldConfig, positions: np.ndarray, goals: np.ndarray,
-                   obstacles: np.ndarray) -> Neighbourhoods:
-    """kNN of robots/goals/obstacles, goal coverage distances and contacts, batched."""
+                   obstacles: np.ndarray, goal_trees: list[cKDTree] | None = None
+                   ) -> Neighbourhoods:
+    """kNN of robots/goals/obstacles, goal coverage distances and contacts, batched.
+
+    `goal_trees` (one per episode) may be passed for large episodes: goals do not move
+    within an episode, so their KD-trees are built once at reset.
+    """
     b, n = positions.shape[:2]
     k_rob = max(config.sense_robots, config.degree)
     contact = 2 * config.robot_radius - config.collision_tolerance
@@ -176,9 +186,8 @@ def neighbourhoods(config: WorldConfig, positions: np.ndarray, goals: np.ndarray
         nearest = np.empty(goals.shape[:2])
         contacts = []
         for e in range(b):
-            # Unbalanced trees build ~2x faster and query as fast on spread-out points.
-            robots = cKDTree(positions[e], balanced_tree=False, compact_nodes=False)
-            goal_tree = cKDTree(goals[e], balanced_tree=False, compact_nodes=False)
+            robots = kdtree(positions[e])
+            goal_tree = kdtree(goals[e]) if goal_trees is None else goal_trees[e]
             r_idx[e], r_dist[e] = tree_knn(robots, positions[e], k_rob, exclude_self=True)
             g_idx[e], g_dist[e] = tree_knn(goal_tree, positions[e], config.sense_goals,
                                            exclude_self=False)

@@ -17,7 +17,7 @@ import numpy as np
 from gpg_mujoco import reward as rw
 from gpg_mujoco.config import ConfigError, WorldConfig
 from gpg_mujoco.formations import sample_formation, validate_positions
-from gpg_mujoco.observation import ObservationLayout, neighbourhoods, observe
+from gpg_mujoco.observation import DENSE_MAX, ObservationLayout, kdtree, neighbourhoods, observe
 from gpg_mujoco.scene import SceneLayout, compile_scene
 
 _MAX_OBSTACLE_TRIES = 50
@@ -65,6 +65,7 @@ class DiskWorld:
         self._qvel = self.data.qvel.reshape(b, n, 2)
         self._ctrl = self.data.ctrl.reshape(b, n, 2)
         self.observation: dict[str, np.ndarray] = {}
+        self._goal_trees: list = []   # per-episode KD-trees of the (static) goals, large N
 
     # State views ---------------------------------------------------------------------
     @property
@@ -141,7 +142,13 @@ class DiskWorld:
         if not self.observation:
             self._last_pos = self._qpos.copy()
         self._last_pos[rows] = pos
-        nb = neighbourhoods(cfg, pos, self.goals[rows], self.obstacles[rows])
+        if cfg.n_robots > DENSE_MAX:
+            if len(self._goal_trees) != self.batch_size:
+                self._goal_trees = [None] * self.batch_size
+            for e in rows:
+                self._goal_trees[e] = kdtree(self.goals[e])
+        trees = [self._goal_trees[e] for e in rows] if self._goal_trees else None
+        nb = neighbourhoods(cfg, pos, self.goals[rows], self.obstacles[rows], trees)
         obs = observe(cfg, pos, self._qvel[rows].copy(), self.goals[rows], self.obstacles[rows],
                       nb)
         # Robots spawned in contact are not collisions: only later onsets count.
@@ -198,7 +205,7 @@ class DiskWorld:
         self._unstable |= unstable
         self._last_pos = pos
 
-        nb = neighbourhoods(cfg, pos, self.goals, self.obstacles)
+        nb = neighbourhoods(cfg, pos, self.goals, self.obstacles, self._goal_trees or None)
         collisions = rw.onsets(nb.robot_contacts, self._robot_contacts)
         obstacle_collisions = rw.onsets(nb.obstacle_contacts, self._obstacle_contacts)
         self._robot_contacts, self._obstacle_contacts = nb.robot_contacts, nb.obstacle_contacts
