@@ -65,6 +65,7 @@ class WorldConfig:
     """
 
     n_robots: int = 5
+    dim: int = 2                       # 2: disks on the floor; 3: point masses in a volume
     dynamics: str = "single_integrator"
     robot_radius: float = 0.1
     goal_radius: float = 0.15          # R of the paper's eq. (2): a goal is covered within R
@@ -76,7 +77,7 @@ class WorldConfig:
     physics_timestep: float = 0.01
     control_substeps: int = 5          # control timestep = control_substeps * physics_timestep
     episode_steps: int = 200
-    density: float = 0.5               # robots per m^2: sets default formation scales
+    density: float = 0.5               # robots per m^dim: sets default formation scales
     n_obstacles: int = 0
     obstacle_radius: float = 0.25
     walls: bool = False
@@ -103,6 +104,10 @@ class WorldConfig:
             object.__setattr__(self, "starts", FormationSpec.from_dict(self.starts))
         _require(isinstance(self.n_robots, int) and self.n_robots >= 1,
                  f"n_robots must be an integer >= 1, got {self.n_robots!r}")
+        _require(self.dim in (2, 3), f"dim must be 2 or 3, got {self.dim!r}")
+        _require(self.dim == 2 or (self.n_obstacles == 0 and not self.walls),
+                 "obstacles and walls are 2-D only: set n_obstacles = 0 and walls = false "
+                 "when dim = 3")
         _require(self.dynamics in DYNAMICS,
                  f"dynamics must be one of {DYNAMICS}, got {self.dynamics!r}")
         for name in ("robot_radius", "goal_radius", "max_speed", "max_accel", "robot_mass",
@@ -161,8 +166,8 @@ class WorldConfig:
 
     @property
     def default_scale(self) -> float:
-        """Side of a square holding n_robots at the configured density."""
-        return math.sqrt(self.n_robots / self.density)
+        """Side of a square (cube when dim = 3) holding n_robots at the configured density."""
+        return (self.n_robots / self.density) ** (1.0 / self.dim)
 
     @property
     def arena(self) -> float:

@@ -128,7 +128,7 @@ def _rotation(angle: float) -> np.ndarray:
 
 
 def _dart_throw(n: int, side: float, sep: float,
-                rng: np.random.Generator) -> np.ndarray | None:
+                rng: np.random.Generator, dim: int = 2) -> np.ndarray | None:
     """n points uniform in a centred square, pairwise >= sep apart; None if out of budget.
 
     Vectorised random sequential adsorption: each batch of candidates is checked against
@@ -137,14 +137,14 @@ def _dart_throw(n: int, side: float, sep: float,
     """
     half = side / 2
     if sep <= 0 or n == 1:
-        return rng.uniform(-half, half, size=(n, 2))
-    pts = np.zeros((0, 2))
+        return rng.uniform(-half, half, size=(n, dim))
+    pts = np.zeros((0, dim))
     budget = _MAX_DRAWS_PER_POINT * n + 1000
     while len(pts) < n and budget > 0:
         need = n - len(pts)
         m = min(max(4 * need, 32), budget)  # small batches: small episodes reset often
         budget -= m
-        cand = rng.uniform(-half, half, size=(m, 2))
+        cand = rng.uniform(-half, half, size=(m, dim))
         if len(pts):
             d, _ = cKDTree(pts).query(cand, distance_upper_bound=sep)
             cand = cand[d >= sep]
@@ -174,6 +174,23 @@ def _random(n: int, scale: float, params: dict[str, Any], rng: np.random.Generat
     if pts is None:  # pragma: no cover - the packing bound makes this practically unreachable
         raise ConfigError(f"random formation: could not place {n} points min_separation="
                           f"{sep:g} apart in a square of side scale={scale:g}; raise scale")
+    return pts
+
+
+def _random_volume(n: int, scale: float, rng: np.random.Generator, sep: float) -> np.ndarray:
+    """3-D random: uniform in a cube of side `scale`, same fail-fast packing rule as 2-D."""
+    volume = math.pi / 6 * sep**3
+    fraction = n * volume / scale**3
+    limit = 0.3  # random sequential packing of spheres jams near 0.38
+    if fraction > limit:
+        scale_min = (n * volume / limit) ** (1 / 3)
+        raise ConfigError(
+            f"random formation (3-D): {n} points min_separation={sep:g} apart in a cube of side "
+            f"scale={scale:g} fill {fraction:.3f} of it (max {limit}); need scale >= "
+            f"{_fmt(scale_min)} or a smaller min_separation")
+    pts = _dart_throw(n, scale, sep, rng, dim=3)
+    if pts is None:  # pragma: no cover - the packing bound makes this practically unreachable
+        raise ConfigError(f"random formation (3-D): could not place {n} points; raise scale")
     return pts
 
 
@@ -351,7 +368,10 @@ def sample_formation(spec: FormationSpec, n: int, *, rng: np.random.Generator,
         raise ConfigError(f"unknown parameter(s) {unknown} for formation {spec.name!r}; "
                           f"allowed: {sorted(_PARAMS[spec.name])}")
 
-    if spec.name == "cube":
+    if spec.name == "random" and dim == 3:
+        pts = _random_volume(n, scale, rng, sep)
+        pts = pts + (center if len(center) == 3 else np.append(center, 0.0))
+    elif spec.name == "cube":
         pts, side = _cube(n, scale, params, sep)
         pts = pts + (center if len(center) == 3 else np.append(center, side / 2 + CUBE_LIFT))
     else:

@@ -26,6 +26,8 @@ from gpg_mujoco.config import WorldConfig
 _ROBOT_TYPE, _ROBOT_AFFINITY = 1, 1 | 2
 _STATIC_TYPE, _STATIC_AFFINITY = 2, 0
 
+_AXES = (("x", [1, 0, 0]), ("y", [0, 1, 0]), ("z", [0, 0, 1]))
+
 ROBOT_RGBA = (0.15, 0.45, 0.85, 1.0)
 GOAL_RGBA = (0.95, 0.35, 0.2, 0.6)
 OBSTACLE_RGBA = (0.35, 0.35, 0.35, 1.0)
@@ -98,8 +100,10 @@ def build_spec(config: WorldConfig, batch_size: int = 1) -> tuple[mujoco.MjSpec,
     for b in range(batch_size):
         ox, oy, _ = offsets[b]
         for i in range(n):
-            body = world.add_body(name=f"robot_{b}_{i}", pos=[ox, oy, r], mass=config.robot_mass)
-            for axis, vec in (("x", [1, 0, 0]), ("y", [0, 1, 0])):
+            # In 3-D the z slide joint carries the height, so the body frame sits at z = 0.
+            z0 = r if config.dim == 2 else 0.0
+            body = world.add_body(name=f"robot_{b}_{i}", pos=[ox, oy, z0], mass=config.robot_mass)
+            for axis, vec in _AXES[:config.dim]:
                 j = body.add_joint(name=f"robot_{b}_{i}_slide_{axis}",
                                    type=mujoco.mjtJoint.mjJNT_SLIDE, axis=vec)
                 if config.dynamics == "point_mass":
@@ -122,8 +126,12 @@ def build_spec(config: WorldConfig, batch_size: int = 1) -> tuple[mujoco.MjSpec,
     for b in range(batch_size):
         for i in range(n):
             body = world.add_body(name=f"goal_{b}_{i}", mocap=True, pos=offsets[b] + [0, 0, 0.002])
-            g = body.add_geom(name=f"goal_{b}_{i}_marker", type=mujoco.mjtGeom.mjGEOM_CYLINDER,
-                              size=[config.goal_radius, 0.002, 0], rgba=list(GOAL_RGBA))
+            if config.dim == 2:  # a flat disk on the floor
+                shape, size = mujoco.mjtGeom.mjGEOM_CYLINDER, [config.goal_radius, 0.002, 0]
+            else:  # a translucent sphere in the volume
+                shape, size = mujoco.mjtGeom.mjGEOM_SPHERE, [config.goal_radius, 0, 0]
+            g = body.add_geom(name=f"goal_{b}_{i}_marker", type=shape, size=size,
+                              rgba=list(GOAL_RGBA))
             g.contype, g.conaffinity = 0, 0
     for b in range(batch_size):
         for o in range(k):
@@ -135,7 +143,7 @@ def build_spec(config: WorldConfig, batch_size: int = 1) -> tuple[mujoco.MjSpec,
 
     for b in range(batch_size):
         for i in range(n):
-            for axis in ("x", "y"):
+            for axis, _ in _AXES[:config.dim]:
                 act = spec.add_actuator(name=f"robot_{b}_{i}_{axis}",
                                         target=f"robot_{b}_{i}_slide_{axis}",
                                         trntype=mujoco.mjtTrn.mjTRN_JOINT)
@@ -157,7 +165,7 @@ def build_spec(config: WorldConfig, batch_size: int = 1) -> tuple[mujoco.MjSpec,
     return spec, layout
 
 
-_PHYSICS_FIELDS = ("n_robots", "dynamics", "robot_radius", "goal_radius", "max_speed",
+_PHYSICS_FIELDS = ("n_robots", "dim", "dynamics", "robot_radius", "goal_radius", "max_speed",
                    "max_accel", "damping", "robot_mass", "velocity_gain", "physics_timestep",
                    "density", "n_obstacles", "obstacle_radius", "walls", "arena_size")
 

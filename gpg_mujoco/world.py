@@ -36,7 +36,7 @@ class StepResult:
 class DiskWorld:
     """B episodes of the same task in one compiled model, with per-episode reset.
 
-    `goals` / `starts`, when given, are fixed (N, 2) layouts used at every reset instead of the
+    `goals` / `starts`, when given, are fixed (N, dim) layouts used at every reset instead of the
     configured formations (validated like the formations are).
     """
 
@@ -46,31 +46,32 @@ class DiskWorld:
         self.batch_size = batch_size
         self.model, self.scene = compile_scene(config, batch_size)
         self.data = mujoco.MjData(self.model)
-        self.layout = ObservationLayout.from_config(config)
+        self.layout = ObservationLayout.from_config(config, dim=config.dim)
         self.rng = np.random.default_rng(config.seed if seed is None else seed)
         n = config.n_robots
+        d = self.dim = config.dim
         self._fixed_goals = None if goals is None else validate_positions(
-            goals, n, config.goal_separation, name="goals")
+            goals, n, config.goal_separation, name="goals", dim=d)
         self._fixed_starts = None if starts is None else validate_positions(
-            starts, n, config.start_separation, name="starts")
+            starts, n, config.start_separation, name="starts", dim=d)
         b, k = batch_size, config.n_obstacles
-        self.goals = np.zeros((b, n, 2))
-        self.obstacles = np.zeros((b, k, 2))
+        self.goals = np.zeros((b, n, d))
+        self.obstacles = np.zeros((b, k, d))
         self.steps = np.zeros(b, dtype=np.int64)
         self.episode_collisions = np.zeros(b, dtype=np.int64)
         self._robot_contacts: np.ndarray | list[np.ndarray] = []
         self._obstacle_contacts = np.zeros((b, n, k), dtype=bool)
         self._unstable = np.zeros(b, dtype=bool)
-        self._qpos = self.data.qpos.reshape(b, n, 2)
-        self._qvel = self.data.qvel.reshape(b, n, 2)
-        self._ctrl = self.data.ctrl.reshape(b, n, 2)
+        self._qpos = self.data.qpos.reshape(b, n, d)
+        self._qvel = self.data.qvel.reshape(b, n, d)
+        self._ctrl = self.data.ctrl.reshape(b, n, d)
         self.observation: dict[str, np.ndarray] = {}
         self._goal_trees: list = []   # per-episode KD-trees of the (static) goals, large N
 
     # State views ---------------------------------------------------------------------
     @property
     def positions(self) -> np.ndarray:
-        """(B, N, 2) robot positions in each arena's frame (a copy)."""
+        """(B, N, dim) robot positions in each arena's frame (a copy)."""
         return self._qpos.copy()
 
     @property
@@ -87,7 +88,7 @@ class DiskWorld:
         cfg = self.config
         k = cfg.n_obstacles
         if k == 0:
-            return np.zeros((0, 2))
+            return np.zeros((0, self.dim))
         half = cfg.arena / 2 - cfg.obstacle_radius
         clear = cfg.obstacle_radius + 2 * cfg.robot_radius + 0.05
         gap = 2 * cfg.obstacle_radius + 4 * cfg.robot_radius  # robots fit between obstacles
@@ -110,22 +111,26 @@ class DiskWorld:
 
     def reset(self, episodes: np.ndarray | list[int] | None = None) -> dict[str, np.ndarray]:
         """Re-initialise the given episodes (all by default) and return the observation."""
-        cfg, n = self.config, self.config.n_robots
+        cfg, n, d = self.config, self.config.n_robots, self.dim
         idx = range(self.batch_size) if episodes is None else np.asarray(episodes).ravel()
         for e in idx:
             goals = self._fixed_goals if self._fixed_goals is not None else sample_formation(
                 cfg.goals, n, rng=self.rng, min_separation=cfg.goal_separation,
-                default_scale=cfg.default_scale)
+                default_scale=cfg.default_scale, dim=self.dim)
             starts = self._fixed_starts if self._fixed_starts is not None else sample_formation(
                 cfg.starts, n, rng=self.rng, min_separation=cfg.start_separation,
-                default_scale=cfg.default_scale)
-            self.goals[e] = goals[:, :2]
-            self.obstacles[e] = self._sample_obstacles(goals[:, :2], starts[:, :2])
-            self._qpos[e] = starts[:, :2]
+                default_scale=cfg.default_scale, dim=self.dim)
+            if goals.shape[1] != self.dim or starts.shape[1] != self.dim:
+                raise ConfigError(f"formations must be {self.dim}-D for dim={self.dim}: goals "
+                                  f"{cfg.goals.name!r} and starts {cfg.starts.name!r} gave "
+                                  f"{goals.shape[1]}-D and {starts.shape[1]}-D points")
+            self.goals[e] = goals
+            self.obstacles[e] = self._sample_obstacles(goals, starts)
+            self._qpos[e] = starts
             self._qvel[e] = 0.0
             self._ctrl[e] = 0.0
             off = self.scene.arena_offsets[e]
-            self.data.mocap_pos[self.scene.goal_mocap[e], :2] = goals[:, :2] + off[:2]
+            self.data.mocap_pos[self.scene.goal_mocap[e], :d] = goals + off[:d]
             if cfg.n_obstacles:
                 self.data.mocap_pos[self.scene.obstacle_mocap[e], :2] = (
                     self.obstacles[e] + off[:2])
@@ -168,11 +173,11 @@ class DiskWorld:
 
     def _check_actions(self, actions: np.ndarray) -> np.ndarray:
         a = np.asarray(actions, dtype=np.float64)
-        shape = (self.batch_size, self.config.n_robots, 2)
+        shape = (self.batch_size, self.config.n_robots, self.dim)
         if a.shape == shape[1:] and self.batch_size == 1:
             a = a[None]
         if a.shape != shape:
-            raise ValueError(f"actions must have shape {shape} (batch, n_robots, 2)"
+            raise ValueError(f"actions must have shape {shape} (batch, n_robots, dim)"
                              f"{' or ' + str(shape[1:]) if self.batch_size == 1 else ''}, "
                              f"got {np.shape(actions)}")
         if not np.isfinite(a).all():
@@ -184,7 +189,7 @@ class DiskWorld:
         return a / np.maximum(norm, 1.0)
 
     def step(self, actions: np.ndarray) -> StepResult:
-        """Apply normalised actions (B, N, 2) for one control step of every episode."""
+        """Apply normalised actions (B, N, dim) for one control step of every episode."""
         cfg = self.config
         a = self._check_actions(actions)
         limit = cfg.robot_mass * cfg.max_accel if cfg.dynamics == "point_mass" else cfg.max_speed

@@ -242,3 +242,24 @@ def test_user_layouts_are_validated():
         DiskWorld(cfg(), goals=np.zeros((3, 2)))
     with pytest.raises(ConfigError, match="starts"):
         DiskWorld(cfg(), starts=np.zeros((2, 2)))
+
+
+def test_three_d_point_masses_fly_in_a_volume():
+    c = cfg(n_robots=4, dim=3, dynamics="point_mass", density=0.3,
+            goals={"name": "random", "center": [0.0, 0.0, 2.0]},
+            starts={"name": "random", "center": [0.0, 0.0, 2.0]})
+    w = DiskWorld(c, seed=0)
+    o = w.reset()
+    assert o["features"].shape == (1, 4, w.layout.size) and w.layout.dim == 3
+    assert o["goals"].shape == (1, 4, 2, 3)
+    z0 = w.positions[0, :, 2].copy()
+    for _ in range(20):
+        res = w.step(np.tile([0.0, 0.0, 1.0], (1, 4, 1)))
+    assert np.all(w.positions[0, :, 2] > z0 + 0.3)
+    goals = w.goals[0]
+    assert rw.coverage_reward(goals[None], goals[None], 0.15).tolist() == [4]
+    assert res.info["coverage"].shape == (1,)
+    with pytest.raises(ValueError, match=r"shape \(1, 4, 3\)"):
+        w.step(np.zeros((1, 4, 2)))
+    with pytest.raises(ConfigError, match="2-D only"):
+        cfg(dim=3, n_obstacles=1)

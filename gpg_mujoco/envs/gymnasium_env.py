@@ -1,4 +1,4 @@
-"""Gymnasium interface: Box (N, d) observations, Box (N, 2) actions, scalar team reward.
+"""Gymnasium interface: Box (N, d) observations, Box (N, dim) actions, scalar team reward.
 
 The graph and per-robot details (positions, goals, contacts) travel in `info`, since a
 gymnasium observation is one array. Ids are registered as `gpg_mujoco/disks-<task>-v0`.
@@ -38,7 +38,7 @@ class DisksGymEnv(gym.Env):
         n = config.n_robots
         self.observation_space = gym.spaces.Box(-np.inf, np.inf, (n, self.world.layout.size),
                                                 np.float32)
-        self.action_space = gym.spaces.Box(-1.0, 1.0, (n, 2), np.float32)
+        self.action_space = gym.spaces.Box(-1.0, 1.0, (n, config.dim), np.float32)
         self._renderer = None
 
     def _info(self, step_info: dict[str, np.ndarray] | None) -> dict[str, Any]:

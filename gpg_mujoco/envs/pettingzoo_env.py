@@ -30,7 +30,7 @@ class DisksParallelEnv(ParallelEnv):
         self.agents: list[str] = []
         d = self.world.layout.size
         self._obs_space = gym.spaces.Box(-np.inf, np.inf, (d,), np.float32)
-        self._act_space = gym.spaces.Box(-1.0, 1.0, (2,), np.float32)
+        self._act_space = gym.spaces.Box(-1.0, 1.0, (self.config.dim,), np.float32)
 
     def observation_space(self, agent: str) -> gym.spaces.Box:
         return self._obs_space

@@ -59,15 +59,15 @@ class DisksEnvironment(dm_env.Environment):
         return dm_env.transition(reward, obs)
 
     def observation_spec(self) -> dict[str, specs.Array]:
-        cfg, n = self.config, self.config.n_robots
+        cfg, n, d = self.config, self.config.n_robots, self.config.dim
         f = np.float64
         return {
-            "velocity": specs.Array((n, 2), f, "velocity"),
-            "robots": specs.Array((n, cfg.sense_robots, 2), f, "robots"),
+            "velocity": specs.Array((n, d), f, "velocity"),
+            "robots": specs.Array((n, cfg.sense_robots, d), f, "robots"),
             "robots_mask": specs.Array((n, cfg.sense_robots), f, "robots_mask"),
-            "goals": specs.Array((n, cfg.sense_goals, 2), f, "goals"),
+            "goals": specs.Array((n, cfg.sense_goals, d), f, "goals"),
             "goals_mask": specs.Array((n, cfg.sense_goals), f, "goals_mask"),
-            "obstacles": specs.Array((n, cfg.sense_obstacles, 2), f, "obstacles"),
+            "obstacles": specs.Array((n, cfg.sense_obstacles, d), f, "obstacles"),
             "obstacles_mask": specs.Array((n, cfg.sense_obstacles), f, "obstacles_mask"),
             "graph": specs.BoundedArray((n, cfg.degree + 1), np.int64, 0, n - 1, "graph"),
             "features": specs.Array((n, self.world.layout.size), np.float32, "features"),
@@ -75,7 +75,7 @@ class DisksEnvironment(dm_env.Environment):
 
     def action_spec(self) -> specs.BoundedArray:
         n = self.config.n_robots
-        return specs.BoundedArray((n, 2), np.float64, -1.0, 1.0, "action")
+        return specs.BoundedArray((n, self.config.dim), np.float64, -1.0, 1.0, "action")
 
     def reward_spec(self) -> specs.Array:
         return specs.Array((), np.float64, "reward")
