@@ -6,15 +6,20 @@ simulate many of them (REFERENCE.md section 4), and the single-episode environme
 thing with B = 1.
 
 Each robot is a body with two actuated slide joints, so `qpos` *is* the robot's planar position
-inside its arena (the body frame sits at the arena origin). Goals are visual-only mocap bodies
-and obstacles are collidable mocap bodies: both move per episode without recompiling.
+inside its arena (the body frame sits at the arena origin). Goals (visual only) and obstacles
+(collidable) are geoms of the static world body, moved per episode through `model.geom_pos`
+(each world owns a copy of the model). They are not bodies because MuJoCo's broadphase memory
+grows with the square of the body count: mocap goals made it 2.5x larger at 2,000 robots.
 """
 
 from __future__ import annotations
 
 import functools
+import hashlib
 import math
+import os
 from dataclasses import dataclass
+from pathlib import Path
 
 import mujoco
 import numpy as np
@@ -42,10 +47,9 @@ class SceneLayout:
     n_robots: int
     n_obstacles: int
     arena_offsets: np.ndarray      # (B, 3) world position of each arena's origin
-    goal_mocap: np.ndarray         # (B, N) mocap indices of the goal markers
-    obstacle_mocap: np.ndarray     # (B, K) mocap indices of the obstacles
     robot_geoms: np.ndarray        # (B, N) geom ids of the robot disks
-    goal_geoms: np.ndarray         # (B, N) geom ids of the goal markers
+    goal_geoms: np.ndarray         # (B, N) geom ids of the goal markers (world body)
+    obstacle_geoms: np.ndarray     # (B, K) geom ids of the obstacles (world body)
 
 
 def _arena_spacing(config: WorldConfig) -> float:
@@ -63,13 +67,30 @@ def arena_offsets(config: WorldConfig, batch_size: int) -> np.ndarray:
 
 def _memory_bytes(config: WorldConfig, batch_size: int) -> int:
     """Arena memory sized to the scene: MuJoCo's default over-allocates by ~50x at N=1000."""
-    bodies = batch_size * (2 * config.n_robots + config.n_obstacles)
+    bodies = batch_size * config.n_robots
     # Contacts: a robot touches at most ~6 neighbours; budget 8 contacts per robot.
     contacts = 8 * batch_size * config.n_robots + 64
-    return int(4 << 20) + bodies * 4096 + contacts * 2048
+    # The broadphase allocates ~4 bytes per body pair (measured: 16 MB at 2,000 bodies).
+    return int(2 << 20) + bodies * 1024 + contacts * 2048 + 5 * (bodies + 1) ** 2
 
 
-def build_spec(config: WorldConfig, batch_size: int = 1) -> tuple[mujoco.MjSpec, SceneLayout]:
+def _layout(config: WorldConfig, batch_size: int, model: mujoco.MjModel) -> SceneLayout:
+    """Entity ids looked up by name, so the layout never depends on creation order."""
+
+    def ids(fmt: str, count: int) -> np.ndarray:
+        return np.array([[mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, fmt.format(b, i))
+                          for i in range(count)] for b in range(batch_size)],
+                        dtype=int).reshape(batch_size, count)
+
+    return SceneLayout(batch_size=batch_size, n_robots=config.n_robots,
+                       n_obstacles=config.n_obstacles,
+                       arena_offsets=arena_offsets(config, batch_size),
+                       robot_geoms=ids("robot_{}_{}_disk", config.n_robots),
+                       goal_geoms=ids("goal_{}_{}_marker", config.n_robots),
+                       obstacle_geoms=ids("obstacle_{}_{}_disk", config.n_obstacles))
+
+
+def build_spec(config: WorldConfig, batch_size: int = 1) -> mujoco.MjSpec:
     """Build the MjSpec for `batch_size` arenas of `config`."""
     if not isinstance(batch_size, int) or batch_size < 1:
         raise ValueError(f"batch_size must be an integer >= 1, got {batch_size!r}")
@@ -122,23 +143,21 @@ def build_spec(config: WorldConfig, batch_size: int = 1) -> tuple[mujoco.MjSpec,
                                    rgba=list(WALL_RGBA))
                 g.contype, g.conaffinity, g.condim = _STATIC_TYPE, _STATIC_AFFINITY, 1
 
-    # Mocap bodies after the robots so robot joint and body order stays simple.
+    # Goals and obstacles: static world geoms placed per episode via model.geom_pos.
+    z_goal = 0.002 if config.dim == 2 else 0.0
     for b in range(batch_size):
         for i in range(n):
-            body = world.add_body(name=f"goal_{b}_{i}", mocap=True, pos=offsets[b] + [0, 0, 0.002])
             if config.dim == 2:  # a flat disk on the floor
                 shape, size = mujoco.mjtGeom.mjGEOM_CYLINDER, [config.goal_radius, 0.002, 0]
             else:  # a translucent sphere in the volume
                 shape, size = mujoco.mjtGeom.mjGEOM_SPHERE, [config.goal_radius, 0, 0]
-            g = body.add_geom(name=f"goal_{b}_{i}_marker", type=shape, size=size,
-                              rgba=list(GOAL_RGBA))
+            g = world.add_geom(name=f"goal_{b}_{i}_marker", type=shape, size=size,
+                               pos=offsets[b] + [0, 0, z_goal], rgba=list(GOAL_RGBA))
             g.contype, g.conaffinity = 0, 0
-    for b in range(batch_size):
         for o in range(k):
-            body = world.add_body(name=f"obstacle_{b}_{o}", mocap=True,
-                                  pos=offsets[b] + [0, 0, r])
-            g = body.add_geom(name=f"obstacle_{b}_{o}_disk", type=mujoco.mjtGeom.mjGEOM_SPHERE,
-                              size=[config.obstacle_radius, 0, 0], rgba=list(OBSTACLE_RGBA))
+            g = world.add_geom(name=f"obstacle_{b}_{o}_disk", type=mujoco.mjtGeom.mjGEOM_SPHERE,
+                               pos=offsets[b] + [0, 0, r], size=[config.obstacle_radius, 0, 0],
+                               rgba=list(OBSTACLE_RGBA))
             g.contype, g.conaffinity, g.condim = _STATIC_TYPE, _STATIC_AFFINITY, 1
 
     for b in range(batch_size):
@@ -156,13 +175,7 @@ def build_spec(config: WorldConfig, batch_size: int = 1) -> tuple[mujoco.MjSpec,
                 act.ctrllimited = mujoco.mjtLimited.mjLIMITED_TRUE
                 act.ctrlrange = [-limit, limit]
 
-    goal_mocap = np.arange(batch_size * n).reshape(batch_size, n)
-    obstacle_mocap = batch_size * n + np.arange(batch_size * k).reshape(batch_size, k)
-    layout = SceneLayout(batch_size=batch_size, n_robots=n, n_obstacles=k, arena_offsets=offsets,
-                         goal_mocap=goal_mocap, obstacle_mocap=obstacle_mocap,
-                         robot_geoms=np.zeros((batch_size, n), int),
-                         goal_geoms=np.zeros((batch_size, n), int))
-    return spec, layout
+    return spec
 
 
 _PHYSICS_FIELDS = ("n_robots", "dim", "dynamics", "robot_radius", "goal_radius", "max_speed",
@@ -176,25 +189,59 @@ def _physics_key(config: WorldConfig) -> tuple:
     return tuple(getattr(config, f) for f in _PHYSICS_FIELDS)
 
 
+DISK_CACHE_MIN_ROBOTS = 2000  # smaller scenes compile in well under a second
+
+
+def cache_dir() -> Path:
+    """Where compiled large scenes are kept: $GPG_MUJOCO_CACHE or ~/.cache/gpg-mujoco."""
+    env = os.environ.get("GPG_MUJOCO_CACHE")
+    return Path(env) if env else Path.home() / ".cache" / "gpg-mujoco" / "scenes"
+
+
+def _cache_path(key: tuple, batch_size: int) -> Path:
+    # The scene code itself is part of the key, so editing this file invalidates the cache.
+    digest = hashlib.sha256(Path(__file__).read_bytes())
+    digest.update(repr((key, batch_size, mujoco.__version__)).encode())
+    return cache_dir() / f"disks_{digest.hexdigest()[:24]}.mjb"
+
+
+def _compile(config: WorldConfig, batch_size: int) -> mujoco.MjModel:
+    """Compile, going through the on-disk cache for large scenes.
+
+    MjSpec editing costs grow with the square of the element count (25 s to build 10,000
+    robots, vs 1 s to compile), so large compiled models are saved as MJB and reloaded.
+    """
+    if config.n_robots * batch_size < DISK_CACHE_MIN_ROBOTS:
+        return build_spec(config, batch_size).compile()
+    path = _cache_path(_physics_key(config), batch_size)
+    if path.exists():
+        try:
+            return mujoco.MjModel.from_binary_path(str(path))
+        except Exception:  # a corrupt cache entry is rebuilt, never trusted
+            path.unlink(missing_ok=True)
+    model = build_spec(config, batch_size).compile()
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_suffix(f".tmp{os.getpid()}")
+        mujoco.mj_saveModel(model, str(tmp), None)
+        os.replace(tmp, path)
+    except OSError:
+        pass  # an unwritable cache only costs time
+    return model
+
+
 @functools.lru_cache(maxsize=16)
 def _compile_cached(key: tuple, batch_size: int) -> tuple[mujoco.MjModel, SceneLayout]:
-    key = WorldConfig(**dict(zip(_PHYSICS_FIELDS, key, strict=True)), sense_robots=0,
-                      sense_goals=1, sense_obstacles=0, degree=0)
-    spec, layout = build_spec(key, batch_size)
-    model = spec.compile()
-
-    def ids(fmt: str) -> np.ndarray:
-        return np.array([[mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, fmt.format(b, i))
-                          for i in range(key.n_robots)] for b in range(batch_size)], dtype=int)
-
-    layout = SceneLayout(**{**layout.__dict__, "robot_geoms": ids("robot_{}_{}_disk"),
-                            "goal_geoms": ids("goal_{}_{}_marker")})
-    return model, layout
+    config = WorldConfig(**dict(zip(_PHYSICS_FIELDS, key, strict=True)), sense_robots=0,
+                         sense_goals=1, sense_obstacles=0, degree=0)
+    model = _compile(config, batch_size)
+    return model, _layout(config, batch_size, model)
 
 
 def compile_scene(config: WorldConfig, batch_size: int = 1) -> tuple[mujoco.MjModel, SceneLayout]:
     """Compile (once per physical configuration and batch size) and return model and layout.
 
-    The returned model is shared between worlds with the same physics: treat it as read-only.
+    The returned model is shared between worlds with the same physics: copy it before writing
+    (DiskWorld does, since it moves goals and obstacles through `geom_pos`).
     """
     return _compile_cached(_physics_key(config), batch_size)

@@ -9,6 +9,7 @@ B = 1; training uses it with B = hundreds.
 
 from __future__ import annotations
 
+import copy
 from dataclasses import dataclass
 
 import mujoco
@@ -44,7 +45,8 @@ class DiskWorld:
                  goals: np.ndarray | None = None, starts: np.ndarray | None = None) -> None:
         self.config = config
         self.batch_size = batch_size
-        self.model, self.scene = compile_scene(config, batch_size)
+        shared, self.scene = compile_scene(config, batch_size)
+        self.model = copy.copy(shared)  # private: goals and obstacles move via geom_pos
         self.data = mujoco.MjData(self.model)
         self.layout = ObservationLayout.from_config(config, dim=config.dim)
         self.rng = np.random.default_rng(config.seed if seed is None else seed)
@@ -111,7 +113,7 @@ class DiskWorld:
 
     def reset(self, episodes: np.ndarray | list[int] | None = None) -> dict[str, np.ndarray]:
         """Re-initialise the given episodes (all by default) and return the observation."""
-        cfg, n, d = self.config, self.config.n_robots, self.dim
+        cfg, n = self.config, self.config.n_robots
         idx = range(self.batch_size) if episodes is None else np.asarray(episodes).ravel()
         for e in idx:
             goals = self._fixed_goals if self._fixed_goals is not None else sample_formation(
@@ -129,11 +131,7 @@ class DiskWorld:
             self._qpos[e] = starts
             self._qvel[e] = 0.0
             self._ctrl[e] = 0.0
-            off = self.scene.arena_offsets[e]
-            self.data.mocap_pos[self.scene.goal_mocap[e], :d] = goals + off[:d]
-            if cfg.n_obstacles:
-                self.data.mocap_pos[self.scene.obstacle_mocap[e], :2] = (
-                    self.obstacles[e] + off[:2])
+            self._place(e)
             self.steps[e] = 0
             self.episode_collisions[e] = 0
             self._unstable[e] = False
@@ -170,6 +168,33 @@ class DiskWorld:
             for key, value in obs.items():
                 self.observation[key][rows] = value
         return self.observation
+
+    def _place(self, e: int) -> None:
+        """Move episode e's goal markers and obstacles (static world geoms) into place."""
+        off = self.scene.arena_offsets[e]
+        d = self.dim
+        self.model.geom_pos[self.scene.goal_geoms[e], :d] = self.goals[e] + off[:d]
+        if self.config.n_obstacles:
+            self.model.geom_pos[self.scene.obstacle_geoms[e], :2] = self.obstacles[e] + off[:2]
+
+    def set_obstacles(self, episode: int, obstacles: np.ndarray) -> None:
+        """Place episode `episode`'s obstacles by hand (K, 2), e.g. for hand-made scenes."""
+        obstacles = np.asarray(obstacles, dtype=np.float64)
+        if obstacles.shape != self.obstacles.shape[1:] or not np.isfinite(obstacles).all():
+            raise ValueError(f"obstacles must be a finite array of shape "
+                             f"{self.obstacles.shape[1:]}, got {obstacles.shape}")
+        self.obstacles[episode] = obstacles
+        self._place(episode)
+        self.reset_contacts()
+
+    def reset_contacts(self) -> None:
+        """Recompute contact state and observations from the current positions."""
+        pos = self._qpos.copy()
+        nb = neighbourhoods(self.config, pos, self.goals, self.obstacles,
+                            self._goal_trees or None)
+        self._robot_contacts, self._obstacle_contacts = nb.robot_contacts, nb.obstacle_contacts
+        self.observation = observe(self.config, pos, self._qvel.copy(), self.goals,
+                                   self.obstacles, nb)
 
     def _check_actions(self, actions: np.ndarray) -> np.ndarray:
         a = np.asarray(actions, dtype=np.float64)

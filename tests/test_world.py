@@ -78,8 +78,7 @@ def test_obstacles_block_robots_and_count_contacts():
             sense_obstacles=1, obstacle_radius=0.3)
     w = DiskWorld(c, goals=np.array([[5.0, 0.0]]), starts=np.array([[-1.0, 0.0]]))
     w.reset()
-    w.obstacles[0] = [0.0, 0.0]
-    w.data.mocap_pos[w.scene.obstacle_mocap[0, 0], :2] = w.scene.arena_offsets[0, :2]
+    w.set_obstacles(0, [[0.0, 0.0]])
     onsets = 0
     for _ in range(60):
         res = w.step(np.array([[[1.0, 0.0]]]))
