@@ -66,7 +66,8 @@ def test_every_formation_keeps_separation(name: str, n: int) -> None:
 @pytest.mark.parametrize("n", (5, 50))
 def test_default_scale_works_for_moderate_n(name: str, n: int) -> None:
     if name == "line" and n == 50:  # 50 robots 0.25 apart need 12.25 m, default is 10 m
-        pytest.skip("infeasible by design")
+        assert "need scale >= 12.25" in timed_error(name, n)
+        return
     assert closest(sample(name, n)) >= SEP * (1 - 1e-9)
 
 
