@@ -74,10 +74,10 @@ def test_dm_env_truncates_at_time_limit_with_discount_one():
 def test_gymnasium_check_env_and_registration():
     ids = register_all()
     assert "gpg_mujoco/disks-single_integrator_5-v0" in ids
-    env = gym.make("gpg_mujoco/disks-obstacles_5-v0", episode_steps=10)
+    env = gym.make("gpg_mujoco/disks-obstacles_5-v0", episode_steps=10, render_mode="rgb_array")
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        check_env(env.unwrapped, skip_render_check=True)
+        check_env(env.unwrapped)
     obs, info = env.reset(seed=0)
     assert obs.shape == env.observation_space.shape and obs.dtype == np.float32
     assert info["graph"].shape == (5, 3)
@@ -116,3 +116,14 @@ def test_cli_list(capsys):
     assert cli_main(["list"]) == 0
     out = capsys.readouterr().out
     assert "point_mass_3" in out and "block_to_word" in out
+
+
+def test_gymnasium_render_shows_the_current_episode():
+    env = DisksGymEnv("single_integrator_5", render_mode="rgb_array")
+    env.reset(seed=0)
+    a = env.render()
+    env.reset(seed=1)  # new goals and starts: the frame must change with them
+    b = env.render()
+    env.close()
+    assert a.shape == b.shape and a.dtype == np.uint8 and a.std() > 5
+    assert np.abs(a.astype(int) - b.astype(int)).mean() > 0.5

@@ -1,0 +1,162 @@
+"""The `demo` verb: render the shipped GPG policy on the formation tasks into `videos/`.
+
+`gpg-mujoco demo` (no arguments) picks the shipped policy by this rule:
+
+1. `assets/policies/single_integrator_10` (trained with 10 robots, the paper's largest
+   single-integrator setting), if it holds a `policy.pt`;
+2. otherwise the `assets/policies/single_integrator_*` directory holding a `policy.pt` that was
+   trained with the most robots (the number after the last underscore);
+3. otherwise it exits with status 2 and names the missing directory. It never falls back to
+   a baseline: the demo shows the learned policy or nothing.
+
+The policy, trained on small teams, then drives larger swarms unchanged (it is local and
+permutation equivariant). For each demo task it writes `videos/<task>.mp4`, the last frame as
+`videos/<task>.png` (for the README) and a small looping `videos/<task>.gif`, and prints the
+paths and the coverage reached. With the defaults (480x480, a frame every 3 control steps
+played at 20 fps, i.e. 3x real time) block_to_word takes well under a minute on 2 CPU cores.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import re
+import sys
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+REPO_ROOT = Path(__file__).resolve().parent.parent
+POLICIES_DIR = REPO_ROOT / "assets" / "policies"
+PREFERRED_POLICY = "single_integrator_10"
+POLICY_FAMILY = "single_integrator"
+
+# (task, robots, control steps) rendered by default; block_to_word is the headline demo.
+DEMOS: tuple[tuple[str, int, int | None], ...] = (
+    ("block_to_word", 100, None),
+    ("line_to_circle", 30, 300),
+)
+
+
+class MissingPolicyError(FileNotFoundError):
+    """No shipped policy to demo."""
+
+
+def _trained_n(path: Path) -> int:
+    m = re.search(r"_(\d+)$", path.name)
+    return int(m.group(1)) if m else -1
+
+
+def find_policy(policies_dir: Path = POLICIES_DIR) -> Path:
+    """The shipped policy directory the demo uses (see the module docstring for the rule)."""
+    preferred = policies_dir / PREFERRED_POLICY
+    if (preferred / "policy.pt").is_file():
+        return preferred
+    candidates = sorted((p for p in policies_dir.glob(f"{POLICY_FAMILY}_*")
+                         if (p / "policy.pt").is_file()),
+                        key=lambda p: (_trained_n(p), p.name), reverse=True)
+    if candidates:
+        return candidates[0]
+    raise MissingPolicyError(
+        f"no shipped policy found: expected {preferred}/policy.pt (or another "
+        f"{policies_dir}/{POLICY_FAMILY}_*/policy.pt). Train one first (gpg-mujoco train ...) "
+        f"or pass --policy-dir DIR holding policy.pt; the demo does not substitute a baseline.")
+
+
+def _metadata(policy_dir: Path) -> dict[str, Any]:
+    path = policy_dir / "metadata.json"
+    if not path.is_file():
+        return {}
+    try:
+        return json.loads(path.read_text())
+    except (OSError, ValueError):
+        return {}
+
+
+def _small_gif_frame(frame: np.ndarray, side: int) -> np.ndarray:
+    from PIL import Image
+
+    return np.asarray(Image.fromarray(frame).resize((side, side), Image.Resampling.LANCZOS))
+
+
+def render_demo(task: str, n_robots: int, policy_dir: Path, out_dir: Path, *,
+                steps: int | None = None, width: int = 480, height: int = 480,
+                stride: int = 3, fps: float = 20.0, gif: bool = True, gif_side: int = 240,
+                seed: int = 0, progress: bool = True) -> dict[str, Any]:
+    """Render one task with the policy; returns rollout_video's dict plus still/gif paths."""
+    import imageio.v3 as iio3
+
+    from gpg_mujoco.render import policy_controller, rollout_video
+    from gpg_mujoco.tasks import task_config
+    from gpg_mujoco.world import DiskWorld
+
+    config = task_config("disks", task, n_robots=n_robots)
+    world = DiskWorld(config, batch_size=1, seed=seed)
+    world.reset()
+    controller = policy_controller(policy_dir, world)
+    gif_frames: list[np.ndarray] = []
+
+    def keep(index: int, frame: np.ndarray) -> None:
+        if gif and index % 2 == 0:
+            gif_frames.append(_small_gif_frame(frame, gif_side))
+
+    out_dir.mkdir(parents=True, exist_ok=True)
+    info = rollout_video(world, controller, steps=steps, out_path=out_dir / f"{task}.mp4",
+                         fps=fps, stride=stride, width=width, height=height,
+                         progress=progress, title=f"{task}  GPG ({policy_dir.name})",
+                         still_path=out_dir / f"{task}.png", frame_callback=keep)
+    info["gif"] = None
+    if gif and gif_frames:
+        gif_frames += [gif_frames[-1]] * 10          # hold the final formation a moment
+        gif_path = out_dir / f"{task}.gif"
+        iio3.imwrite(gif_path, np.stack(gif_frames), extension=".gif",
+                     duration=2000.0 / fps, loop=0)
+        info["gif"] = str(gif_path)
+    info["task"], info["n_robots"] = task, n_robots
+    return info
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--policy-dir", default=None,
+                        help=f"policy directory with policy.pt (default: {PREFERRED_POLICY} "
+                             f"under {POLICIES_DIR}, else the largest {POLICY_FAMILY}_*)")
+    parser.add_argument("--out-dir", default="videos", help="where to write (default videos/)")
+    parser.add_argument("--tasks", nargs="+", default=None, metavar="TASK",
+                        help=f"demo tasks (default: {' '.join(t for t, _, _ in DEMOS)})")
+    parser.add_argument("--width", type=int, default=480, help="multiple of 16")
+    parser.add_argument("--height", type=int, default=480, help="multiple of 16")
+    parser.add_argument("--stride", type=int, default=3, help="render every K control steps")
+    parser.add_argument("--no-gif", action="store_true", help="skip the small GIFs")
+    parser.add_argument("--quiet", action="store_true", help="no progress bars")
+
+
+def run(args: argparse.Namespace) -> int:
+    try:
+        policy_dir = Path(args.policy_dir) if args.policy_dir else find_policy()
+        if not (policy_dir / "policy.pt").is_file():
+            raise MissingPolicyError(f"{policy_dir} holds no policy.pt")
+    except MissingPolicyError as exc:
+        print(f"gpg-mujoco demo: {exc}", file=sys.stderr)
+        return 2
+    meta = _metadata(policy_dir)
+    trained = meta.get("task") or meta.get("curriculum") or policy_dir.name
+    print(f"policy: {policy_dir} (trained on {trained})")
+    demos = {t: (n, s) for t, n, s in DEMOS}
+    tasks = args.tasks or list(demos)
+    out_dir = Path(args.out_dir)
+    for task in tasks:
+        n, steps = demos.get(task, (None, None))
+        if n is None:
+            from gpg_mujoco.tasks import task_config
+
+            n = task_config("disks", task).n_robots
+        info = render_demo(task, n, policy_dir, out_dir, steps=steps, width=args.width,
+                           height=args.height, stride=args.stride, gif=not args.no_gif,
+                           progress=not args.quiet)
+        print(f"{task}: {n} robots, {info['steps']} steps, coverage "
+              f"{100 * info['coverage']:.1f}%, {info['collisions']} collisions")
+        for key in ("path", "still", "gif"):
+            if info.get(key):
+                print(f"  wrote {Path(info[key]).resolve()}")
+    return 0
