@@ -39,7 +39,8 @@ from gpg_mujoco.config import WorldConfig
 from gpg_mujoco.world import DiskWorld
 
 Controller = Callable[[dict[str, np.ndarray], DiskWorld], np.ndarray]
-METHODS = ("gpg", "capt", "hungarian", "greedy", "capt_replan")
+METHODS = ("gpg", "capt", "hungarian", "greedy", "capt_replan", "safe_hungarian",
+           "safe_greedy")
 
 
 # ------------------------------------------------------------------------------------------
@@ -175,26 +176,30 @@ def separate_robots(world: DiskWorld, v: np.ndarray, margin: float = 0.12) -> np
 
 
 def capt_replan_expert(world: DiskWorld, tau: float = 0.5, speed_fraction: float = 1.0,
-                       safety: bool = True) -> np.ndarray:
+                       safety: bool = True, shared: bool = True,
+                       greedy: bool = False, robot_margin: float = 0.12,
+                       obstacle_margin: float = 0.3) -> np.ndarray:
     """Collision-aware imitation expert, re-planned from the current state every call.
 
     CAPT from the current positions: squared-distance assignment and one shared time scaling
     (every robot moves at dist_i / t_f with t_f = max_j dist_j / v), so robots arrive together;
-    near the goals the speed decays as dist / tau. Optionally adds a sliding rule around
-    obstacles and removes closing velocity between robots that are about to touch. Memoryless,
-    hence DAgger-friendly.
+    near the goals the speed decays as dist / tau. With shared=False every robot moves at its
+    own top speed (easier to imitate from local views); greedy=True uses the greedy
+    nearest-pair assignment instead of the optimal one. Adds a sliding rule around obstacles
+    and removes closing velocity between robots about to touch. Memoryless: DAgger-friendly.
     """
     cfg = world.config
     pos = world.positions
-    target = _assign_batch(pos, world.goals)
+    target = _assign_batch(pos, world.goals, greedy=greedy)
     delta = target - pos
     dist = np.linalg.norm(delta, axis=-1, keepdims=True)
     v_max = cfg.max_speed * speed_fraction
-    t_f = np.maximum(dist.max(axis=1, keepdims=True) / v_max, tau)
+    longest = dist.max(axis=1, keepdims=True) if shared else dist
+    t_f = np.maximum(longest / v_max, tau)
     v = delta / t_f
     if safety:
-        v = avoid_obstacles(world, v)
-        v = separate_robots(world, v)
+        v = avoid_obstacles(world, v, margin=obstacle_margin)
+        v = separate_robots(world, v, margin=robot_margin)
     return velocity_command(world, v)
 
 
@@ -253,6 +258,10 @@ def make_controller(method: str, policy: torch.nn.Module | None = None,
         return lambda obs, world: greedy_controller(world)
     if method == "capt_replan":
         return lambda obs, world: capt_replan_expert(world)
+    if method == "safe_hungarian":
+        return lambda obs, world: capt_replan_expert(world, shared=False)
+    if method == "safe_greedy":
+        return lambda obs, world: capt_replan_expert(world, shared=False, greedy=True)
     raise ValueError(f"unknown method {method!r}; choose from {METHODS}")
 
 

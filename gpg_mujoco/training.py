@@ -1,0 +1,588 @@
+"""Graph Policy Gradient training, CleanRL-style: one file, read it top to bottom.
+
+A training *spec* (train/*.toml) is a curriculum: a `[defaults]` table of `TrainConfig` fields
+and a list of `[[stages]]`, each a partial override of the defaults. Each stage starts from the
+previous stage's weights. Within a stage:
+
+1. optional imitation warm start (`[stages.imitation]`): DAgger towards a centralised expert.
+   Each iteration rolls out `batch_episodes` episodes in which the *executed* action is the
+   expert's with probability beta (linearly annealed from beta_start to beta_end, drawn per
+   episode) and the policy's mean otherwise; the policy mean is regressed (MSE) onto the
+   expert's action at every visited state, for `epochs` passes over that iteration's data.
+2. `iterations` of policy gradient (the paper's GPG): B episodes batched in one DiskWorld,
+   joint log-prob = SUM of per-robot log-probs, discounted reward-to-go (gamma 0.95), baseline,
+   advantage normalisation, Adam, gradient-norm clipping. Baseline "time": b_t = mean over the
+   batch of the reward-to-go at step t (every episode starts at the same t, so this is a
+   time-dependent average return; no learned critic). Optional PPO-style clipped epochs
+   (`[stages.ppo]`) reuse each batch for several clipped-ratio updates.
+
+Reproducibility: every iteration reseeds the world RNG and the torch sampling generator from
+(seed, stage, phase, iteration), so the run is a deterministic function of the spec, and a
+checkpoint only has to hold weights, optimiser state and the position in the curriculum.
+Checkpoints (`checkpoint.pt`, atomic temp-file + rename) are written after every
+`checkpoint_every` iterations; `--resume` continues after the last finished iteration.
+"""
+
+from __future__ import annotations
+
+import argparse
+import copy
+import csv
+import dataclasses
+import json
+import os
+import tempfile
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from gpg_mujoco.config import WorldConfig, load_toml
+from gpg_mujoco.evaluation import (
+    capt_replan_expert,
+    code_version,
+    greedy_controller,
+    hungarian_controller,
+    load_task,
+    policy_controller,
+    rollout,
+    summarize,
+)
+from gpg_mujoco.observation import ObservationLayout
+from gpg_mujoco.policy import PolicyConfig, build_policy, save_policy
+from gpg_mujoco.world import DiskWorld
+
+CHECKPOINT_FORMAT = "gpg-mujoco-train-state"
+EXPERTS = {  # name -> f(world, **expert_kwargs) -> normalised actions (B, N, 2)
+    "capt_replan": lambda world, **kw: capt_replan_expert(world, **kw),
+    "hungarian": lambda world, **kw: hungarian_controller(world, **kw),
+    "greedy": lambda world, **kw: greedy_controller(world, **kw),
+    "safe_hungarian": lambda world, **kw: capt_replan_expert(world, shared=False, **kw),
+    "safe_greedy": lambda world, **kw: capt_replan_expert(world, shared=False, greedy=True,
+                                                          **kw),
+}
+
+
+# ------------------------------------------------------------------------------------------
+# Configuration
+# ------------------------------------------------------------------------------------------
+
+
+@dataclass
+class ImitationConfig:
+    """DAgger warm start towards `expert` (a key of EXPERTS)."""
+
+    expert: str = "capt_replan"
+    expert_kwargs: dict[str, Any] = field(default_factory=dict)  # e.g. {tau = 0.2}
+    iterations: int = 20
+    beta_start: float = 1.0      # probability an episode executes the expert's actions
+    beta_end: float = 0.0
+    epochs: int = 4              # passes over each iteration's data
+    minibatch: int = 4096        # robot-steps per gradient step
+    lr: float = 1e-3
+    buffer: int = 1              # DAgger aggregation: train on the last `buffer` iterations
+
+
+@dataclass
+class PPOConfig:
+    """Optional clipped-surrogate reuse of each batch (epochs x minibatches of episodes)."""
+
+    epochs: int = 4
+    minibatches: int = 4
+    clip: float = 0.2
+
+
+@dataclass
+class TrainConfig:
+    """One curriculum stage. Every field can be set in [defaults] or overridden per stage."""
+
+    name: str = "stage"
+    task: str = "disks/single_integrator_5"
+    task_overrides: dict[str, Any] = field(default_factory=dict)
+    policy: dict[str, Any] = field(default_factory=dict)  # PolicyConfig fields
+    batch_episodes: int = 64
+    iterations: int = 100
+    episode_steps: int | None = None   # training horizon (None: the task's)
+    lr: float = 3e-4
+    gamma: float = 0.95
+    max_grad_norm: float = 1.0
+    seed: int = 0
+    entropy_coef: float = 0.0
+    reward: str = "shaped"             # "shaped" (dense) or "coverage" (eq. 2)
+    collision_penalty: float = 1.0
+    baseline: str = "time"             # "time" (batch mean per step) or "none"
+    log_std: float | None = None       # reset log_std to this at the start of the stage
+    imitation: ImitationConfig | None = None
+    ppo: PPOConfig | None = None
+    checkpoint_every: int = 1
+    eval_episodes: int = 0             # evaluate (unshaped) at the end of the stage
+
+    def __post_init__(self) -> None:
+        if isinstance(self.imitation, dict):
+            self.imitation = ImitationConfig(**self.imitation)
+        if isinstance(self.ppo, dict):
+            self.ppo = PPOConfig(**self.ppo)
+        if self.reward not in ("shaped", "coverage"):
+            raise ValueError(f"reward must be 'shaped' or 'coverage', got {self.reward!r}")
+        if self.baseline not in ("time", "none"):
+            raise ValueError(f"baseline must be 'time' or 'none', got {self.baseline!r}")
+        if self.imitation is not None and self.imitation.expert not in EXPERTS:
+            raise ValueError(f"unknown expert {self.imitation.expert!r}; "
+                             f"choose from {sorted(EXPERTS)}")
+
+    def world_config(self) -> WorldConfig:
+        overrides = dict(self.task_overrides)
+        overrides.update(reward=self.reward, collision_penalty=self.collision_penalty)
+        if self.episode_steps is not None:
+            overrides["episode_steps"] = self.episode_steps
+        return load_task(self.task, **overrides)
+
+    def eval_config(self) -> WorldConfig:
+        """The task as evaluated: overrides of the sensing kept, training horizon not."""
+        return load_task(self.task, **self.task_overrides)
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+
+def _merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
+    out = copy.deepcopy(base)
+    for k, v in over.items():
+        if isinstance(v, dict) and isinstance(out.get(k), dict) and k != "task_overrides":
+            out[k] = _merge(out[k], v)
+        else:
+            out[k] = copy.deepcopy(v)
+    return out
+
+
+def load_spec(path_or_dict: str | os.PathLike[str] | dict[str, Any]) -> list[TrainConfig]:
+    """Curriculum (CurriculumSpec) = list of TrainConfig, each [[stages]] over [defaults].
+
+    A stage without `imitation` does not inherit the defaults' imitation table (set it per
+    stage); the same holds for `ppo`.
+    """
+    raw = load_toml(path_or_dict) if not isinstance(path_or_dict, dict) else path_or_dict
+    defaults = raw.get("defaults", {})
+    stages = raw.get("stages") or [{}]
+    known = {f.name for f in dataclasses.fields(TrainConfig)}
+    out = []
+    for i, stage in enumerate(stages):
+        merged = _merge({k: v for k, v in defaults.items() if k not in ("imitation", "ppo")},
+                        stage)
+        unknown = sorted(set(merged) - known)
+        if unknown:
+            raise ValueError(f"stage {i}: unknown field(s) {unknown}; allowed {sorted(known)}")
+        merged.setdefault("name", f"stage{i}")
+        out.append(TrainConfig(**merged))
+    return out
+
+
+# ------------------------------------------------------------------------------------------
+# Policy-gradient pieces
+# ------------------------------------------------------------------------------------------
+
+
+def reward_to_go(rewards: np.ndarray | torch.Tensor, gamma: float) -> torch.Tensor:
+    """G_t = sum_{k>=t} gamma^(k-t) r_k along dim 0 of rewards (T, ...)."""
+    r = torch.as_tensor(rewards, dtype=torch.float64)
+    out = torch.zeros_like(r)
+    running = torch.zeros_like(r[0])
+    for t in range(r.shape[0] - 1, -1, -1):
+        running = r[t] + gamma * running
+        out[t] = running
+    return out
+
+
+def advantages(returns: torch.Tensor, baseline: str) -> torch.Tensor:
+    """Advantages (T, B): returns minus the time-dependent batch mean, then normalised."""
+    adv = returns - returns.mean(dim=1, keepdim=True) if baseline == "time" else returns
+    return (adv - adv.mean()) / (adv.std() + 1e-8)
+
+
+def seeds_for(cfg: TrainConfig, stage: int, phase: int, iteration: int) -> list[int]:
+    return [int(cfg.seed), stage, phase, iteration]
+
+
+def collect(policy: torch.nn.Module, world: DiskWorld, seed: list[int],
+            expert: str | None = None, beta: float = 0.0,
+            expert_kwargs: dict[str, Any] | None = None) -> dict[str, Any]:
+    """Roll out one batch of episodes (all reset together) and return stacked tensors.
+
+    Policy-gradient collection (expert=None): actions sampled from the policy.
+    DAgger collection: per episode, execute the expert (prob. beta) or the policy mean; the
+    expert's action is recorded as the label at every step.
+    """
+    world.rng = np.random.default_rng(seed)
+    gen = torch.Generator().manual_seed(int(np.random.SeedSequence(seed).generate_state(1)[0]))
+    obs = world.reset()
+    steps = world.config.episode_steps
+    b = world.batch_size
+    use_expert = torch.rand(b, generator=gen).numpy() < beta
+    feats, graphs, acts, labels, rewards = [], [], [], [], []
+    cov, coll, success = [], [], None
+    for _ in range(steps):
+        f = torch.from_numpy(obs["features"])
+        g = torch.from_numpy(obs["graph"])
+        if expert is None:
+            a = policy.act(f, g, deterministic=False, generator=gen).numpy().astype(np.float64)
+        else:
+            label = EXPERTS[expert](world, **(expert_kwargs or {}))
+            mean = policy.act(f, g, deterministic=True).numpy().astype(np.float64)
+            a = np.where(use_expert[:, None, None], label, mean)
+            labels.append(torch.from_numpy(label.astype(np.float32)))
+        feats.append(f)
+        graphs.append(g)
+        acts.append(torch.from_numpy(a.astype(np.float32)))
+        res = world.step(a)
+        obs = res.observation
+        rewards.append(res.reward)
+        cov.append(res.info["coverage"])
+        coll.append(res.info["collisions"] + res.info["obstacle_collisions"])
+        success = res.info["success"]
+    return {
+        "features": torch.stack(feats), "graph": torch.stack(graphs),
+        "actions": torch.stack(acts),
+        "labels": torch.stack(labels) if labels else None,
+        "rewards": np.stack(rewards),
+        "final_coverage": float(np.mean(cov[-1])),
+        "coverage_success": float(np.mean(np.asarray(cov[-1]) >= 1.0)),
+        "strict_success": float(np.mean(success)),
+        "collisions": float(np.sum(coll) / b),
+    }
+
+
+def log_prob_tb(policy: torch.nn.Module, batch: dict[str, Any],
+                index: torch.Tensor | None = None) -> torch.Tensor:
+    """Joint (summed over robots) log-prob, shape (T, B') for episodes `index`."""
+    f, g, a = batch["features"], batch["graph"], batch["actions"]
+    if index is not None:
+        f, g, a = f[:, index], g[:, index], a[:, index]
+    t, b = f.shape[:2]
+    lp = policy.log_prob(f.reshape(t * b, *f.shape[2:]), g.reshape(t * b, *g.shape[2:]),
+                         a.reshape(t * b, *a.shape[2:]))
+    return lp.view(t, b)
+
+
+def pg_update(policy: torch.nn.Module, optimizer: torch.optim.Optimizer, batch: dict[str, Any],
+              cfg: TrainConfig, n_robots: int) -> dict[str, float]:
+    """One REINFORCE (or PPO-clipped) update from a batch; returns loss statistics."""
+    returns = reward_to_go(batch["rewards"], cfg.gamma)
+    adv = advantages(returns, cfg.baseline).float()
+    b = adv.shape[1]
+    stats: dict[str, float] = {}
+    if cfg.ppo is None:
+        lp = log_prob_tb(policy, batch)
+        entropy = policy.entropy(n_robots)
+        loss = -(lp * adv).mean() - cfg.entropy_coef * entropy
+        optimizer.zero_grad()
+        loss.backward()
+        grad = torch.nn.utils.clip_grad_norm_(policy.parameters(), cfg.max_grad_norm)
+        optimizer.step()
+        return {"loss": float(loss.detach()), "grad_norm": float(grad)}
+    with torch.no_grad():
+        old_lp = log_prob_tb(policy, batch)
+    gen = torch.Generator().manual_seed(int(cfg.seed))
+    for _ in range(cfg.ppo.epochs):
+        perm = torch.randperm(b, generator=gen)
+        for idx in perm.chunk(cfg.ppo.minibatches):
+            lp = log_prob_tb(policy, batch, idx)
+            ratio = torch.exp(lp - old_lp[:, idx])
+            a = adv[:, idx]
+            surr = torch.min(ratio * a, ratio.clamp(1 - cfg.ppo.clip, 1 + cfg.ppo.clip) * a)
+            loss = -surr.mean() - cfg.entropy_coef * policy.entropy(n_robots)
+            optimizer.zero_grad()
+            loss.backward()
+            grad = torch.nn.utils.clip_grad_norm_(policy.parameters(), cfg.max_grad_norm)
+            optimizer.step()
+            stats = {"loss": float(loss.detach()), "grad_norm": float(grad)}
+    return stats
+
+
+def imitation_update(policy: torch.nn.Module, optimizer: torch.optim.Optimizer,
+                     batch: dict[str, Any], im: ImitationConfig, seed: list[int]) -> float:
+    """Regress the policy mean on the expert labels (MSE), `epochs` passes of minibatches."""
+    f, g, y = batch["features"], batch["graph"], batch["labels"]
+    t, b = f.shape[:2]
+    f = f.reshape(t * b, *f.shape[2:])
+    g = g.reshape(t * b, *g.shape[2:])
+    y = y.reshape(t * b, *y.shape[2:])
+    n_robots = f.shape[1]
+    per = max(1, im.minibatch // n_robots)  # samples (team-steps) per minibatch
+    gen = torch.Generator().manual_seed(int(np.random.SeedSequence(seed).generate_state(1)[0]))
+    loss = torch.zeros(())
+    for _ in range(im.epochs):
+        for idx in torch.randperm(t * b, generator=gen).split(per):
+            mean = policy(f[idx], g[idx])
+            loss = (mean - y[idx]).pow(2).sum(-1).mean()
+            optimizer.zero_grad()
+            loss.backward()
+            torch.nn.utils.clip_grad_norm_(policy.parameters(), 1.0)
+            optimizer.step()
+    return float(loss.detach())
+
+
+# ------------------------------------------------------------------------------------------
+# Checkpoints
+# ------------------------------------------------------------------------------------------
+
+
+def _atomic_torch_save(obj: Any, path: Path) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            torch.save(obj, fh)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def save_state(path: Path, state: dict[str, Any]) -> None:
+    _atomic_torch_save({"format": CHECKPOINT_FORMAT, **state}, path)
+
+
+def load_state(path: Path, expected_layout: dict[str, int] | None = None) -> dict[str, Any]:
+    """Load a training checkpoint; corrupt files and layout mismatches are ValueErrors."""
+    try:
+        state = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as exc:
+        raise ValueError(f"training checkpoint {path} is corrupt or unreadable "
+                         f"({type(exc).__name__}: {exc}); delete it or restart without "
+                         f"--resume") from exc
+    if not isinstance(state, dict) or state.get("format") != CHECKPOINT_FORMAT:
+        raise ValueError(f"{path} is not a gpg-mujoco training checkpoint")
+    if expected_layout is not None and dict(state["observation_layout"]) != expected_layout:
+        raise ValueError(f"{path}: observation layout mismatch: checkpoint "
+                         f"{dict(state['observation_layout'])} vs task {expected_layout}")
+    return state
+
+
+def _rng_state() -> dict[str, Any]:
+    # The world and sampling RNGs are reseeded every iteration (seeds_for); only torch's
+    # global state (used nowhere in the loop) is kept for completeness.
+    return {"torch": torch.get_rng_state()}
+
+
+# ------------------------------------------------------------------------------------------
+# The training loop
+# ------------------------------------------------------------------------------------------
+
+
+class Logger:
+    """CSV + TensorBoard scalars, one row per iteration."""
+
+    FIELDS = ("global_iter", "stage", "phase", "iteration", "wall_s", "return",
+              "final_coverage", "coverage_success", "strict_success", "collisions",
+              "entropy", "log_std", "loss", "steps_per_s")
+
+    def __init__(self, out: Path, resume: bool) -> None:
+        self.path = out / "log.csv"
+        if not resume or not self.path.exists():
+            with open(self.path, "w", newline="") as fh:
+                csv.writer(fh).writerow(self.FIELDS)
+        try:
+            from torch.utils.tensorboard import SummaryWriter
+            self.tb = SummaryWriter(str(out / "tb"))
+        except Exception:  # tensorboard missing: CSV only
+            self.tb = None
+
+    def write(self, row: dict[str, Any]) -> None:
+        with open(self.path, "a", newline="") as fh:
+            csv.writer(fh).writerow([row.get(k, "") for k in self.FIELDS])
+        if self.tb is not None:
+            for k in self.FIELDS[4:]:
+                if isinstance(row.get(k), int | float):
+                    self.tb.add_scalar(f"{row['phase']}/{k}", row[k], row["global_iter"])
+            self.tb.flush()
+
+    def close(self) -> None:
+        if self.tb is not None:
+            self.tb.close()
+
+
+def train(stages: list[TrainConfig], out: str | os.PathLike[str], resume: bool = False,
+          progress: bool = True, init_policy: str | None = None,
+          max_iterations: int | None = None) -> Path:
+    """Run a curriculum; returns the path of the final policy.pt.
+
+    `max_iterations` stops after that many finished iterations in this call (used to test
+    kill/resume); the checkpoint then lets `resume=True` carry on.
+    """
+    torch.set_num_threads(1)
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    ckpt_path = out / "checkpoint.pt"
+    first = stages[0]
+    layout = ObservationLayout.from_config(first.world_config()).to_dict()
+    for i, st in enumerate(stages):
+        lay = ObservationLayout.from_config(st.world_config()).to_dict()
+        if lay != layout:
+            raise ValueError(f"stage {i} ({st.name}) has observation layout {lay}, stage 0 "
+                             f"has {layout}: all stages must share one layout")
+    pcfg = PolicyConfig.from_dict(first.policy)
+    torch.manual_seed(first.seed)
+    world0 = DiskWorld(first.world_config(), batch_size=1, seed=first.seed)
+    obs_dim = world0.reset()["features"].shape[-1]
+    policy = build_policy(pcfg, obs_dim, 2)
+    pos = {"stage": 0, "phase": 0, "iteration": 0, "global_iter": 0}
+    wall_before = 0.0
+    optim_state = None
+    buffer: list[dict[str, torch.Tensor]] = []  # DAgger aggregation (saved with checkpoints)
+    if resume and ckpt_path.exists():
+        state = load_state(ckpt_path, expected_layout=layout)
+        policy.load_state_dict(state["policy"])
+        pos = dict(state["position"])
+        optim_state = state["optimizer"]
+        wall_before = float(state["wall_s"])
+        torch.set_rng_state(state["rng"]["torch"])
+        buffer = list(state.get("dagger_buffer") or [])
+    elif init_policy is not None:
+        from gpg_mujoco.policy import load_policy
+        loaded, _ = load_policy(init_policy, expected_layout=layout)
+        policy.load_state_dict(loaded.state_dict())
+    logger = Logger(out, resume=resume)
+    spec = [s.to_dict() for s in stages]
+    t_start = time.perf_counter()
+    done_this_call = 0
+
+    def checkpoint(optimizer: torch.optim.Optimizer | None) -> None:
+        save_state(ckpt_path, {
+            "policy": policy.state_dict(),
+            "optimizer": None if optimizer is None else optimizer.state_dict(),
+            "position": dict(pos), "spec": spec, "policy_config": pcfg.to_dict(),
+            "observation_layout": layout, "code_version": code_version(),
+            "rng": _rng_state(), "wall_s": wall_before + time.perf_counter() - t_start,
+            "dagger_buffer": buffer if optimizer is not None else [],
+        })
+
+    stopped = False
+    for s_idx in range(pos["stage"], len(stages)):
+        cfg = stages[s_idx]
+        world = DiskWorld(cfg.world_config(), batch_size=cfg.batch_episodes, seed=cfg.seed)
+        n = world.config.n_robots
+        phases = []
+        if cfg.imitation is not None:
+            phases.append(("imitation", cfg.imitation.iterations, cfg.imitation.lr))
+        phases.append(("pg", cfg.iterations, cfg.lr))
+        for ph_idx in range(pos["phase"] if s_idx == pos["stage"] else 0, len(phases)):
+            phase, n_iter, lr = phases[ph_idx]
+            fresh = not (s_idx == pos["stage"] and ph_idx == pos["phase"]
+                         and pos["iteration"] > 0 and optim_state is not None)
+            if fresh and ph_idx == len(phases) - 1 and phase == "pg" and cfg.log_std is not None:
+                with torch.no_grad():
+                    policy.log_std.fill_(cfg.log_std)
+            optimizer = torch.optim.Adam(policy.parameters(), lr=lr)
+            if not fresh:
+                optimizer.load_state_dict(optim_state)
+            else:
+                pos.update(stage=s_idx, phase=ph_idx, iteration=0)
+                buffer.clear()
+            optim_state = None
+            bar = tqdm(total=n_iter, initial=pos["iteration"], disable=not progress,
+                       desc=f"{cfg.name}:{phase}")
+            while pos["iteration"] < n_iter:
+                if max_iterations is not None and done_this_call >= max_iterations:
+                    stopped = True
+                    break
+                it = pos["iteration"]
+                seed = seeds_for(cfg, s_idx, ph_idx, it)
+                t0 = time.perf_counter()
+                if phase == "imitation":
+                    im = cfg.imitation
+                    assert im is not None
+                    frac = it / max(1, n_iter - 1)
+                    beta = im.beta_start + (im.beta_end - im.beta_start) * frac
+                    batch = collect(policy, world, seed, expert=im.expert, beta=beta,
+                                    expert_kwargs=im.expert_kwargs)
+                    buffer.append({k: batch[k] for k in ("features", "graph", "labels")})
+                    del buffer[:-im.buffer]
+                    data = {k: torch.cat([d[k] for d in buffer], dim=1) for k in buffer[0]}
+                    loss = imitation_update(policy, optimizer, data, im, seed)
+                else:
+                    batch = collect(policy, world, seed)
+                    loss = pg_update(policy, optimizer, batch, cfg, n)["loss"]
+                dt = time.perf_counter() - t0
+                pos["iteration"] += 1
+                pos["global_iter"] += 1
+                done_this_call += 1
+                row = {
+                    "global_iter": pos["global_iter"], "stage": cfg.name, "phase": phase,
+                    "iteration": it,
+                    "wall_s": round(wall_before + time.perf_counter() - t_start, 3),
+                    "return": float(batch["rewards"].sum(0).mean()),
+                    "final_coverage": batch["final_coverage"],
+                    "coverage_success": batch["coverage_success"],
+                    "strict_success": batch["strict_success"],
+                    "collisions": batch["collisions"],
+                    "entropy": float(policy.entropy(n).detach()),
+                    "log_std": float(policy.log_std.detach().mean()),
+                    "loss": loss,
+                    "steps_per_s": cfg.batch_episodes * world.config.episode_steps / dt,
+                }
+                logger.write(row)
+                bar.set_postfix(cov=f"{row['coverage_success']:.2f}",
+                                strict=f"{row['strict_success']:.2f}",
+                                coll=f"{row['collisions']:.2f}")
+                bar.update(1)
+                if pos["iteration"] % cfg.checkpoint_every == 0 or pos["iteration"] == n_iter:
+                    checkpoint(optimizer)
+            bar.close()
+            if stopped:
+                break
+            if ph_idx + 1 < len(phases):
+                pos.update(phase=ph_idx + 1, iteration=0)
+            else:  # stage == len(stages) marks a finished curriculum
+                pos.update(stage=s_idx + 1, phase=0, iteration=0)
+            checkpoint(None)  # at a phase boundary the next phase starts a fresh optimiser
+        if stopped:
+            break
+        if cfg.eval_episodes:
+            s = summarize(rollout(policy_controller(policy), cfg.eval_config(),
+                                  cfg.eval_episodes, seed=10_000 + s_idx, method="gpg",
+                                  task=cfg.task))
+            print(f"[{cfg.name}] eval: coverage {s['coverage_success']['mean']:.3f} strict "
+                  f"{s['strict_success']['mean']:.3f} collisions {s['collisions']['mean']:.3f}")
+    logger.close()
+    wall = wall_before + time.perf_counter() - t_start
+    last = stages[-1]
+    final = out / "policy.pt"
+    save_policy(final, policy, pcfg, metadata={
+        "observation_layout": layout, "task": last.task,
+        "task_overrides": dict(last.task_overrides), "spec": spec,
+        "code_version": code_version(), "training_wall_s": wall,
+        "finished": not stopped, "global_iter": pos["global_iter"],
+    })
+    (out / "train_summary.json").write_text(json.dumps(
+        {"training_wall_s": wall, "finished": not stopped, "position": pos}, indent=1))
+    return final
+
+
+# ------------------------------------------------------------------------------------------
+# CLI: gpg-mujoco train train/<spec>.toml [--resume] [--out DIR]
+# ------------------------------------------------------------------------------------------
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("spec", help="curriculum spec, e.g. train/single_integrator_5.toml")
+    parser.add_argument("--out", default=None, help="run directory (default runs/<spec name>)")
+    parser.add_argument("--resume", action="store_true",
+                        help="continue from OUT/checkpoint.pt after the last finished iteration")
+    parser.add_argument("--init", default=None, help="warm-start weights from a policy.pt")
+    parser.add_argument("--no-progress", action="store_true")
+
+
+def run(args: argparse.Namespace) -> int:
+    stages = load_spec(args.spec)
+    out = Path(args.out) if args.out else Path("runs") / Path(args.spec).stem
+    final = train(stages, out, resume=args.resume, progress=not args.no_progress,
+                  init_policy=args.init)
+    print(f"wrote {final}")
+    return 0

@@ -1,0 +1,139 @@
+"""Tests of the shared evaluation metrics (coverage vs strict success, records, summaries)."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from gpg_mujoco import cli
+from gpg_mujoco.evaluation import (
+    load_task,
+    make_controller,
+    policy_controller,
+    rollout,
+    summarize,
+    wilson,
+)
+from gpg_mujoco.observation import ObservationLayout
+from gpg_mujoco.policy import PolicyConfig, build_policy, save_policy
+
+torch.set_num_threads(1)
+
+KEYS = {"method", "task", "n_robots", "seed", "coverage_success", "strict_success",
+        "coverage", "collisions", "time_to_goals", "decision_time", "code_version"}
+
+
+def small(**over):
+    return load_task("disks/single_integrator_3", episode_steps=60, **over)
+
+
+def fixed_assignment(obs, world):
+    """Drive robot i straight to goal i (a fixed, not optimal, assignment)."""
+    delta = world.goals - world.positions
+    dist = np.linalg.norm(delta, axis=-1, keepdims=True)
+    return delta / np.maximum(dist, 0.3)
+
+
+def test_fixed_assignment_covers():
+    recs = rollout(fixed_assignment, small(goals={"name": "line", "spacing": 1.0},
+                                           starts={"name": "line", "spacing": 1.0}),
+                   episodes=3, seed=0, batch_size=3)
+    assert all(r["coverage_success"] for r in recs)
+    assert all(r["coverage"] == 1.0 for r in recs)
+    assert all(0 < r["time_to_goals"] <= 3.0 for r in recs)
+
+
+def test_collision_breaks_strict_but_not_coverage():
+    # Two robots swap places along a line: the straight paths collide head-on, yet both
+    # goals end up covered (the contact onset is counted, robots then slide past).
+    cfg = load_task("disks/single_integrator_3", n_robots=2, sense_robots=1, degree=1,
+                    episode_steps=100)
+
+    def swap(obs, world):
+        delta = world.goals - world.positions
+        dist = np.linalg.norm(delta, axis=-1, keepdims=True)
+        a = delta / np.maximum(dist, 0.3)
+        a[..., 1] += 0.05 * np.array([1.0, -1.0])[None, :]  # break the symmetry
+        return a
+
+    from gpg_mujoco.world import DiskWorld
+
+    class Fixed(DiskWorld):
+        pass
+
+    starts = np.array([[-1.0, 0.0], [1.0, 0.0]])
+    goals = starts[::-1].copy()
+    world = Fixed(cfg.replace(reward="coverage"), batch_size=1, goals=goals, starts=starts)
+    obs = world.reset()
+    collisions = 0
+    for _ in range(cfg.episode_steps):
+        res = world.step(swap(obs, world))
+        obs = res.observation
+        collisions += int(res.info["collisions"][0])
+    assert collisions >= 1
+    assert bool(res.info["all_covered"][0])
+    assert not bool(res.info["success"][0])  # the world's strict flag agrees
+    # And the evaluation records say the same on the same fixed layout.
+    import gpg_mujoco.evaluation as ev
+
+    orig = ev.DiskWorld
+    ev.DiskWorld = lambda c, batch_size, seed: Fixed(c, batch_size, goals=goals, starts=starts)
+    try:
+        rec = rollout(swap, cfg, episodes=1, seed=0, batch_size=1)[0]
+    finally:
+        ev.DiskWorld = orig
+    assert rec["coverage_success"] and not rec["strict_success"]
+    assert rec["collisions"] >= 1 and rec["robot_collisions"] >= 1
+
+
+def test_records_are_well_formed_and_summary():
+    cfg = small()
+    policy = build_policy(PolicyConfig(hidden=(8,), taps=2),
+                          ObservationLayout.from_config(cfg).size, 2)
+    recs = rollout(policy_controller(policy), cfg, episodes=5, seed=1, batch_size=2,
+                   method="gpg", task="disks/single_integrator_3")
+    assert len(recs) == 5 and all(KEYS <= set(r) for r in recs)
+    for r in recs:
+        assert isinstance(r["coverage_success"], bool)
+        assert r["strict_success"] <= r["coverage_success"]
+        assert math.isnan(r["time_to_goals"]) or r["time_to_goals"] > 0
+    s = summarize(recs)
+    assert s["episodes"] == 5
+    lo, hi = s["coverage_success"]["ci95"]
+    assert 0 <= lo <= s["coverage_success"]["mean"] <= hi <= 1
+    # same seed, same episodes
+    again = rollout(policy_controller(policy), cfg, episodes=5, seed=1, batch_size=2)
+    assert [r["coverage"] for r in again] == [r["coverage"] for r in recs]
+
+
+def test_expert_baselines_succeed():
+    for method in ("capt_replan", "capt", "hungarian"):
+        s = summarize(rollout(make_controller(method), small(), episodes=4, seed=0))
+        assert s["coverage_success"]["mean"] == 1.0, method
+
+
+def test_wilson_interval():
+    lo, hi = wilson(50, 100)
+    assert lo == pytest.approx(0.404, abs=1e-3) and hi == pytest.approx(0.596, abs=1e-3)
+
+
+def test_cli_evaluate_uses_checkpoint_task(tmp_path, capsys):
+    cfg = load_task("disks/single_integrator_3")
+    layout = ObservationLayout.from_config(cfg)
+    pc = PolicyConfig(hidden=(8,), taps=2)
+    path = save_policy(tmp_path / "p.pt", build_policy(pc, layout.size, 2), pc,
+                       metadata={"observation_layout": layout.to_dict(),
+                                 "task": "disks/single_integrator_3", "task_overrides": {}})
+    out = tmp_path / "e.json"
+    assert cli.main(["evaluate", "--policy", str(path), "--episodes", "2",
+                     "--json", str(out)]) == 0
+    data = json.loads(out.read_text())
+    assert data["summary"]["task"] == "disks/single_integrator_3"
+    assert len(data["records"]) == 2
+    with pytest.raises(ValueError, match="layout mismatch"):
+        cli.main(["evaluate", "--policy", str(path), "--task", "disks/single_integrator_5",
+                  "--episodes", "1"])

@@ -1,0 +1,124 @@
+"""Tests of the GPG training loop: returns, determinism, checkpoints and resume."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from gpg_mujoco.policy import load_policy
+from gpg_mujoco.training import (
+    advantages,
+    load_spec,
+    load_state,
+    reward_to_go,
+    train,
+)
+
+torch.set_num_threads(1)
+
+
+def tiny_spec(**over) -> dict:
+    defaults = {
+        "task": "disks/single_integrator_3",
+        "batch_episodes": 4,
+        "episode_steps": 8,
+        "seed": 3,
+        "policy": {"kind": "gnn", "hidden": [8], "taps": 2},
+        "iterations": 2,
+        "lr": 1e-2,
+    }
+    defaults.update(over)
+    return {"defaults": defaults}
+
+
+def weights(path) -> dict[str, torch.Tensor]:
+    policy, _ = load_policy(path)
+    return policy.state_dict()
+
+
+def test_reward_to_go_hand_example():
+    r = np.array([[1.0], [0.0], [2.0]])
+    g = reward_to_go(r, 0.5)[:, 0].tolist()
+    assert g == pytest.approx([1 + 0.5 * 0 + 0.25 * 2, 0 + 0.5 * 2, 2.0])
+
+
+def test_advantage_time_baseline_is_normalised():
+    ret = torch.tensor([[1.0, 3.0], [10.0, 14.0]], dtype=torch.float64)
+    adv = advantages(ret, "time")
+    # per-step mean removed: [[-1, 1], [-2, 2]], then normalised over everything
+    expected = torch.tensor([[-1.0, 1.0], [-2.0, 2.0]], dtype=torch.float64)
+    expected = (expected - expected.mean()) / expected.std()
+    assert torch.allclose(adv, expected, atol=1e-6)
+
+
+def test_spec_stages_override_defaults():
+    spec = tiny_spec()
+    spec["stages"] = [{"name": "a", "imitation": {"iterations": 1}}, {"name": "b", "lr": 0.1}]
+    stages = load_spec(spec)
+    assert [s.name for s in stages] == ["a", "b"]
+    assert stages[0].imitation.iterations == 1 and stages[1].imitation is None
+    assert stages[1].lr == 0.1 and stages[0].lr == 1e-2
+    with pytest.raises(ValueError, match="unknown field"):
+        load_spec({"defaults": {"learning_rate": 1}})
+
+
+def test_determinism_two_iterations(tmp_path):
+    stages = load_spec(tiny_spec())
+    a = train(stages, tmp_path / "a", progress=False)
+    b = train(stages, tmp_path / "b", progress=False)
+    wa, wb = weights(a), weights(b)
+    assert all(torch.equal(wa[k], wb[k]) for k in wa)
+    other = train(load_spec(tiny_spec(seed=4)), tmp_path / "c", progress=False)
+    assert not all(torch.equal(wa[k], weights(other)[k]) for k in wa)
+
+
+def test_kill_resume_equivalence(tmp_path):
+    spec = tiny_spec(iterations=1)
+    spec["stages"] = [{"name": "im", "imitation": {"iterations": 1, "epochs": 1}},
+                      {"name": "pg", "iterations": 2}]
+    stages = load_spec(spec)
+    full = train(stages, tmp_path / "full", progress=False)
+    for _ in range(10):  # one finished iteration per "process", killed after it
+        part = train(stages, tmp_path / "part", resume=True, progress=False, max_iterations=1)
+        state = load_state(tmp_path / "part" / "checkpoint.pt")
+        if state["position"]["global_iter"] == 4:
+            break
+    part = train(stages, tmp_path / "part", resume=True, progress=False)
+    wf, wp = weights(full), weights(part)
+    assert all(torch.equal(wf[k], wp[k]) for k in wf)
+    rows = (tmp_path / "part" / "log.csv").read_text().strip().splitlines()
+    assert len(rows) == 1 + 4  # header + every iteration exactly once
+
+
+def test_corrupt_checkpoint_is_clear_error(tmp_path):
+    stages = load_spec(tiny_spec(iterations=1))
+    train(stages, tmp_path, progress=False)
+    ckpt = tmp_path / "checkpoint.pt"
+    ckpt.write_bytes(ckpt.read_bytes()[:100])
+    with pytest.raises(ValueError, match="corrupt"):
+        train(stages, tmp_path, resume=True, progress=False)
+    # the atomic writer leaves no temp files behind
+    assert not list(tmp_path.glob(".checkpoint.pt.*"))
+
+
+def test_layout_mismatch_is_clear_error(tmp_path):
+    train(load_spec(tiny_spec(iterations=1)), tmp_path, progress=False)
+    other = load_spec(tiny_spec(task="disks/single_integrator_5", iterations=1))
+    with pytest.raises(ValueError, match="layout mismatch"):
+        train(other, tmp_path, resume=True, progress=False)
+    with pytest.raises(ValueError, match="layout mismatch"):
+        train(other, tmp_path / "init", init_policy=str(tmp_path / "policy.pt"),
+              progress=False)
+
+
+def test_policy_metadata(tmp_path):
+    path = train(load_spec(tiny_spec(iterations=1)), tmp_path, progress=False)
+    _, ckpt = load_policy(path)
+    meta = ckpt["metadata"]
+    assert meta["task"] == "disks/single_integrator_3"
+    assert meta["observation_layout"]["sense_robots"] == 1
+    assert math.isfinite(meta["training_wall_s"]) and meta["finished"]
+    assert (tmp_path / "log.csv").exists()

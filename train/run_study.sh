@@ -1,0 +1,9 @@
+#!/bin/sh
+# Train, evaluate and ship every setting in turn (one training process at a time).
+set -e
+cd "$(dirname "$0")/.."
+for n in 5 3 10; do
+  for s in single_integrator point_mass obstacles; do
+    .venv/bin/python train/ship.py "train/${s}_${n}.toml"
+  done
+done
