@@ -35,7 +35,7 @@ def run(args: argparse.Namespace) -> int:
             if args.tag and args.tag not in tags:
                 continue
             n = tables[task].get("n_robots", "?")
-            dyn = tables[task].get("dynamics", "?")
+            dyn = tables[task].get("preset", tables[task].get("dynamics", ""))
             print(f"{domain:10s} {task:24s} N={n!s:6s} {dyn:18s} [{', '.join(tags)}]")
     return 0
 

@@ -13,9 +13,9 @@ from typing import Any
 
 import dm_env
 
-from gpg_mujoco.suite import disks
+from gpg_mujoco.suite import disks, quadrotors
 
-_DOMAINS = {"disks": disks}
+_DOMAINS = {"disks": disks, "quadrotors": quadrotors}
 
 ALL_TASKS: tuple[tuple[str, str], ...] = tuple(
     (name, task) for name, module in _DOMAINS.items() for task in module.SUITE)
