@@ -87,11 +87,13 @@ def render_demo(task: str, n_robots: int, policy_dir: Path, out_dir: Path, *,
     """Render one task with the policy; returns rollout_video's dict plus still/gif paths."""
     import imageio.v3 as iio3
 
-    from gpg_mujoco.render import policy_controller, rollout_video
-    from gpg_mujoco.tasks import task_config
+    from gpg_mujoco.policy import load_policy
+    from gpg_mujoco.render import policy_controller, resolve_policy_path, rollout_video
+    from gpg_mujoco.tasks import sensing_of, task_config
     from gpg_mujoco.world import DiskWorld
 
-    config = task_config("disks", task, n_robots=n_robots)
+    _, ckpt = load_policy(resolve_policy_path(policy_dir))
+    config = task_config("disks", task, n_robots=n_robots, **sensing_of(ckpt["metadata"]))
     world = DiskWorld(config, batch_size=1, seed=seed)
     world.reset()
     controller = policy_controller(policy_dir, world)

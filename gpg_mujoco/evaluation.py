@@ -272,7 +272,8 @@ def make_controller(method: str, policy: torch.nn.Module | None = None,
 
 def rollout(controller: Controller, config: WorldConfig, episodes: int = 100, seed: int = 0,
             batch_size: int = 50, method: str = "controller", task: str | None = None,
-            progress: bool = False) -> list[dict[str, Any]]:
+            progress: bool = False, goals: np.ndarray | None = None,
+            starts: np.ndarray | None = None) -> list[dict[str, Any]]:
     """Run `episodes` episodes of `config` (unshaped reward) and return one record each.
 
     Episodes are run in chunks of `batch_size` in one DiskWorld; chunk c resets from the RNG
@@ -280,7 +281,8 @@ def rollout(controller: Controller, config: WorldConfig, episodes: int = 100, se
     """
     cfg = config.replace(reward="coverage")
     batch_size = max(1, min(batch_size, episodes))
-    world = DiskWorld(cfg, batch_size=batch_size, seed=seed)
+    layouts = {k: v for k, v in (("goals", goals), ("starts", starts)) if v is not None}
+    world = DiskWorld(cfg, batch_size=batch_size, seed=seed, **layouts)
     dt = cfg.control_timestep
     version = code_version()
     records: list[dict[str, Any]] = []
@@ -291,6 +293,7 @@ def rollout(controller: Controller, config: WorldConfig, episodes: int = 100, se
         obs = world.reset()
         b = batch_size
         first_cover = np.full(b, np.nan)
+        first_95 = np.full(b, np.nan)
         finished = np.zeros(b, dtype=bool)
         final: dict[str, np.ndarray] = {}
         robot_coll = np.zeros(b, dtype=np.int64)
@@ -310,6 +313,8 @@ def rollout(controller: Controller, config: WorldConfig, episodes: int = 100, se
             obst_coll += np.where(live, info["obstacle_collisions"], 0)
             newly = live & info["all_covered"] & np.isnan(first_cover)
             first_cover[newly] = info["step"][newly] * dt
+            near = live & (info["coverage"] >= 0.95) & np.isnan(first_95)
+            first_95[near] = info["step"][near] * dt
             ending = live & res.done
             for key in ("all_covered", "coverage", "episode_collisions", "physics_unstable",
                         "step"):
@@ -331,6 +336,7 @@ def rollout(controller: Controller, config: WorldConfig, episodes: int = 100, se
                 "robot_collisions": int(robot_coll[e]),
                 "obstacle_collisions": int(obst_coll[e]),
                 "time_to_goals": float(first_cover[e]),
+                "time_to_95": float(first_95[e]),
                 "decision_time": wall / calls,
                 "decision_time_per_episode": wall / calls / b,
                 "physics_unstable": bool(final["physics_unstable"][e]),

@@ -698,6 +698,11 @@ def run(args: argparse.Namespace) -> int:
 
     domain, name = _split_task(args.task)
     overrides = {} if args.n_robots is None else {"n_robots": args.n_robots}
+    if args.policy is not None:  # the task must sense what the policy was trained on
+        from gpg_mujoco.policy import load_policy
+        from gpg_mujoco.tasks import sensing_of
+
+        overrides.update(sensing_of(load_policy(resolve_policy_path(args.policy))[1]["metadata"]))
     config = task_config(domain, name, **overrides)
     world = DiskWorld(config, batch_size=1, seed=args.seed)
     world.reset()

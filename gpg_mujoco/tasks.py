@@ -39,3 +39,22 @@ def task_config(domain: str, task: str, **overrides: Any) -> WorldConfig:
                          f"{sorted(tasks)}")
     table = {k: v for k, v in tasks[task].items() if k not in _NON_WORLD_KEYS}
     return WorldConfig.from_dict({**table, **overrides})
+
+
+SENSING_FIELDS = ("sense_robots", "sense_goals", "sense_obstacles", "degree", "sense_range",
+                  "sense_clip")
+
+
+def sensing_of(metadata: dict[str, Any]) -> dict[str, Any]:
+    """The sensing a policy was trained with, from its checkpoint metadata.
+
+    A policy only runs on observations laid out as in training, so any task it is transferred
+    to must sense the same M robots / goals / obstacles with the same graph degree: these are
+    the WorldConfig overrides that make it so (the training task's own values included).
+    """
+    task = metadata.get("task")
+    if not task:
+        raise ValueError("checkpoint metadata names no training task")
+    domain, _, name = task.rpartition("/")
+    config = task_config(domain or "disks", name, **dict(metadata.get("task_overrides") or {}))
+    return {k: getattr(config, k) for k in SENSING_FIELDS}

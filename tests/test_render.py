@@ -197,7 +197,7 @@ def _save_random_policy(path):
     layout = ObservationLayout.from_config(task_config("disks", "single_integrator_10"))
     cfg = PolicyConfig(hidden=(8,), taps=2)
     save_policy(path, build_policy(cfg, layout.size, 2), cfg,
-                {"observation_layout": layout.to_dict()})
+                {"observation_layout": layout.to_dict(), "task": "disks/single_integrator_10"})
 
 
 def test_cli_render_with_a_policy(tmp_path):

@@ -1,0 +1,173 @@
+"""Zero-shot transfer study: policies trained on a few robots, evaluated on large swarms.
+
+For each formation and N the robots start in a compact block placed beside the goal formation
+(a gap of `gap` metres below its bounding box, so every robot must travel), as in the paper's
+inference experiments. The same layouts are given to every method (GPG, the greedy heuristic,
+CAPT where its assignment is affordable), and every method is judged by `evaluation.rollout`.
+
+    python -m gpg_mujoco.transfer --policy assets/policies/transfer_single_integrator \
+        --out results/transfer
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from gpg_mujoco.config import FormationSpec, WorldConfig
+from gpg_mujoco.evaluation import make_controller, rollout
+from gpg_mujoco.formations import sample_formation
+from gpg_mujoco.observation import ObservationLayout
+from gpg_mujoco.policy import load_policy
+from gpg_mujoco.tasks import sensing_of, task_config
+
+# formation name -> (task the physics/sensing come from, goal formation)
+FORMATIONS: dict[str, tuple[str, dict[str, Any]]] = {
+    "random": ("random_swarm", {"name": "random"}),
+    "circle": ("line_to_circle", {"name": "circle", "spacing": 0.6}),
+    "grid": ("block_to_grid", {"name": "grid", "spacing": 0.6}),
+    "word": ("block_to_word", {"name": "text", "text": "GPG", "spacing": 0.4}),
+    "clusters": ("block_to_clusters", {"name": "clusters"}),
+}
+SIZES = (10, 30, 100, 300, 1000)
+CAPT_MAX_N = 1000   # the squared-distance assignment stays under a second up to here
+
+
+def layout(formation: str, n: int, seed: int, config: WorldConfig, gap: float = 2.0
+           ) -> tuple[np.ndarray, np.ndarray]:
+    """Goals of `formation` for n robots and a start block below them, deterministic in seed."""
+    rng = np.random.default_rng([seed, n])
+    spec = FormationSpec.from_dict(FORMATIONS[formation][1])
+    goals = sample_formation(spec, n, rng=rng, min_separation=config.goal_separation,
+                             default_scale=config.default_scale)
+    block = sample_formation(FormationSpec(name="grid", params={"spacing": 0.4}), n, rng=rng,
+                             min_separation=config.start_separation,
+                             default_scale=config.default_scale)
+    if formation == "random":  # constant density: starts and goals share the square
+        block = sample_formation(FormationSpec(name="random"), n, rng=rng,
+                                 min_separation=config.start_separation,
+                                 default_scale=config.default_scale)
+        return goals, block
+    shift = goals[:, 1].min() - gap - block[:, 1].max()
+    block = block + [goals[:, 0].mean() - block[:, 0].mean(), shift]
+    return goals, block
+
+
+def episode_steps(goals: np.ndarray, starts: np.ndarray, config: WorldConfig) -> int:
+    """Long enough to cross the whole layout twice at top speed (plus 10 s)."""
+    lo = np.minimum(goals.min(0), starts.min(0))
+    hi = np.maximum(goals.max(0), starts.max(0))
+    span = float(np.linalg.norm(hi - lo))
+    return int(math.ceil((2 * span / config.max_speed + 10.0) / config.control_timestep))
+
+
+def run_study(policy_path: str | None, formations: list[str], sizes: list[int], seeds: int,
+              methods: list[str], out: Path, progress: bool = True) -> list[dict[str, Any]]:
+    torch.set_num_threads(1)
+    policy = meta = None
+    if policy_path is not None:
+        path = Path(policy_path)
+        path = path / "policy.pt" if path.is_dir() else path
+        policy, ckpt = load_policy(path)
+        policy.eval()
+        meta = ckpt["metadata"]
+    rows: list[dict[str, Any]] = []
+    out.mkdir(parents=True, exist_ok=True)
+    cells = [(f, n, m) for f in formations for n in sizes for m in methods
+             if not (m == "capt" and n > CAPT_MAX_N)]
+    for formation, n, method in tqdm(cells, desc="transfer", disable=not progress):
+        task, _ = FORMATIONS[formation]
+        # Every method senses what the policy was trained with, so layouts match across rows.
+        overrides = sensing_of(meta) if meta is not None else {}
+        base = task_config("disks", task, n_robots=n, **overrides)
+        if method == "gpg":
+            expected = ObservationLayout.from_config(base).to_dict()
+            saved = meta.get("observation_layout")
+            if saved != expected:
+                raise ValueError(f"policy observation layout {saved} does not match the "
+                                 f"transfer task's {expected}")
+        records = []
+        for seed in range(seeds):
+            goals, starts = layout(formation, n, seed, base)
+            cfg = base.replace(episode_steps=episode_steps(goals, starts, base))
+            controller = make_controller(method, policy if method == "gpg" else None)
+            records += rollout(controller, cfg, episodes=1, seed=seed, batch_size=1,
+                               method=method, task=f"transfer/{formation}", goals=goals,
+                               starts=starts)
+        row = {
+            "formation": formation, "n_robots": n, "method": method, "seeds": seeds,
+            "coverage": float(np.mean([r["coverage"] for r in records])),
+            "coverage_min": float(np.min([r["coverage"] for r in records])),
+            "success": float(np.mean([r["strict_success"] for r in records])),
+            "time_to_95": float(np.nanmean([r["time_to_95"] for r in records]))
+            if any(np.isfinite(r["time_to_95"]) for r in records) else math.nan,
+            "collisions_per_robot": float(np.mean([r["collisions"] for r in records]) / n),
+            "decision_ms": 1e3 * float(np.mean([r["decision_time"] for r in records])),
+        }
+        rows.append(row)
+        (out / "transfer.json").write_text(json.dumps({"rows": rows, "policy": policy_path},
+                                                      indent=1))
+    write_outputs(rows, out)
+    return rows
+
+
+def write_outputs(rows: list[dict[str, Any]], out: Path) -> None:
+    """Markdown table and the coverage-vs-N plot."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    lines = ["| formation | N | method | coverage (mean / min) | success | time to 95% (s) | "
+             "collisions / robot |", "|---|---|---|---|---|---|---|"]
+    for r in rows:
+        lines.append(f"| {r['formation']} | {r['n_robots']} | {r['method']} | "
+                     f"{r['coverage']:.3f} / {r['coverage_min']:.3f} | {r['success']:.2f} | "
+                     f"{r['time_to_95']:.1f} | {r['collisions_per_robot']:.3f} |")
+    (out / "transfer.md").write_text("\n".join(lines) + "\n")
+    fig, ax = plt.subplots(figsize=(7, 4.5))
+    for formation in dict.fromkeys(r["formation"] for r in rows):
+        for method, style in (("gpg", "-o"), ("greedy", ":s"), ("capt", "--^")):
+            pts = [(r["n_robots"], r["coverage"]) for r in rows
+                   if r["formation"] == formation and r["method"] == method]
+            if pts:
+                x, y = zip(*pts, strict=True)
+                ax.plot(x, y, style, label=f"{formation} / {method}")
+    ax.set_xscale("log")
+    ax.set_xlabel("number of robots N")
+    ax.set_ylabel("final coverage")
+    ax.axhline(0.95, color="grey", lw=0.5)
+    ax.axhline(0.90, color="grey", lw=0.5, ls=":")
+    ax.legend(fontsize=7, ncol=2)
+    ax.set_title("Zero-shot transfer: final coverage vs N")
+    fig.tight_layout()
+    fig.savefig(out / "transfer_coverage.png", dpi=120)
+    plt.close(fig)
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--policy", default="assets/policies/single_integrator_10")
+    p.add_argument("--formations", nargs="+", default=list(FORMATIONS),
+                   choices=list(FORMATIONS))
+    p.add_argument("--sizes", nargs="+", type=int, default=list(SIZES))
+    p.add_argument("--seeds", type=int, default=3)
+    p.add_argument("--methods", nargs="+", default=["gpg", "greedy", "capt"])
+    p.add_argument("--out", default="results/transfer")
+    args = p.parse_args(argv)
+    rows = run_study(args.policy if "gpg" in args.methods else None, args.formations,
+                     args.sizes, args.seeds, args.methods, Path(args.out))
+    print(Path(args.out, "transfer.md").read_text())
+    del rows
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
