@@ -17,6 +17,8 @@ VERBS: dict[str, tuple[str, str]] = {
     "evaluate": ("gpg_mujoco.evaluation", "evaluate a policy or baseline on a task"),
     "render": ("gpg_mujoco.render", "render a rollout to mp4/gif"),
     "demo": ("gpg_mujoco.demo", "render the shipped policies to videos/"),
+    "study": ("gpg_mujoco.studies", "regenerate the paper's comparison tables and plots"),
+    "transfer": ("gpg_mujoco.transfer", "zero-shot transfer study to large swarms"),
 }
 
 

@@ -152,21 +152,28 @@ def write_outputs(rows: list[dict[str, Any]], out: Path) -> None:
     plt.close(fig)
 
 
-def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--policy", default="assets/policies/single_integrator_10")
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--policy", default="assets/policies/transfer_single_integrator")
     p.add_argument("--formations", nargs="+", default=list(FORMATIONS),
                    choices=list(FORMATIONS))
     p.add_argument("--sizes", nargs="+", type=int, default=list(SIZES))
     p.add_argument("--seeds", type=int, default=3)
-    p.add_argument("--methods", nargs="+", default=["gpg", "greedy", "capt"])
+    p.add_argument("--methods", nargs="+", default=["gpg", "greedy", "capt"],
+                   choices=["gpg", "greedy", "capt", "hungarian"])
     p.add_argument("--out", default="results/transfer")
-    args = p.parse_args(argv)
-    rows = run_study(args.policy if "gpg" in args.methods else None, args.formations,
-                     args.sizes, args.seeds, args.methods, Path(args.out))
+
+
+def run(args: argparse.Namespace) -> int:
+    run_study(args.policy if "gpg" in args.methods else None, args.formations, args.sizes,
+              args.seeds, args.methods, Path(args.out))
     print(Path(args.out, "transfer.md").read_text())
-    del rows
     return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    add_arguments(p)
+    return run(p.parse_args(argv))
 
 
 if __name__ == "__main__":

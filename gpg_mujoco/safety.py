@@ -1,0 +1,211 @@
+"""GPG + VO: a velocity-obstacle safety layer that wraps any controller.
+
+The paper's GPG+VO lets the learned policy drive and hands a robot to velocity obstacles only
+when a collision is imminent. `VOSafetyLayer` does exactly that, for a whole batch at once:
+
+1. the base controller proposes normalised actions (B, N, 2);
+2. each robot's *commanded velocity* is derived from its action: single integrator,
+   ``action * max_speed``; point mass, the velocity the command drives towards,
+   ``action * max_accel * mass / drag`` (capped at max_speed);
+3. a time-to-collision test against every other robot and obstacle, with the inflated radius
+   ``R (1 + radius_margin)``, for both the current velocities and the commanded velocities:
+   a robot is *at risk* when either pair of discs would touch within ``horizon`` seconds (or
+   already overlap and approach);
+4. only at-risk robots get the ORCA velocity closest to their commanded one (RVO2 semantics,
+   see `baselines/orca.py`); everyone else keeps the base action untouched. The test is then
+   repeated with the ORCA velocities in place of the base commands, and robots that became
+   at risk join (a few passes), so no robot drives into a neighbour that ORCA slowed down.
+   Point mass: the safe velocity becomes ``a = (drag v_safe + k (v_safe - v)) / max_accel``
+   (the drag feed-forward term is what makes v_safe the steady state under the world's
+   joint damping; set ``drag_feedforward=False`` for the bare ``k (v_safe - v) / max_accel``).
+
+The pair test is symmetric, so both robots of a risky pair switch to ORCA and the reciprocal
+half-responsibility assumption holds between them.
+
+Bookkeeping for evaluation and training (all per episode of the batch):
+``step_interventions`` (B,) robots overridden at the last call, ``episode_interventions`` (B,)
+their sum since the episode's reset (zeroed when ``world.steps[b] == 0``), ``last_mask`` (B, N),
+``total_interventions`` over the layer's life, and ``penalty_reward()`` / ``penalty_per_robot()``
+= ``-penalty`` per intervention, to add to a training reward so the policy does not lean on
+the backup (the paper penalises every intervention during training).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+
+from gpg_mujoco.baselines.orca import ORCAParams, orca_lines, solve_lines
+
+__all__ = ["VOSafetyLayer", "time_to_collision"]
+
+Controller = Callable[[dict[str, np.ndarray], Any], np.ndarray]
+
+
+def time_to_collision(rel_pos: np.ndarray, rel_vel: np.ndarray, radius: np.ndarray | float
+                      ) -> np.ndarray:
+    """First time t >= 0 at which ||rel_pos - rel_vel t|| = radius (inf if never).
+
+    rel_pos = p_other - p_self, rel_vel = v_self - v_other, arrays (..., 2). Discs that already
+    overlap give 0 while approaching and inf while separating.
+    """
+    a = (rel_vel * rel_vel).sum(-1)
+    b = (rel_pos * rel_vel).sum(-1)
+    c = (rel_pos * rel_pos).sum(-1) - np.asarray(radius) ** 2
+    disc = b * b - a * c
+    with np.errstate(invalid="ignore", divide="ignore"):
+        t = (b - np.sqrt(np.maximum(disc, 0.0))) / a
+    ahead = (b > 0.0) & (disc >= 0.0) & (a > 0.0)
+    t = np.where(ahead, np.maximum(t, 0.0), np.inf)
+    return np.where(c <= 0.0, np.where(b > 0.0, 0.0, np.inf), t)
+
+
+class VOSafetyLayer:
+    """Controller wrapper: base actions, replaced by ORCA velocities only when at risk.
+
+    Args:
+        base_controller: any `(obs, world) -> actions (B, N, 2)` controller.
+        horizon: seconds ahead a collision counts as imminent (also ORCA's time horizon
+            unless `orca_params` is given).
+        radius_margin: fractional radius inflation for both the test and ORCA (0.1 = 10%).
+        orca_params: full ORCA parameters (overrides horizon/radius_margin for ORCA itself).
+        penalty: training penalty per intervention (reward units, >= 0).
+        gain: velocity-loop gain k (1/s) for point-mass robots.
+        drag_feedforward: point mass: add drag * v_safe to the acceleration command.
+        max_neighbors: robots giving ORCA lines (nearest first).
+        symmetry_bias: an at-risk robot's preferred velocity is turned slightly to its right
+            (by this fraction of its speed), which breaks the symmetric head-on deadlock.
+        max_passes: after ORCA, robots put at risk by their neighbours' new velocities join
+            and ORCA is solved again, up to this many times.
+    """
+
+    def __init__(self, base_controller: Controller, horizon: float = 1.0,
+                 radius_margin: float = 0.1, orca_params: ORCAParams | None = None,
+                 penalty: float = 0.0, gain: float = 4.0, drag_feedforward: bool = True,
+                 max_neighbors: int = 10, symmetry_bias: float = 0.2,
+                 max_passes: int = 4) -> None:
+        if not horizon > 0:
+            raise ValueError(f"horizon must be > 0, got {horizon!r}")
+        if radius_margin < 0:
+            raise ValueError(f"radius_margin must be >= 0, got {radius_margin!r}")
+        if penalty < 0:
+            raise ValueError(f"penalty must be >= 0, got {penalty!r}")
+        self.base = base_controller
+        self.horizon = float(horizon)
+        self.radius_margin = float(radius_margin)
+        self.params = orca_params or ORCAParams(time_horizon=horizon,
+                                                time_horizon_obst=horizon,
+                                                radius_margin=radius_margin,
+                                                max_neighbors=max_neighbors)
+        self.penalty = float(penalty)
+        self.gain = float(gain)
+        self.drag_feedforward = drag_feedforward
+        self.symmetry_bias = float(symmetry_bias)
+        self.max_passes = int(max_passes)
+        self.step_interventions = np.zeros(0, dtype=np.int64)
+        self.episode_interventions = np.zeros(0, dtype=np.int64)
+        self.last_mask = np.zeros((0, 0), dtype=bool)
+        self.total_interventions = 0
+        self.calls = 0
+
+    # Bookkeeping -------------------------------------------------------------------------
+    def reset_counts(self) -> None:
+        self.step_interventions = np.zeros(0, dtype=np.int64)
+        self.episode_interventions = np.zeros(0, dtype=np.int64)
+        self.last_mask = np.zeros((0, 0), dtype=bool)
+        self.total_interventions = 0
+        self.calls = 0
+
+    def penalty_reward(self) -> np.ndarray:
+        """(B,) reward term of the last call: -penalty * robots overridden."""
+        return -self.penalty * self.step_interventions.astype(np.float64)
+
+    def penalty_per_robot(self) -> np.ndarray:
+        """(B, N) per-robot reward term of the last call: -penalty where overridden."""
+        return -self.penalty * self.last_mask.astype(np.float64)
+
+    def stats(self) -> dict[str, Any]:
+        return {"episode_interventions": self.episode_interventions.tolist(),
+                "total_interventions": int(self.total_interventions), "calls": self.calls}
+
+    # Control -----------------------------------------------------------------------------
+    def commanded_velocity(self, cfg: Any, actions: np.ndarray) -> np.ndarray:
+        """Velocity the (saturated) normalised actions ask for, m/s."""
+        norm = np.linalg.norm(actions, axis=-1, keepdims=True)
+        a = actions / np.maximum(norm, 1.0)
+        if cfg.dynamics == "single_integrator":
+            return a * cfg.max_speed
+        v = a * cfg.max_accel * cfg.robot_mass / max(cfg.drag, 1e-9)
+        speed = np.linalg.norm(v, axis=-1, keepdims=True)
+        return v * np.minimum(1.0, cfg.max_speed / np.maximum(speed, 1e-12))
+
+    def at_risk(self, world: Any, v_cmd: np.ndarray) -> np.ndarray:
+        """(B, N) robots whose discs would touch within the horizon (current or commanded)."""
+        cfg = world.config
+        pos, vel = world.positions, world.velocities
+        n = pos.shape[1]
+        r = cfg.robot_radius * (1.0 + self.radius_margin)
+        risk = np.zeros(pos.shape[:2], dtype=bool)
+        if n > 1:
+            rel = pos[:, None, :, :] - pos[:, :, None, :]          # [b, i, j] = p_j - p_i
+            eye = np.eye(n, dtype=bool)[None]
+            for v in (vel, v_cmd):
+                rv = v[:, :, None, :] - v[:, None, :, :]           # v_i - v_j
+                ttc = time_to_collision(rel, rv, 2.0 * r)
+                risk |= ((ttc <= self.horizon) & ~eye).any(axis=2)
+        if cfg.n_obstacles:
+            rel_o = world.obstacles[:, None, :, :] - pos[:, :, None, :]
+            r_o = r + cfg.obstacle_radius * (1.0 + self.radius_margin)
+            for v in (vel, v_cmd):
+                ttc = time_to_collision(rel_o, np.broadcast_to(v[:, :, None, :], rel_o.shape),
+                                        r_o)
+                risk |= (ttc <= self.horizon).any(axis=2)
+        return risk
+
+    def __call__(self, obs: dict[str, np.ndarray], world: Any) -> np.ndarray:
+        cfg = world.config
+        actions = np.asarray(self.base(obs, world), dtype=np.float64)
+        b, n = actions.shape[:2]
+        if self.episode_interventions.shape != (b,):
+            self.episode_interventions = np.zeros(b, dtype=np.int64)
+        self.episode_interventions[np.asarray(world.steps) == 0] = 0
+        v_cmd = self.commanded_velocity(cfg, actions)
+        mask = self.at_risk(world, v_cmd)
+        out = actions.copy()
+        if mask.any():
+            pos, vel = world.positions, world.velocities
+            obstacles = world.obstacles if cfg.n_obstacles else None
+            P, D, V, k = orca_lines(pos, vel, cfg.robot_radius, cfg.control_timestep,
+                                    self.params, cfg.max_speed, obstacles, cfg.obstacle_radius)
+            for attempt in range(max(1, self.max_passes)):
+                pref = v_cmd[mask]
+                if self.symmetry_bias:
+                    # Keep-right bias: exactly head-on ORCA only slows both robots down (the
+                    # half-plane is perpendicular to their line) and deadlocks; RVO2's
+                    # examples perturb the preferred velocity for the same reason.
+                    pref = pref + self.symmetry_bias * np.stack([pref[:, 1], -pref[:, 0]], -1)
+                v_safe = solve_lines(P[mask], D[mask], V[mask], k, pref, cfg.max_speed)
+                v_new = v_cmd.copy()
+                v_new[mask] = v_safe
+                # A robot judged safe against its neighbours' *base* commands may not be
+                # safe against their ORCA velocities: re-test with the final velocities.
+                if attempt == self.max_passes - 1:
+                    break
+                grown = mask | self.at_risk(world, v_new)
+                if (grown == mask).all():
+                    break
+                mask = grown
+            if cfg.dynamics == "single_integrator":
+                out[mask] = v_new[mask] / cfg.max_speed
+            else:
+                ff = cfg.drag / cfg.robot_mass if self.drag_feedforward else 0.0
+                out[mask] = (ff * v_new[mask] + self.gain * (v_new[mask] - vel[mask])
+                             ) / cfg.max_accel
+        self.last_mask = mask
+        self.step_interventions = mask.sum(axis=1).astype(np.int64)
+        self.episode_interventions += self.step_interventions
+        self.total_interventions += int(self.step_interventions.sum())
+        self.calls += 1
+        return out
