@@ -10,7 +10,9 @@ Per-episode definitions (all collisions are contact *onsets*, robot-robot plus r
 * ``coverage_success``: every goal has a robot within R at the final control step.
 * ``strict_success``: coverage_success AND zero collisions in the episode (the paper's success).
 * ``coverage``: fraction of goals covered at the final step.
-* ``time_to_goals``: first simulated second at which all goals are covered (NaN if never).
+* ``time_to_goals``: first simulated second at which all goals are covered (NaN if never);
+  ``time_to_95`` likewise for 95% of the goals.
+* ``interventions``: robot-steps whose command the VO safety layer replaced (GPG+VO only).
 * ``decision_time``: mean wall seconds per controller call (one call acts for the whole batch
   of ``batch_size`` episodes; ``decision_time_per_episode`` divides by the batch).
 
@@ -39,8 +41,8 @@ from gpg_mujoco.config import WorldConfig
 from gpg_mujoco.world import DiskWorld
 
 Controller = Callable[[dict[str, np.ndarray], DiskWorld], np.ndarray]
-METHODS = ("gpg", "capt", "hungarian", "greedy", "capt_replan", "safe_hungarian",
-           "safe_greedy")
+METHODS = ("gpg", "gpg_vo", "capt", "orca", "hungarian", "greedy", "capt_replan",
+           "safe_hungarian", "safe_greedy")
 
 
 # ------------------------------------------------------------------------------------------
@@ -250,6 +252,16 @@ def make_controller(method: str, policy: torch.nn.Module | None = None,
         if policy is None:
             raise ValueError("method 'gpg' needs --policy")
         return policy_controller(policy, deterministic=deterministic)
+    if method == "gpg_vo":  # GPG with the velocity-obstacle safety backup
+        from gpg_mujoco.safety import VOSafetyLayer
+
+        if policy is None:
+            raise ValueError("method 'gpg_vo' needs --policy")
+        return VOSafetyLayer(policy_controller(policy, deterministic=deterministic))
+    if method == "orca":
+        from gpg_mujoco.baselines.orca import ORCABaseline
+
+        return ORCABaseline()
     if method == "capt":
         return CAPTBaseline()
     if method == "hungarian":
@@ -321,6 +333,7 @@ def rollout(controller: Controller, config: WorldConfig, episodes: int = 100, se
                 final.setdefault(key, np.zeros_like(info[key]))
                 final[key][ending] = info[key][ending]
             finished |= res.done
+        interventions = getattr(controller, "episode_interventions", None)
         for e in range(b):
             if len(records) == episodes:
                 break
@@ -337,6 +350,8 @@ def rollout(controller: Controller, config: WorldConfig, episodes: int = 100, se
                 "obstacle_collisions": int(obst_coll[e]),
                 "time_to_goals": float(first_cover[e]),
                 "time_to_95": float(first_95[e]),
+                "interventions": (int(interventions[e]) if interventions is not None
+                                  and len(interventions) == b else 0),
                 "decision_time": wall / calls,
                 "decision_time_per_episode": wall / calls / b,
                 "physics_unstable": bool(final["physics_unstable"][e]),
@@ -385,7 +400,7 @@ def summarize(records: list[dict[str, Any]]) -> dict[str, Any]:
         k = sum(bool(r[key]) for r in records)
         out[key] = {"mean": k / n, "ci95": list(wilson(k, n)), "n": n}
     for key in ("coverage", "collisions", "robot_collisions", "obstacle_collisions",
-                "time_to_goals", "decision_time", "decision_time_per_episode"):
+                "time_to_goals", "interventions", "decision_time", "decision_time_per_episode"):
         out[key] = _mean_ci(np.array([r[key] for r in records], dtype=np.float64))
     out["time_to_goals"]["never_covered"] = int(
         sum(math.isnan(r["time_to_goals"]) for r in records))
@@ -440,14 +455,18 @@ def run(args: argparse.Namespace) -> int:
             overrides = dict(meta.get("task_overrides") or {})
         elif task == meta.get("task"):
             overrides = dict(meta.get("task_overrides") or {})
+        else:  # another task: it must sense what the policy was trained on
+            from gpg_mujoco.tasks import sensing_of
+
+            overrides = sensing_of(meta)
     if task is None:
         raise SystemExit("evaluate: give --task (or a --policy whose checkpoint stores one)")
     if args.n_robots is not None:
         overrides["n_robots"] = args.n_robots
     config = load_task(task, **overrides)
-    if args.method == "gpg":
+    if args.method in ("gpg", "gpg_vo"):
         if args.policy is None:
-            raise SystemExit("evaluate --method gpg needs --policy")
+            raise SystemExit(f"evaluate --method {args.method} needs --policy")
         layout = ObservationLayout.from_config(config).to_dict()
         policy, _ = load_policy(args.policy, expected_layout=layout)
         policy.eval()
