@@ -134,6 +134,15 @@ def test_cli_evaluate_uses_checkpoint_task(tmp_path, capsys):
     data = json.loads(out.read_text())
     assert data["summary"]["task"] == "disks/single_integrator_3"
     assert len(data["records"]) == 2
+    # Another task senses what the policy was trained on (3-robot sensing on 5 robots) ...
+    assert cli.main(["evaluate", "--policy", str(path), "--task", "disks/single_integrator_5",
+                     "--episodes", "1", "--json", str(out)]) == 0
+    summary = json.loads(out.read_text())["summary"]
+    assert summary["n_robots"] == 5 and summary["task_overrides"]["sense_robots"] == 1
+    # ... and a checkpoint whose stored layout disagrees with its task is refused.
+    bad = dict(layout.to_dict(), sense_goals=1)
+    path = save_policy(tmp_path / "bad.pt", build_policy(pc, layout.size - 3, 2), pc,
+                       metadata={"observation_layout": bad,
+                                 "task": "disks/single_integrator_3", "task_overrides": {}})
     with pytest.raises(ValueError, match="layout mismatch"):
-        cli.main(["evaluate", "--policy", str(path), "--task", "disks/single_integrator_5",
-                  "--episodes", "1"])
+        cli.main(["evaluate", "--policy", str(path), "--episodes", "1"])
