@@ -19,7 +19,8 @@ RETUNED = {
     ("obstacles", 5): {"dagger": 150, "margin": 0.3, "pg": 40, "pg_lr": 1e-4},
 }
 # 10 robots: a longer, stronger GPG stage after the first (collisions were the shortfall).
-EXTRA_GPG = {("single_integrator", 10): 60, ("point_mass", 10): 60, ("obstacles", 10): 60}
+EXTRA_GPG = {("single_integrator", 10): 60, ("point_mass", 10): 60, ("obstacles", 10): 60,
+             ("obstacles", 5): 40}
 EXTRA = """
 [[stages]]
 name = "gpg2"
