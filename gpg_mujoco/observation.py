@@ -31,8 +31,8 @@ class ObservationLayout:
     sense_obstacles: int
 
     @classmethod
-    def from_config(cls, config: WorldConfig, dim: int = 2) -> ObservationLayout:
-        return cls(dim, config.sense_robots, config.sense_goals, config.sense_obstacles)
+    def from_config(cls, config: WorldConfig) -> ObservationLayout:
+        return cls(config.dim, config.sense_robots, config.sense_goals, config.sense_obstacles)
 
     @property
     def blocks(self) -> list[tuple[str, int]]:

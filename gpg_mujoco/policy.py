@@ -495,10 +495,20 @@ def save_policy(
         "action_dim": int(policy.action_dim),
         "metadata": _plain(dict(metadata or {}), "metadata"),
     }
+    atomic_torch_save(checkpoint, path)
+    return path
+
+
+def atomic_torch_save(obj: Any, path: Path) -> None:
+    """torch.save to a temp file in the same folder, fsync, then rename over `path`.
+
+    A kill at any moment leaves either the old file or the new one, never a torn one.
+    """
+    path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     try:
         with os.fdopen(fd, "wb") as fh:
-            torch.save(checkpoint, fh)
+            torch.save(obj, fh)
             fh.flush()
             os.fsync(fh.fileno())
         os.replace(tmp, path)
@@ -506,7 +516,6 @@ def save_policy(
         if os.path.exists(tmp):
             os.unlink(tmp)
         raise
-    return path
 
 
 def _normalise_layout(value: Any) -> Any:

@@ -31,7 +31,6 @@ import csv
 import dataclasses
 import json
 import os
-import tempfile
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -53,7 +52,7 @@ from gpg_mujoco.evaluation import (
     summarize,
 )
 from gpg_mujoco.observation import ObservationLayout
-from gpg_mujoco.policy import PolicyConfig, build_policy, save_policy
+from gpg_mujoco.policy import PolicyConfig, atomic_torch_save, build_policy, save_policy
 from gpg_mujoco.world import DiskWorld
 
 CHECKPOINT_FORMAT = "gpg-mujoco-train-state"
@@ -330,23 +329,8 @@ def imitation_update(policy: torch.nn.Module, optimizer: torch.optim.Optimizer,
 # ------------------------------------------------------------------------------------------
 
 
-def _atomic_torch_save(obj: Any, path: Path) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            torch.save(obj, fh)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-
-
 def save_state(path: Path, state: dict[str, Any]) -> None:
-    _atomic_torch_save({"format": CHECKPOINT_FORMAT, **state}, path)
+    atomic_torch_save({"format": CHECKPOINT_FORMAT, **state}, path)
 
 
 def load_state(path: Path, expected_layout: dict[str, int] | None = None) -> dict[str, Any]:
@@ -431,7 +415,7 @@ def train(stages: list[TrainConfig], out: str | os.PathLike[str], resume: bool =
     torch.manual_seed(first.seed)
     world0 = DiskWorld(first.world_config(), batch_size=1, seed=first.seed)
     obs_dim = world0.reset()["features"].shape[-1]
-    policy = build_policy(pcfg, obs_dim, 2)
+    policy = build_policy(pcfg, obs_dim, stages[0].world_config().dim)
     pos = {"stage": 0, "phase": 0, "iteration": 0, "global_iter": 0}
     wall_before = 0.0
     optim_state = None

@@ -48,7 +48,7 @@ class DiskWorld:
         shared, self.scene = compile_scene(config, batch_size)
         self.model = copy.copy(shared)  # private: goals and obstacles move via geom_pos
         self.data = mujoco.MjData(self.model)
-        self.layout = ObservationLayout.from_config(config, dim=config.dim)
+        self.layout = ObservationLayout.from_config(config)
         self.rng = np.random.default_rng(config.seed if seed is None else seed)
         n = config.n_robots
         d = self.dim = config.dim

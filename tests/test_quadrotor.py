@@ -179,7 +179,7 @@ def test_coverage_reward_counts_goals_reached_by_flying_robots():
 def test_feature_layout_matches_point_mass_3d():
     pm = disk_task_config("disks", "point_mass_3d_5")
     env = quadrotors.SUITE["cube"](n_robots=12)
-    assert env.world.layout == ObservationLayout.from_config(pm, dim=3)
+    assert env.world.layout == ObservationLayout.from_config(pm)
     ts = env.reset()
     assert ts.observation["features"].shape == (12, env.world.layout.size)
     assert ts.observation["graph"].shape == (12, pm.degree + 1)
@@ -220,7 +220,7 @@ def test_point_mass_policy_runs_on_quadrotor_observations():
 
     pm = disk_task_config("disks", "point_mass_3d_5")
     torch.manual_seed(0)
-    policy = build_policy(PolicyConfig(), ObservationLayout.from_config(pm, dim=3).size, 3)
+    policy = build_policy(PolicyConfig(), ObservationLayout.from_config(pm).size, 3)
     env = quadrotors.SUITE["cube"](n_robots=12, episode_steps=5)
     obs = env.world.reset()
     actions = policy_controller(policy)(obs, env.world)

@@ -122,3 +122,15 @@ def test_policy_metadata(tmp_path):
     assert meta["observation_layout"]["sense_robots"] == 1
     assert math.isfinite(meta["training_wall_s"]) and meta["finished"]
     assert (tmp_path / "log.csv").exists()
+
+
+def test_trains_three_d_point_masses(tmp_path):
+    """The quadrotor transfer path: a policy trained in the 3-D point-mass world acts in 3-D."""
+    spec = tiny_spec(task="disks/point_mass_3d_5", iterations=1,
+                     imitation={"expert": "safe_hungarian", "iterations": 1, "epochs": 1})
+    path = train(load_spec(spec), tmp_path, progress=False)
+    policy, ckpt = load_policy(path)
+    assert ckpt["action_dim"] == 3 and ckpt["metadata"]["observation_layout"]["dim"] == 3
+    feats = torch.zeros(1, 5, ckpt["obs_dim"])
+    graph = torch.arange(5).repeat(3, 1).T[None]
+    assert policy.act(feats, graph, deterministic=True).shape == (1, 5, 3)

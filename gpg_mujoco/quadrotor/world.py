@@ -66,7 +66,7 @@ class QuadrotorWorld:
             n_columns=config.n_columns, column_radius=config.column_radius,
             column_height=config.column_height, actuation=config.actuation)
         self.data = mujoco.MjData(self.model)
-        self.layout = ObservationLayout.from_config(wc, dim=3)
+        self.layout = ObservationLayout.from_config(wc)
         self.rng = np.random.default_rng(wc.seed if seed is None else seed)
         self._fixed_goals = None if goals is None else validate_positions(
             goals, n, wc.goal_separation, name="goals", dim=3)
