@@ -3,7 +3,9 @@
 For each B x N it measures, in the same run and on the same compiled scene:
 - physics: `mj_step(nstep=control_substeps)` alone;
 - end to end: `DiskWorld.step` (actions -> physics -> contacts, reward, kNN observations,
-  graph) plus the resets of finished episodes.
+  graph) plus the resets of finished episodes, in two patterns: episodes staggered so about
+  B / 200 of them reset at every step (auto-reset), and all B resetting together every 200
+  steps (how `training.py` collects batches).
 Prints a table and writes JSON (default results/bench_world.json). One thread throughout.
 
     python benchmarks/bench_world.py [--quick] [--json PATH]
@@ -67,11 +69,14 @@ def bench(batch: int, n: int, min_time: float) -> dict:
     world.reset()
     world.steps[:] = rng.integers(0, cfg.episode_steps, batch)
     t_e2e = _time(end_to_end, min_time)
+    world.reset()
+    t_sync = _time(end_to_end, min_time)  # all episodes in step: one reset of all B per 200
     robots = batch * n
     return {"batch": batch, "n_robots": n, "compile_s": compile_s,
             "physics_ms": 1e3 * t_phys, "end_to_end_ms": 1e3 * t_e2e,
             "physics_rate": robots / t_phys, "end_to_end_rate": robots / t_e2e,
             "ratio": t_phys / t_e2e, "us_per_robot": 1e6 * t_e2e / robots,
+            "end_to_end_sync_rate": robots / t_sync, "ratio_sync": t_phys / t_sync,
             "memory_arena_mb": world.model.narena / 1e6}
 
 
@@ -84,13 +89,15 @@ def main() -> None:
     min_time = 0.3 if args.quick else 2.0
     rows = []
     print(f"{'B x N':>12} {'physics/s':>12} {'e2e/s':>12} {'e2e/phys':>9} "
-          f"{'ms/step':>8} {'us/robot':>9} {'compile s':>9}")
+          f"{'sync e2e/s':>11} {'sync/phys':>9} {'ms/step':>8} {'us/robot':>9} "
+          f"{'compile s':>9}")
     for b, n in sizes:
         r = bench(b, n, min_time)
         rows.append(r)
         print(f"{b:>5} x {n:<5} {r['physics_rate']:>12,.0f} {r['end_to_end_rate']:>12,.0f} "
-              f"{r['ratio']:>9.2f} {r['end_to_end_ms']:>8.2f} {r['us_per_robot']:>9.3f} "
-              f"{r['compile_s']:>9.2f}", flush=True)
+              f"{r['ratio']:>9.2f} {r['end_to_end_sync_rate']:>11,.0f} "
+              f"{r['ratio_sync']:>9.2f} {r['end_to_end_ms']:>8.2f} "
+              f"{r['us_per_robot']:>9.3f} {r['compile_s']:>9.2f}", flush=True)
     by_n = {(r["batch"], r["n_robots"]): r for r in rows}
     summary = {}
     if (1, 100) in by_n and (1, 10000) in by_n:

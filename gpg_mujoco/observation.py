@@ -59,7 +59,7 @@ def _select(dist2: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
     if k == 0:
         return np.zeros((b, q, 0), dtype=np.int64), np.zeros((b, q, 0))
     if p <= 16 or k >= p:  # tiny rows: a full sort beats partition + sort
-        idx = np.argsort(dist2, axis=2, kind="stable")[:, :, :k]
+        idx = np.argsort(dist2, axis=2)[:, :, :k]
         return idx, np.sqrt(np.take_along_axis(dist2, idx, axis=2))
     idx = np.argpartition(dist2, k - 1, axis=2)[:, :, :k]
     d2 = np.take_along_axis(dist2, idx, axis=2)
