@@ -455,57 +455,18 @@ class DiskRenderer:
 METHODS = ("capt", "greedy", "hungarian")
 
 
-class _CAPT:
-    """CAPT per episode, planned from the positions at each reset (step 0) of that episode."""
-
-    def __init__(self, world: DiskWorld) -> None:
-        self.plans: list[Any] = [None] * world.batch_size
-        self.t0 = np.zeros(world.batch_size)
-
-    def __call__(self, obs: dict[str, np.ndarray], world: DiskWorld) -> np.ndarray:
-        from gpg_mujoco.baselines.capt import CAPTController, plan_capt
-
-        cfg = world.config
-        pos, vel = world.positions, world.velocities
-        out = np.zeros_like(pos)
-        for b in range(world.batch_size):
-            if self.plans[b] is None or world.steps[b] == 0:
-                if cfg.dynamics == "single_integrator":
-                    plan = plan_capt(pos[b], world.goals[b], v_max=cfg.max_speed,
-                                     profile="linear")
-                else:
-                    plan = plan_capt(pos[b], world.goals[b], v_max=cfg.max_speed,
-                                     a_max=cfg.max_accel, profile="cubic")
-                self.plans[b] = CAPTController.from_config(plan, cfg)
-                self.t0[b] = world.steps[b] * cfg.control_timestep
-            t = world.steps[b] * cfg.control_timestep - self.t0[b]
-            out[b] = self.plans[b].action(t, pos[b], vel[b])
-        return out
-
-
 def method_controller(world: DiskWorld, method: str) -> Controller:
-    """A baseline controller: "capt", "greedy" or "hungarian".
+    """A baseline controller by name, the same object `gpg-mujoco evaluate` judges.
 
-    capt plans once per episode at its reset (step 0): squared-distance assignment and one
-    shared time scaling, profile "linear" for single integrators ("cubic" with a_max for point
-    masses), tracked by `CAPTController`.
-
-    The greedy and Hungarian experts command velocities (single-integrator tasks).
+    capt plans once per episode at its reset (squared-distance assignment, one shared time
+    scaling; cubic profile for point masses); greedy / hungarian are the experts.
     """
-    from gpg_mujoco.baselines.experts import greedy_expert, hungarian_expert
+    from gpg_mujoco.evaluation import make_controller
 
-    if method == "capt":
-        return _CAPT(world)
-    experts = {"greedy": greedy_expert, "hungarian": hungarian_expert}
-    if method not in experts:
+    if method not in METHODS:
         raise ValueError(f"unknown method {method!r}; choose one of {METHODS}")
-    expert = experts[method]
-
-    def control(obs: dict[str, np.ndarray], w: DiskWorld) -> np.ndarray:
-        return expert(w.positions, w.goals, max_speed=w.config.max_speed,
-                      control_dt=w.config.control_timestep)
-
-    return control
+    del world  # controllers read the world they are called with
+    return make_controller(method)
 
 
 def resolve_policy_path(path: str | os.PathLike[str]) -> Path:
