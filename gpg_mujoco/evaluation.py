@@ -312,6 +312,9 @@ def rollout(controller: Controller, config: WorldConfig, episodes: int = 100, se
         obst_coll = np.zeros(b, dtype=np.int64)
         wall = 0.0
         calls = 0
+        # Huge swarms: one episode takes minutes, so show progress per control step too.
+        steps_bar = tqdm(total=cfg.episode_steps, desc=f"  {cfg.n_robots} robots", unit="step",
+                         disable=not progress or cfg.n_robots * b < 1000, leave=False)
         while not finished.all():
             t0 = time.perf_counter()
             actions = controller(obs, world)
@@ -333,7 +336,9 @@ def rollout(controller: Controller, config: WorldConfig, episodes: int = 100, se
                 final.setdefault(key, np.zeros_like(info[key]))
                 final[key][ending] = info[key][ending]
             finished |= res.done
+            steps_bar.update(1)
         interventions = getattr(controller, "episode_interventions", None)
+        steps_bar.close()
         for e in range(b):
             if len(records) == episodes:
                 break
