@@ -31,14 +31,19 @@ def domain_tasks(domain: str) -> dict[str, dict[str, Any]]:
     return {name: {**defaults, **table} for name, table in data.get("tasks", {}).items()}
 
 
-def task_config(domain: str, task: str, **overrides: Any) -> WorldConfig:
-    """The WorldConfig of `domain/task` with `overrides` applied (any WorldConfig field)."""
+def task_config(domain: str, task: str, *, config_type: Any = WorldConfig,
+                **overrides: Any) -> Any:
+    """The config of `domain/task` with `overrides` applied (any field of `config_type`).
+
+    Disks use WorldConfig; a domain with its own config class (quadrotors) passes it, and
+    anything with a `from_dict` classmethod works.
+    """
     tasks = domain_tasks(domain)
     if task not in tasks:
         raise ValueError(f"unknown task {task!r} in domain {domain!r}; valid tasks: "
                          f"{sorted(tasks)}")
     table = {k: v for k, v in tasks[task].items() if k not in _NON_WORLD_KEYS}
-    return WorldConfig.from_dict({**table, **overrides})
+    return config_type.from_dict({**table, **overrides})
 
 
 SENSING_FIELDS = ("sense_robots", "sense_goals", "sense_obstacles", "degree", "sense_range",

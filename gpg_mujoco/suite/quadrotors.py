@@ -15,6 +15,7 @@ from typing import Any
 import numpy as np
 from dm_control.utils import containers
 
+from gpg_mujoco import tasks
 from gpg_mujoco.quadrotor.config import QuadrotorConfig
 from gpg_mujoco.quadrotor.world import QuadrotorWorld
 from gpg_mujoco.suite.environment import DisksEnvironment
@@ -22,17 +23,9 @@ from gpg_mujoco.tasks import domain_tasks
 
 DOMAIN = "quadrotors"
 SUITE = containers.TaggedTasks()
-_NON_CONFIG_KEYS = ("tags", "description")
-
-
 def task_config(task: str, **overrides: Any) -> QuadrotorConfig:
     """The QuadrotorConfig of `quadrotors/task` with `overrides` (any field of either config)."""
-    tasks = domain_tasks(DOMAIN)
-    if task not in tasks:
-        raise ValueError(f"unknown task {task!r} in domain {DOMAIN!r}; valid tasks: "
-                         f"{sorted(tasks)}")
-    table = {k: v for k, v in tasks[task].items() if k not in _NON_CONFIG_KEYS}
-    return QuadrotorConfig.from_dict({**table, **overrides})
+    return tasks.task_config(DOMAIN, task, config_type=QuadrotorConfig, **overrides)
 
 
 class QuadrotorEnvironment(DisksEnvironment):
