@@ -32,11 +32,10 @@ from typing import Any
 
 import numpy as np
 import torch
-from scipy.optimize import linear_sum_assignment
 from tqdm import tqdm
 
-from gpg_mujoco.baselines.capt import CAPTController, plan_capt
-from gpg_mujoco.baselines.experts import greedy_assignment
+from gpg_mujoco.baselines.capt import CAPTController, assign, plan_capt
+from gpg_mujoco.baselines.experts import goal_seeking_action, greedy_assignment
 from gpg_mujoco.config import WorldConfig
 from gpg_mujoco.world import DiskWorld
 
@@ -121,24 +120,14 @@ def velocity_command(world: DiskWorld, v_des: np.ndarray, k_v: float = 4.0) -> n
 
 
 def _assign_batch(pos: np.ndarray, goals: np.ndarray, greedy: bool = False) -> np.ndarray:
-    """Goal of each robot (B, N, 2) under the squared-distance (or greedy) assignment."""
-    out = np.empty_like(pos)
-    for b in range(pos.shape[0]):
-        if greedy:
-            phi = greedy_assignment(pos[b], goals[b])
-        else:
-            d = goals[b][None, :, :] - pos[b][:, None, :]
-            rows, cols = linear_sum_assignment(np.einsum("ijk,ijk->ij", d, d))
-            phi = np.empty(len(rows), dtype=np.intp)
-            phi[rows] = cols
-        out[b] = goals[b][phi]
-    return out
+    """Goal of each robot (B, N, d) under the squared-distance (or greedy) assignment."""
+    pick = greedy_assignment if greedy else assign
+    return np.stack([goals[b][pick(pos[b], goals[b])] for b in range(pos.shape[0])])
 
 
 def _goal_seeking(delta: np.ndarray, speed: float, tau: float) -> np.ndarray:
-    """Velocity towards targets at `speed`, slowing as dist/tau when closer than speed*tau."""
-    dist = np.linalg.norm(delta, axis=-1, keepdims=True)
-    return delta / np.maximum(dist / speed, tau)
+    """Velocity (m/s) towards targets at `speed`, slowing to stop on them within tau."""
+    return speed * goal_seeking_action(np.zeros_like(delta), delta, speed, tau)
 
 
 def avoid_obstacles(world: DiskWorld, v: np.ndarray, margin: float = 0.3) -> np.ndarray:

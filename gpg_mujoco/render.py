@@ -481,21 +481,13 @@ def resolve_policy_path(path: str | os.PathLike[str]) -> Path:
 
 def policy_controller(path: str | os.PathLike[str], world: DiskWorld) -> Controller:
     """Deterministic (mean) actions of a saved policy; checks its observation layout."""
-    import torch
-
+    from gpg_mujoco import evaluation
     from gpg_mujoco.policy import load_policy
 
-    p = resolve_policy_path(path)
-    policy, _ = load_policy(p, expected_obs_dim=world.layout.size,
+    policy, _ = load_policy(resolve_policy_path(path), expected_obs_dim=world.layout.size,
                             expected_layout=world.layout.to_dict())
     policy.eval()
-
-    def control(obs: dict[str, np.ndarray], w: DiskWorld) -> np.ndarray:
-        act = policy.act(torch.as_tensor(obs["features"]), torch.as_tensor(obs["graph"]),
-                         deterministic=True)
-        return act.detach().cpu().numpy().astype(np.float64)
-
-    return control
+    return evaluation.policy_controller(policy, deterministic=True)
 
 
 # --------------------------------------------------------------------------------------------
