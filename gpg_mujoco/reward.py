@@ -46,7 +46,10 @@ def onsets(now: np.ndarray | list[np.ndarray], before: np.ndarray | list[np.ndar
                      for a, p in zip(now, before, strict=True)], dtype=np.int64)
 
 
-def shaped_reward(goals: np.ndarray, positions: np.ndarray, collisions: np.ndarray,
-                  collision_penalty: float) -> np.ndarray:
-    """Dense training reward (B,): -mean_g min_n ||g - r_n|| - penalty * collision onsets."""
-    return -nearest_robot_distance(goals, positions).mean(axis=1) - collision_penalty * collisions
+def shaped_reward(nearest: np.ndarray, collisions: np.ndarray, collision_penalty: float
+                  ) -> np.ndarray:
+    """Dense training reward (B,): -mean_g min_n ||g - r_n|| - penalty * collision onsets.
+
+    `nearest` (B,G) is each goal's distance to its nearest robot (`nearest_robot_distance`).
+    """
+    return -nearest.mean(axis=1) - collision_penalty * collisions

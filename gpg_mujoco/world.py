@@ -19,7 +19,7 @@ from gpg_mujoco import reward as rw
 from gpg_mujoco.config import ConfigError, WorldConfig
 from gpg_mujoco.formations import sample_formation, validate_positions
 from gpg_mujoco.observation import DENSE_MAX, ObservationLayout, kdtree, neighbourhoods, observe
-from gpg_mujoco.scene import SceneLayout, compile_scene
+from gpg_mujoco.scene import compile_scene
 
 _MAX_OBSTACLE_TRIES = 50
 
@@ -79,10 +79,6 @@ class DiskWorld:
     @property
     def velocities(self) -> np.ndarray:
         return self._qvel.copy()
-
-    @property
-    def scene_layout(self) -> SceneLayout:
-        return self.scene
 
     # Episodes ------------------------------------------------------------------------
     def _sample_obstacles(self, goals: np.ndarray, starts: np.ndarray) -> np.ndarray:
@@ -245,8 +241,8 @@ class DiskWorld:
         n_covered = (nearest <= cfg.goal_radius).sum(axis=1)
         all_covered = n_covered == cfg.n_robots
         if cfg.reward == "shaped":
-            reward = (-nearest.mean(axis=1)
-                      - cfg.collision_penalty * (collisions + obstacle_collisions))
+            reward = rw.shaped_reward(nearest, collisions + obstacle_collisions,
+                                      cfg.collision_penalty)
         else:
             reward = n_covered.astype(np.float64)
         done = (self.steps >= cfg.episode_steps) | self._unstable
