@@ -16,6 +16,11 @@ previous stage's weights. Within a stage:
    time-dependent average return; no learned critic). Optional PPO-style clipped epochs
    (`[stages.ppo]`) reuse each batch for several clipped-ratio updates.
 
+Episodes come from a rollout backend (`rollouts.py`): in-process DiskWorlds by default, Ray
+actors with `--backend ray`. A stage may mix layouts (`tasks = [...]`): its batch is split
+evenly over them, so one gradient step sees every layout (a stage per layout made the policy
+forget the previous ones).
+
 Reproducibility: every iteration reseeds the world RNG and the torch sampling generator from
 (seed, stage, phase, iteration), so the run is a deterministic function of the spec, and a
 checkpoint only has to hold weights, optimiser state and the position in the curriculum.
@@ -41,29 +46,13 @@ import torch
 from tqdm import tqdm
 
 from gpg_mujoco.config import WorldConfig, load_toml
-from gpg_mujoco.evaluation import (
-    capt_replan_expert,
-    code_version,
-    greedy_controller,
-    hungarian_controller,
-    load_task,
-    policy_controller,
-    rollout,
-    summarize,
-)
+from gpg_mujoco.evaluation import code_version, load_task, policy_controller, rollout, summarize
 from gpg_mujoco.observation import ObservationLayout
 from gpg_mujoco.policy import PolicyConfig, atomic_torch_save, build_policy, save_policy
+from gpg_mujoco.rollouts import BACKENDS, EXPERTS, make_backend, plan_chunks
 from gpg_mujoco.world import DiskWorld
 
 CHECKPOINT_FORMAT = "gpg-mujoco-train-state"
-EXPERTS = {  # name -> f(world, **expert_kwargs) -> normalised actions (B, N, 2)
-    "capt_replan": lambda world, **kw: capt_replan_expert(world, **kw),
-    "hungarian": lambda world, **kw: hungarian_controller(world, **kw),
-    "greedy": lambda world, **kw: greedy_controller(world, **kw),
-    "safe_hungarian": lambda world, **kw: capt_replan_expert(world, shared=False, **kw),
-    "safe_greedy": lambda world, **kw: capt_replan_expert(world, shared=False, greedy=True,
-                                                          **kw),
-}
 
 
 # ------------------------------------------------------------------------------------------
@@ -102,6 +91,10 @@ class TrainConfig:
     name: str = "stage"
     task: str = "disks/single_integrator_5"
     task_overrides: dict[str, Any] = field(default_factory=dict)
+    # Mixed-layout stage: the batch is split evenly over these tasks (same N and horizon);
+    # empty means [task]. `task` stays the one evaluated and recorded.
+    tasks: list[str] = field(default_factory=list)
+    rollout_chunks: int = 1            # chunks per task (units a rollout backend distributes)
     policy: dict[str, Any] = field(default_factory=dict)  # PolicyConfig fields
     batch_episodes: int = 64
     iterations: int = 100
@@ -133,12 +126,16 @@ class TrainConfig:
             raise ValueError(f"unknown expert {self.imitation.expert!r}; "
                              f"choose from {sorted(EXPERTS)}")
 
-    def world_config(self) -> WorldConfig:
+    def world_config(self, task: str | None = None) -> WorldConfig:
         overrides = dict(self.task_overrides)
         overrides.update(reward=self.reward, collision_penalty=self.collision_penalty)
         if self.episode_steps is not None:
             overrides["episode_steps"] = self.episode_steps
-        return load_task(self.task, **overrides)
+        return load_task(task or self.task, **overrides)
+
+    def world_configs(self) -> list[WorldConfig]:
+        """The training tasks of this stage (one, or several for a mixed-layout batch)."""
+        return [self.world_config(t) for t in (self.tasks or [self.task])]
 
     def eval_config(self) -> WorldConfig:
         """The task as evaluated: overrides of the sensing kept, training horizon not."""
@@ -204,54 +201,6 @@ def advantages(returns: torch.Tensor, baseline: str) -> torch.Tensor:
 
 def seeds_for(cfg: TrainConfig, stage: int, phase: int, iteration: int) -> list[int]:
     return [int(cfg.seed), stage, phase, iteration]
-
-
-def collect(policy: torch.nn.Module, world: DiskWorld, seed: list[int],
-            expert: str | None = None, beta: float = 0.0,
-            expert_kwargs: dict[str, Any] | None = None) -> dict[str, Any]:
-    """Roll out one batch of episodes (all reset together) and return stacked tensors.
-
-    Policy-gradient collection (expert=None): actions sampled from the policy.
-    DAgger collection: per episode, execute the expert (prob. beta) or the policy mean; the
-    expert's action is recorded as the label at every step.
-    """
-    world.rng = np.random.default_rng(seed)
-    gen = torch.Generator().manual_seed(int(np.random.SeedSequence(seed).generate_state(1)[0]))
-    obs = world.reset()
-    steps = world.config.episode_steps
-    b = world.batch_size
-    use_expert = torch.rand(b, generator=gen).numpy() < beta
-    feats, graphs, acts, labels, rewards = [], [], [], [], []
-    cov, coll, success = [], [], None
-    for _ in range(steps):
-        f = torch.from_numpy(obs["features"])
-        g = torch.from_numpy(obs["graph"])
-        if expert is None:
-            a = policy.act(f, g, deterministic=False, generator=gen).numpy().astype(np.float64)
-        else:
-            label = EXPERTS[expert](world, **(expert_kwargs or {}))
-            mean = policy.act(f, g, deterministic=True).numpy().astype(np.float64)
-            a = np.where(use_expert[:, None, None], label, mean)
-            labels.append(torch.from_numpy(label.astype(np.float32)))
-        feats.append(f)
-        graphs.append(g)
-        acts.append(torch.from_numpy(a.astype(np.float32)))
-        res = world.step(a)
-        obs = res.observation
-        rewards.append(res.reward)
-        cov.append(res.info["coverage"])
-        coll.append(res.info["collisions"] + res.info["obstacle_collisions"])
-        success = res.info["success"]
-    return {
-        "features": torch.stack(feats), "graph": torch.stack(graphs),
-        "actions": torch.stack(acts),
-        "labels": torch.stack(labels) if labels else None,
-        "rewards": np.stack(rewards),
-        "final_coverage": float(np.mean(cov[-1])),
-        "coverage_success": float(np.mean(np.asarray(cov[-1]) >= 1.0)),
-        "strict_success": float(np.mean(success)),
-        "collisions": float(np.sum(coll) / b),
-    }
 
 
 def log_prob_tb(policy: torch.nn.Module, batch: dict[str, Any],
@@ -394,8 +343,12 @@ class Logger:
 
 def train(stages: list[TrainConfig], out: str | os.PathLike[str], resume: bool = False,
           progress: bool = True, init_policy: str | None = None,
-          max_iterations: int | None = None) -> Path:
+          max_iterations: int | None = None, backend: str = "inprocess",
+          actors: int = 2) -> Path:
     """Run a curriculum; returns the path of the final policy.pt.
+
+    `backend` picks who runs the episodes (rollouts.BACKENDS; "ray" spreads each stage's
+    chunks over `actors` Ray actors); the trajectories do not depend on it.
 
     `max_iterations` stops after that many finished iterations in this call (used to test
     kill/resume); the checkpoint then lets `resume=True` carry on.
@@ -407,10 +360,11 @@ def train(stages: list[TrainConfig], out: str | os.PathLike[str], resume: bool =
     first = stages[0]
     layout = ObservationLayout.from_config(first.world_config()).to_dict()
     for i, st in enumerate(stages):
-        lay = ObservationLayout.from_config(st.world_config()).to_dict()
-        if lay != layout:
-            raise ValueError(f"stage {i} ({st.name}) has observation layout {lay}, stage 0 "
-                             f"has {layout}: all stages must share one layout")
+        for wc in st.world_configs():
+            lay = ObservationLayout.from_config(wc).to_dict()
+            if lay != layout:
+                raise ValueError(f"stage {i} ({st.name}) has observation layout {lay}, "
+                                 f"stage 0 has {layout}: all stages must share one layout")
     pcfg = PolicyConfig.from_dict(first.policy)
     torch.manual_seed(first.seed)
     world0 = DiskWorld(first.world_config(), batch_size=1, seed=first.seed)
@@ -450,8 +404,10 @@ def train(stages: list[TrainConfig], out: str | os.PathLike[str], resume: bool =
     stopped = False
     for s_idx in range(pos["stage"], len(stages)):
         cfg = stages[s_idx]
-        world = DiskWorld(cfg.world_config(), batch_size=cfg.batch_episodes, seed=cfg.seed)
-        n = world.config.n_robots
+        chunks = plan_chunks(cfg.world_configs(), cfg.batch_episodes, cfg.rollout_chunks)
+        rollouts = make_backend(backend, chunks, policy, seed=cfg.seed, actors=actors)
+        n = chunks[0].config.n_robots
+        steps = chunks[0].config.episode_steps
         phases = []
         if cfg.imitation is not None:
             phases.append(("imitation", cfg.imitation.iterations, cfg.imitation.lr))
@@ -484,14 +440,14 @@ def train(stages: list[TrainConfig], out: str | os.PathLike[str], resume: bool =
                     assert im is not None
                     frac = it / max(1, n_iter - 1)
                     beta = im.beta_start + (im.beta_end - im.beta_start) * frac
-                    batch = collect(policy, world, seed, expert=im.expert, beta=beta,
-                                    expert_kwargs=im.expert_kwargs)
+                    batch = rollouts.collect(policy, seed, expert=im.expert, beta=beta,
+                                             expert_kwargs=im.expert_kwargs)
                     buffer.append({k: batch[k] for k in ("features", "graph", "labels")})
                     del buffer[:-im.buffer]
                     data = {k: torch.cat([d[k] for d in buffer], dim=1) for k in buffer[0]}
                     loss = imitation_update(policy, optimizer, data, im, seed)
                 else:
-                    batch = collect(policy, world, seed)
+                    batch = rollouts.collect(policy, seed)
                     loss = pg_update(policy, optimizer, batch, cfg, n)["loss"]
                 dt = time.perf_counter() - t0
                 pos["iteration"] += 1
@@ -509,7 +465,7 @@ def train(stages: list[TrainConfig], out: str | os.PathLike[str], resume: bool =
                     "entropy": float(policy.entropy(n).detach()),
                     "log_std": float(policy.log_std.detach().mean()),
                     "loss": loss,
-                    "steps_per_s": cfg.batch_episodes * world.config.episode_steps / dt,
+                    "steps_per_s": cfg.batch_episodes * steps / dt,
                 }
                 logger.write(row)
                 bar.set_postfix(cov=f"{row['coverage_success']:.2f}",
@@ -526,6 +482,7 @@ def train(stages: list[TrainConfig], out: str | os.PathLike[str], resume: bool =
             else:  # stage == len(stages) marks a finished curriculum
                 pos.update(stage=s_idx + 1, phase=0, iteration=0)
             checkpoint(None)  # at a phase boundary the next phase starts a fresh optimiser
+        rollouts.close()
         if stopped:
             break
         if cfg.eval_episodes:
@@ -560,6 +517,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--resume", action="store_true",
                         help="continue from OUT/checkpoint.pt after the last finished iteration")
     parser.add_argument("--init", default=None, help="warm-start weights from a policy.pt")
+    parser.add_argument("--backend", choices=BACKENDS, default="inprocess",
+                        help="rollout backend (ray: connect to RAY_ADDRESS or start locally)")
+    parser.add_argument("--ray-actors", type=int, default=2,
+                        help="Ray rollout actors (each owns some of a stage's chunks)")
     parser.add_argument("--no-progress", action="store_true")
 
 
@@ -567,6 +528,6 @@ def run(args: argparse.Namespace) -> int:
     stages = load_spec(args.spec)
     out = Path(args.out) if args.out else Path("runs") / Path(args.spec).stem
     final = train(stages, out, resume=args.resume, progress=not args.no_progress,
-                  init_policy=args.init)
+                  init_policy=args.init, backend=args.backend, actors=args.ray_actors)
     print(f"wrote {final}")
     return 0

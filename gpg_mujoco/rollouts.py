@@ -1,0 +1,242 @@
+"""Rollout backends: who runs the training episodes, in-process or on Ray actors.
+
+A training batch is split into *chunks*: fixed groups of episodes of one task (a stage that
+mixes layouts has at least one chunk per task). Chunk c of iteration seed s is always seeded
+with (s, c), so the trajectories are a function of the spec alone, whichever backend runs the
+chunks and in whatever order they finish: `InProcessRollouts` steps them one after the other
+in this process, `RayRollouts` gives each Ray actor a fixed share of the chunks, sends it the
+weights once per iteration and gathers the chunks in order. The learner stays in the driver.
+
+Ray is imported only by `RayRollouts` (`pip install .[ray]`).
+"""
+
+from __future__ import annotations
+
+import copy
+import os
+from dataclasses import dataclass
+from typing import Any, Protocol
+
+import numpy as np
+import torch
+
+from gpg_mujoco.config import WorldConfig
+from gpg_mujoco.evaluation import capt_replan_expert, greedy_controller, hungarian_controller
+from gpg_mujoco.world import DiskWorld
+
+EXPERTS = {  # name -> f(world, **expert_kwargs) -> normalised actions (B, N, dim)
+    "capt_replan": lambda world, **kw: capt_replan_expert(world, **kw),
+    "hungarian": lambda world, **kw: hungarian_controller(world, **kw),
+    "greedy": lambda world, **kw: greedy_controller(world, **kw),
+    "safe_hungarian": lambda world, **kw: capt_replan_expert(world, shared=False, **kw),
+    "safe_greedy": lambda world, **kw: capt_replan_expert(world, shared=False, greedy=True,
+                                                          **kw),
+}
+BACKENDS = ("inprocess", "ray")
+
+
+def collect(policy: torch.nn.Module, world: DiskWorld, seed: list[int],
+            expert: str | None = None, beta: float = 0.0,
+            expert_kwargs: dict[str, Any] | None = None) -> dict[str, Any]:
+    """Roll out one batch of episodes (all reset together) and return stacked tensors.
+
+    Policy-gradient collection (expert=None): actions sampled from the policy.
+    DAgger collection: per episode, execute the expert (prob. beta) or the policy mean; the
+    expert's action is recorded as the label at every step.
+    """
+    world.rng = np.random.default_rng(seed)
+    gen = torch.Generator().manual_seed(int(np.random.SeedSequence(seed).generate_state(1)[0]))
+    obs = world.reset()
+    steps = world.config.episode_steps
+    b = world.batch_size
+    use_expert = torch.rand(b, generator=gen).numpy() < beta
+    feats, graphs, acts, labels, rewards = [], [], [], [], []
+    cov, coll, success = [], [], None
+    with torch.no_grad():
+        for _ in range(steps):
+            f = torch.from_numpy(obs["features"])
+            g = torch.from_numpy(obs["graph"])
+            if expert is None:
+                a = policy.act(f, g, deterministic=False, generator=gen).numpy()
+            else:
+                label = EXPERTS[expert](world, **(expert_kwargs or {}))
+                mean = policy.act(f, g, deterministic=True).numpy()
+                a = np.where(use_expert[:, None, None], label, mean)
+                labels.append(torch.from_numpy(label.astype(np.float32)))
+            a = a.astype(np.float64)
+            feats.append(f)
+            graphs.append(g)
+            acts.append(torch.from_numpy(a.astype(np.float32)))
+            res = world.step(a)
+            obs = res.observation
+            rewards.append(res.reward)
+            cov.append(res.info["coverage"])
+            coll.append(res.info["collisions"] + res.info["obstacle_collisions"])
+            success = res.info["success"]
+    final = np.asarray(cov[-1])
+    return {
+        "features": torch.stack(feats), "graph": torch.stack(graphs),
+        "actions": torch.stack(acts),
+        "labels": torch.stack(labels) if labels else None,
+        "rewards": np.stack(rewards),
+        "final_coverage": float(np.mean(final)),
+        "coverage_success": float(np.mean(final >= 1.0)),
+        "strict_success": float(np.mean(success)),
+        "collisions": float(np.sum(coll) / b),
+        "episodes": b,
+    }
+
+
+def merge(batches: list[dict[str, Any]]) -> dict[str, Any]:
+    """Concatenate chunk batches along the episode axis; statistics weighted by episodes."""
+    if len(batches) == 1:
+        return batches[0]
+    w = np.array([bt["episodes"] for bt in batches], dtype=np.float64)
+    out: dict[str, Any] = {
+        k: torch.cat([bt[k] for bt in batches], dim=1)
+        for k in ("features", "graph", "actions")
+    }
+    out["labels"] = (None if batches[0]["labels"] is None
+                     else torch.cat([bt["labels"] for bt in batches], dim=1))
+    out["rewards"] = np.concatenate([bt["rewards"] for bt in batches], axis=1)
+    for k in ("final_coverage", "coverage_success", "strict_success", "collisions"):
+        out[k] = float(np.dot(w, [bt[k] for bt in batches]) / w.sum())
+    out["episodes"] = int(w.sum())
+    return out
+
+
+@dataclass(frozen=True)
+class Chunk:
+    """`episodes` episodes of `config`, seeded by the iteration seed plus [index]."""
+
+    index: int
+    config: WorldConfig
+    episodes: int
+
+
+def plan_chunks(configs: list[WorldConfig], batch_episodes: int, chunks: int = 1
+                ) -> list[Chunk]:
+    """Split `batch_episodes` evenly over the tasks, and each task's share into `chunks`.
+
+    Every chunk must hold at least one episode, and all tasks must share the number of robots
+    and the episode length (the batch is one (T, B, N, ...) tensor).
+    """
+    if not configs:
+        raise ValueError("plan_chunks needs at least one task config")
+    if chunks < 1:
+        raise ValueError(f"rollout_chunks must be >= 1, got {chunks}")
+    shapes = {(c.n_robots, c.episode_steps) for c in configs}
+    if len(shapes) != 1:
+        raise ValueError(f"mixed-layout tasks must share n_robots and episode_steps, got "
+                         f"(n_robots, episode_steps) = {sorted(shapes)}")
+    parts = len(configs) * chunks
+    if batch_episodes < parts:
+        raise ValueError(f"batch_episodes = {batch_episodes} must be >= tasks x rollout_chunks "
+                         f"= {len(configs)} x {chunks} = {parts}")
+    sizes = [batch_episodes // parts + (1 if i < batch_episodes % parts else 0)
+             for i in range(parts)]
+    return [Chunk(i, configs[i // chunks], sizes[i]) for i in range(parts)]
+
+
+def chunk_seed(seed: list[int], chunk: Chunk, n_chunks: int) -> list[int]:
+    # A single chunk keeps the plain iteration seed (the run before chunking existed).
+    return list(seed) if n_chunks == 1 else [*seed, chunk.index]
+
+
+class RolloutBackend(Protocol):
+    """What the training loop needs: one merged batch per call, then close()."""
+
+    chunks: list[Chunk]
+
+    def collect(self, policy: torch.nn.Module, seed: list[int], expert: str | None = None,
+                beta: float = 0.0, expert_kwargs: dict[str, Any] | None = None
+                ) -> dict[str, Any]: ...
+
+    def close(self) -> None: ...
+
+
+class InProcessRollouts:
+    """Every chunk is a DiskWorld in this process (the default backend)."""
+
+    def __init__(self, chunks: list[Chunk], seed: int = 0) -> None:
+        self.chunks = chunks
+        self.worlds = [DiskWorld(c.config, batch_size=c.episodes, seed=seed) for c in chunks]
+
+    def collect(self, policy: torch.nn.Module, seed: list[int], expert: str | None = None,
+                beta: float = 0.0, expert_kwargs: dict[str, Any] | None = None
+                ) -> dict[str, Any]:
+        n = len(self.chunks)
+        return merge([collect(policy, w, chunk_seed(seed, c, n), expert, beta, expert_kwargs)
+                      for c, w in zip(self.chunks, self.worlds, strict=True)])
+
+    def close(self) -> None:
+        self.worlds = []
+
+
+class _RolloutWorker:
+    """A Ray actor: owns the worlds of its chunks and a private copy of the policy."""
+
+    def __init__(self, chunks: list[Chunk], policy: torch.nn.Module, n_chunks: int,
+                 seed: int) -> None:
+        torch.set_num_threads(1)
+        self.chunks = chunks
+        self.n_chunks = n_chunks
+        self.policy = policy
+        self.worlds = [DiskWorld(c.config, batch_size=c.episodes, seed=seed) for c in chunks]
+
+    def collect(self, weights: dict[str, torch.Tensor], seed: list[int], expert: str | None,
+                beta: float, expert_kwargs: dict[str, Any] | None) -> list[dict[str, Any]]:
+        self.policy.load_state_dict(weights)
+        return [collect(self.policy, w, chunk_seed(seed, c, self.n_chunks), expert, beta,
+                        expert_kwargs) for c, w in zip(self.chunks, self.worlds, strict=True)]
+
+
+class RayRollouts:
+    """Chunks spread round-robin over `actors` Ray actors; weights sent once per iteration.
+
+    Connects to RAY_ADDRESS when set, else starts (or reuses) a local Ray.
+    """
+
+    def __init__(self, chunks: list[Chunk], policy: torch.nn.Module, actors: int = 2,
+                 seed: int = 0) -> None:
+        try:
+            import ray
+        except ImportError as exc:  # pragma: no cover - depends on the extra
+            raise ImportError("the Ray rollout backend needs Ray: pip install .[ray]") from exc
+        if actors < 1:
+            raise ValueError(f"ray actors must be >= 1, got {actors}")
+        self._ray = ray
+        if not ray.is_initialized():
+            ray.init(address=os.environ.get("RAY_ADDRESS"), ignore_reinit_error=True,
+                     log_to_driver=False)
+        self.chunks = chunks
+        actors = min(actors, len(chunks))
+        worker = ray.remote(num_cpus=1)(_RolloutWorker)
+        self.shares = [chunks[a::actors] for a in range(actors)]
+        self.actors = [worker.remote(share, copy.deepcopy(policy), len(chunks), seed)
+                       for share in self.shares]
+
+    def collect(self, policy: torch.nn.Module, seed: list[int], expert: str | None = None,
+                beta: float = 0.0, expert_kwargs: dict[str, Any] | None = None
+                ) -> dict[str, Any]:
+        ray = self._ray
+        weights = ray.put({k: v.detach().clone() for k, v in policy.state_dict().items()})
+        parts = ray.get([a.collect.remote(weights, list(seed), expert, beta, expert_kwargs)
+                         for a in self.actors])
+        by_index = {c.index: bt for share, got in zip(self.shares, parts, strict=True)
+                    for c, bt in zip(share, got, strict=True)}
+        return merge([by_index[c.index] for c in self.chunks])
+
+    def close(self) -> None:
+        for a in self.actors:
+            self._ray.kill(a)
+        self.actors = []
+
+
+def make_backend(name: str, chunks: list[Chunk], policy: torch.nn.Module, seed: int = 0,
+                 actors: int = 2) -> RolloutBackend:
+    if name == "inprocess":
+        return InProcessRollouts(chunks, seed=seed)
+    if name == "ray":
+        return RayRollouts(chunks, policy, actors=actors, seed=seed)
+    raise ValueError(f"unknown rollout backend {name!r}; choose from {list(BACKENDS)}")

@@ -1,0 +1,103 @@
+"""Rollout backends: chunk planning, mixed-layout batches, and Ray == in-process."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from gpg_mujoco.evaluation import load_task
+from gpg_mujoco.policy import PolicyConfig, build_policy, load_policy
+from gpg_mujoco.rollouts import InProcessRollouts, make_backend, plan_chunks
+from gpg_mujoco.training import load_spec, train
+
+torch.set_num_threads(1)
+
+
+def small_config(task: str = "disks/single_integrator_3", steps: int = 6):
+    return load_task(task, episode_steps=steps)
+
+
+def small_policy(config) -> torch.nn.Module:
+    torch.manual_seed(0)
+    from gpg_mujoco.world import DiskWorld
+
+    obs_dim = DiskWorld(config, batch_size=1).reset()["features"].shape[-1]
+    return build_policy(PolicyConfig.from_dict({"kind": "gnn", "hidden": [8], "taps": 2}),
+                        obs_dim, config.dim)
+
+
+def test_plan_chunks_splits_evenly_and_validates():
+    a, b = small_config(), small_config("disks/point_mass_3")
+    chunks = plan_chunks([a, b], batch_episodes=7, chunks=2)
+    assert [c.episodes for c in chunks] == [2, 2, 2, 1]
+    assert [c.config for c in chunks] == [a, a, b, b]
+    with pytest.raises(ValueError, match="batch_episodes"):
+        plan_chunks([a, b], batch_episodes=3, chunks=2)
+    with pytest.raises(ValueError, match="rollout_chunks"):
+        plan_chunks([a], batch_episodes=4, chunks=0)
+    with pytest.raises(ValueError, match="n_robots"):
+        plan_chunks([a, small_config("disks/single_integrator_5")], batch_episodes=4)
+    with pytest.raises(ValueError, match="unknown rollout backend"):
+        make_backend("mpi", plan_chunks([a], 2), small_policy(a))
+
+
+def test_chunks_are_seeded_apart_and_merged_in_order():
+    cfg = small_config()
+    policy = small_policy(cfg)
+    one = InProcessRollouts(plan_chunks([cfg], 4, chunks=1)).collect(policy, [1, 0, 1, 0])
+    two = InProcessRollouts(plan_chunks([cfg], 4, chunks=2)).collect(policy, [1, 0, 1, 0])
+    assert one["features"].shape == two["features"].shape == (6, 4, 3, one["features"].shape[-1])
+    assert two["episodes"] == 4 and two["rewards"].shape == (6, 4)
+    # chunks get their own seeds: the two halves are different episodes
+    assert not torch.equal(two["features"][0, :2], two["features"][0, 2:])
+    again = InProcessRollouts(plan_chunks([cfg], 4, chunks=2)).collect(policy, [1, 0, 1, 0])
+    assert torch.equal(two["actions"], again["actions"])
+
+
+def test_mixed_layout_stage_trains_on_every_task(tmp_path):
+    spec = {"defaults": {"task": "disks/single_integrator_3",
+                         "tasks": ["disks/single_integrator_3", "disks/point_mass_3"],
+                         "batch_episodes": 4, "episode_steps": 5, "iterations": 1,
+                         "policy": {"kind": "gnn", "hidden": [8], "taps": 2}}}
+    stages = load_spec(spec)
+    assert [c.dynamics for c in stages[0].world_configs()] == ["single_integrator",
+                                                               "point_mass"]
+    path = train(stages, tmp_path, progress=False)
+    policy, ckpt = load_policy(path)
+    assert ckpt["metadata"]["finished"]
+
+
+@pytest.fixture(scope="module")
+def local_ray():
+    ray = pytest.importorskip("ray")
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False,
+             ignore_reinit_error=True)
+    yield ray
+    ray.shutdown()
+
+
+def test_ray_rollouts_equal_in_process(local_ray):
+    cfg = small_config()
+    policy = small_policy(cfg)
+    chunks = plan_chunks([cfg, small_config("disks/point_mass_3")], 6, chunks=2)
+    local = InProcessRollouts(chunks).collect(policy, [2, 0, 0, 5])
+    remote_backend = make_backend("ray", chunks, policy, actors=2)
+    try:
+        remote = remote_backend.collect(policy, [2, 0, 0, 5])
+    finally:
+        remote_backend.close()
+    for k in ("features", "graph", "actions"):
+        assert torch.equal(local[k], remote[k]), k
+    np.testing.assert_array_equal(local["rewards"], remote["rewards"])
+    assert local["final_coverage"] == remote["final_coverage"]
+
+
+def test_training_on_ray_gives_the_same_weights(local_ray, tmp_path):
+    spec = {"defaults": {"task": "disks/single_integrator_3", "batch_episodes": 4,
+                         "rollout_chunks": 2, "episode_steps": 5, "iterations": 2,
+                         "seed": 4, "policy": {"kind": "gnn", "hidden": [8], "taps": 2}}}
+    a = train(load_spec(spec), tmp_path / "a", progress=False)
+    b = train(load_spec(spec), tmp_path / "b", progress=False, backend="ray", actors=2)
+    wa, wb = load_policy(a)[0].state_dict(), load_policy(b)[0].state_dict()
+    assert all(torch.equal(wa[k], wb[k]) for k in wa)
