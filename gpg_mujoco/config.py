@@ -87,6 +87,9 @@ class WorldConfig:
     sense_obstacles: int = 0           # M nearest obstacles observed
     sense_range: float | None = None   # entities farther than this are masked out (zeroed)
     sense_clip: float | None = None    # relative vectors longer than this are shortened to it
+    # Sensed goals skip markers taken by another robot (one within goal_radius): a robot sees
+    # which goals are occupied, as a camera would. Lets dense swarms stop chasing taken goals.
+    sense_free_goals: bool = False
     degree: int = 2                    # communication graph: nearest robots besides self
     goals: FormationSpec = field(default_factory=FormationSpec)
     starts: FormationSpec = field(default_factory=FormationSpec)

@@ -37,11 +37,12 @@ from tqdm import tqdm
 from gpg_mujoco.baselines.capt import CAPTController, assign, plan_capt
 from gpg_mujoco.baselines.experts import goal_seeking_action, greedy_assignment
 from gpg_mujoco.config import WorldConfig
+from gpg_mujoco.observation import free_goal_knn, kdtree
 from gpg_mujoco.world import DiskWorld
 
 Controller = Callable[[dict[str, np.ndarray], DiskWorld], np.ndarray]
 METHODS = ("gpg", "gpg_vo", "capt", "orca", "hungarian", "greedy", "capt_replan",
-           "safe_hungarian", "safe_greedy")
+           "safe_hungarian", "safe_greedy", "local_greedy")
 
 
 # ------------------------------------------------------------------------------------------
@@ -152,18 +153,65 @@ def avoid_obstacles(world: DiskWorld, v: np.ndarray, margin: float = 0.3) -> np.
 
 
 def separate_robots(world: DiskWorld, v: np.ndarray, margin: float = 0.12) -> np.ndarray:
-    """Remove the approaching component of velocity between robots closer than 2r + margin."""
+    """Remove the approaching component of velocity between robots closer than 2r + margin.
+
+    Sparse over the pairs within reach (KD-tree per episode), so it runs at any N.
+    """
     cfg = world.config
     pos = world.positions
-    rel = pos[:, :, None, :] - pos[:, None, :, :]           # i - j
-    dist = np.linalg.norm(rel, axis=-1, keepdims=True)
-    n_robots = pos.shape[1]
-    eye = np.eye(n_robots, dtype=bool)[None, :, :, None]
-    n = np.where(eye, 0.0, rel / np.maximum(dist, 1e-9))
-    clearance = dist - 2 * cfg.robot_radius
-    w = np.where(eye, 0.0, np.clip(1.0 - clearance / margin, 0.0, 1.0))
-    closing = np.maximum(0.0, -(v[:, :, None, :] * n).sum(-1, keepdims=True))
-    return v + (w * closing * n).sum(axis=2)
+    reach = 2 * cfg.robot_radius + margin
+    out = v.copy()
+    for b in range(pos.shape[0]):
+        pairs = kdtree(pos[b]).query_pairs(reach, output_type="ndarray")
+        if not len(pairs):
+            continue
+        i, j = pairs[:, 0], pairs[:, 1]
+        rel = pos[b, i] - pos[b, j]                                     # i - j
+        dist = np.linalg.norm(rel, axis=-1, keepdims=True)
+        n = rel / np.maximum(dist, 1e-9)
+        w = np.clip(1.0 - (dist - 2 * cfg.robot_radius) / margin, 0.0, 1.0)
+        # i is pushed along +n when closing on j, j along -n when closing on i
+        close_i = np.maximum(0.0, -(v[b, i] * n).sum(-1, keepdims=True))
+        close_j = np.maximum(0.0, (v[b, j] * n).sum(-1, keepdims=True))
+        np.add.at(out[b], i, w * close_i * n)
+        np.add.at(out[b], j, -w * close_j * n)
+    return out
+
+
+def nearest_free_goals(world: DiskWorld) -> tuple[np.ndarray, np.ndarray]:
+    """Each robot's nearest goal that no other robot occupies (B,N,d), and whether it has one.
+
+    A robot on a goal keeps it. This is what `sense_free_goals` lets a robot see: its first
+    goal slot.
+    """
+    cfg = world.config
+    pos = world.positions
+    target = pos.copy()
+    found = np.zeros(pos.shape[:2], dtype=bool)
+    for b in range(pos.shape[0]):
+        nearest, occupant = kdtree(pos[b]).query(world.goals[b], k=1)
+        idx, dist = free_goal_knn(world.goals[b], nearest, occupant, pos[b], 1,
+                                  cfg.goal_radius)
+        found[b] = np.isfinite(dist[:, 0])
+        target[b, found[b]] = world.goals[b, idx[found[b], 0]]
+    return target, found
+
+
+def local_greedy_controller(world: DiskWorld, tau: float = 0.15, robot_margin: float = 0.12,
+                            obstacle_margin: float = 0.3, safety: bool = True) -> np.ndarray:
+    """Decentralised reference and imitation expert: full speed to the nearest free goal.
+
+    Every input is local (the nearest unoccupied goal, the robots about to touch, nearby
+    obstacles), so a policy with `sense_free_goals` can represent it exactly, at any N:
+    unlike the assignment experts, it does not ask a robot to know where the whole swarm is.
+    """
+    cfg = world.config
+    target, _ = nearest_free_goals(world)
+    v = _goal_seeking(target - world.positions, cfg.max_speed, tau)
+    if safety:
+        v = avoid_obstacles(world, v, margin=obstacle_margin)
+        v = separate_robots(world, v, margin=robot_margin)
+    return velocity_command(world, v)
 
 
 def capt_replan_expert(world: DiskWorld, tau: float = 0.5, speed_fraction: float = 1.0,
@@ -263,6 +311,8 @@ def make_controller(method: str, policy: torch.nn.Module | None = None,
         return lambda obs, world: capt_replan_expert(world, shared=False)
     if method == "safe_greedy":
         return lambda obs, world: capt_replan_expert(world, shared=False, greedy=True)
+    if method == "local_greedy":
+        return lambda obs, world: local_greedy_controller(world)
     raise ValueError(f"unknown method {method!r}; choose from {METHODS}")
 
 

@@ -56,6 +56,10 @@ CUBE_LIFT = 1.0          # metres between the ground and a cube with a 2-D centr
 _TOL = 1e-9              # relative slack on min_separation for round-off (e.g. exact spacings)
 _MAX_DRAWS_PER_POINT = 200  # dart-throwing budget: candidates drawn per requested point
 
+# Every 2-D formation also takes `jitter` (metres: the whole formation is shifted by a uniform
+# offset in [-jitter, jitter]^2) and `rotate` (true: turned by a uniform random angle about
+# its centre): rigid motions, so a fixed layout becomes a distribution to train on.
+_RIGID = frozenset({"jitter", "rotate"})
 _PARAMS: dict[str, frozenset[str]] = {
     "random": frozenset(),
     "line": frozenset({"angle", "spacing"}),
@@ -363,10 +367,20 @@ def sample_formation(spec: FormationSpec, n: int, *, rng: np.random.Generator,
         raise ConfigError(f"{spec.name} formation: center must be 2 or 3 finite numbers, "
                           f"got {spec.center!r}")
     params = dict(spec.params)
-    unknown = sorted(set(params) - _PARAMS[spec.name])
+    unknown = sorted(set(params) - _PARAMS[spec.name] - _RIGID)
     if unknown:
         raise ConfigError(f"unknown parameter(s) {unknown} for formation {spec.name!r}; "
-                          f"allowed: {sorted(_PARAMS[spec.name])}")
+                          f"allowed: {sorted(_PARAMS[spec.name] | _RIGID)}")
+    jitter = _number(params, "jitter", 0.0, positive=False)
+    rotate = params.pop("rotate", False)
+    params.pop("jitter", None)
+    if jitter is None or jitter < 0:
+        raise ConfigError(f"formation parameter jitter must be >= 0, got {jitter!r}")
+    if not isinstance(rotate, bool):
+        raise ConfigError(f"formation parameter rotate must be true or false, got {rotate!r}")
+    if (jitter or rotate) and (dim == 3 or spec.name == "cube"):
+        raise ConfigError("formation parameters jitter and rotate are 2-D only; remove them "
+                          f"from the {spec.name!r} formation with dim = {dim}")
 
     if spec.name == "random" and dim == 3:
         pts = _random_volume(n, scale, rng, sep)
@@ -376,6 +390,10 @@ def sample_formation(spec: FormationSpec, n: int, *, rng: np.random.Generator,
         pts = pts + (center if len(center) == 3 else np.append(center, side / 2 + CUBE_LIFT))
     else:
         pts = _BUILDERS[spec.name](n, scale, params, rng, sep)
+        if rotate:  # rigid motions keep every separation
+            pts = pts @ _rotation(float(rng.uniform(0.0, 2 * math.pi))).T
+        if jitter:
+            pts = pts + rng.uniform(-jitter, jitter, size=2)
         pts = pts + center[:2]
         if dim == 3:
             z = center[2] if len(center) == 3 else 0.0

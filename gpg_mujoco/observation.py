@@ -29,10 +29,12 @@ class ObservationLayout:
     sense_robots: int
     sense_goals: int
     sense_obstacles: int
+    free_goals: bool = False  # goal slots hold the nearest *unoccupied* goals
 
     @classmethod
     def from_config(cls, config: WorldConfig) -> ObservationLayout:
-        return cls(config.dim, config.sense_robots, config.sense_goals, config.sense_obstacles)
+        return cls(config.dim, config.sense_robots, config.sense_goals, config.sense_obstacles,
+                   config.sense_free_goals)
 
     @property
     def blocks(self) -> list[tuple[str, int]]:
@@ -49,8 +51,11 @@ class ObservationLayout:
         return sum(w for _, w in self.blocks)
 
     def to_dict(self) -> dict[str, int]:
-        return {"dim": self.dim, "sense_robots": self.sense_robots,
-                "sense_goals": self.sense_goals, "sense_obstacles": self.sense_obstacles}
+        out = {"dim": self.dim, "sense_robots": self.sense_robots,
+               "sense_goals": self.sense_goals, "sense_obstacles": self.sense_obstacles}
+        if self.free_goals:  # only when set, so layouts saved before the option still match
+            out["free_goals"] = 1
+        return out
 
 
 def _select(dist2: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
@@ -116,14 +121,17 @@ def tree_knn(tree: cKDTree, queries: np.ndarray, k: int, exclude_self: bool
 
 def _relative(points: np.ndarray, idx: np.ndarray, dist: np.ndarray, origin: np.ndarray,
               config: WorldConfig) -> tuple[np.ndarray, np.ndarray]:
-    """Relative vectors to the selected points, zeroed and masked beyond sense_range."""
+    """Relative vectors to the selected points, zeroed and masked beyond sense_range.
+
+    An infinite distance marks an empty slot (fewer unoccupied goals than slots)."""
     rel = _gather(points, idx) - origin[:, :, None, :]
-    mask = np.ones(dist.shape)
-    if config.sense_range is not None:
-        mask = (dist <= config.sense_range).astype(float)
+    limit = np.inf if config.sense_range is None else config.sense_range
+    valid = np.isfinite(dist) & (dist <= limit)
+    mask = valid.astype(float)
+    if not valid.all():
         rel = rel * mask[..., None]
     if config.sense_clip is not None:
-        norm = np.maximum(dist, 1e-12)[..., None]
+        norm = np.maximum(np.where(valid, dist, 1.0), 1e-12)[..., None]
         rel = rel * np.minimum(1.0, config.sense_clip / norm)
     return rel, mask
 
@@ -158,6 +166,33 @@ def kdtree(points: np.ndarray) -> cKDTree:
     return cKDTree(points, balanced_tree=False, compact_nodes=False)
 
 
+def free_goal_knn(goals: np.ndarray, nearest: np.ndarray, occupant: np.ndarray,
+                  positions: np.ndarray, m: int, goal_radius: float
+                  ) -> tuple[np.ndarray, np.ndarray]:
+    """The m nearest goals of one episode that no *other* robot occupies (KD-tree path).
+
+    nearest/occupant: each goal's nearest robot distance and index. A robot on a goal keeps
+    seeing that goal first (it lies within goal_radius, closer than any other goal given the
+    goal separation); slots beyond the free goals get distance inf.
+    """
+    n = len(positions)
+    taken = nearest <= goal_radius
+    free = np.flatnonzero(~taken)
+    idx = np.zeros((n, m), dtype=np.int64)
+    dist = np.full((n, m), np.inf)
+    k = min(m, len(free))
+    if k:
+        i, d = tree_knn(kdtree(goals[free]), positions, k, exclude_self=False)
+        idx[:, :k], dist[:, :k] = free[i], d
+    own = np.flatnonzero(taken)
+    if len(own):  # occupants: their own goal first, the rest shifted right
+        robots = occupant[own]
+        idx[robots, 1:], dist[robots, 1:] = idx[robots, :-1], dist[robots, :-1]
+        idx[robots, 0] = own
+        dist[robots, 0] = np.linalg.norm(goals[own] - positions[robots], axis=-1)
+    return idx, dist
+
+
 def neighbourhoods(config: WorldConfig, positions: np.ndarray, goals: np.ndarray,
                    obstacles: np.ndarray, goal_trees: list[cKDTree] | None = None
                    ) -> Neighbourhoods:
@@ -176,8 +211,13 @@ def neighbourhoods(config: WorldConfig, positions: np.ndarray, goals: np.ndarray
         rr[:, np.arange(n), np.arange(n)] = np.inf
         r_idx, r_dist = _select(rr, k_rob)
         rg = pairwise_sq(positions, goals)
-        g_idx, g_dist = _select(rg, config.sense_goals)
         nearest = np.sqrt(rg.min(axis=1))
+        if config.sense_free_goals:
+            occupant = rg.argmin(axis=1)                                   # (B,G)
+            taken = (nearest <= config.goal_radius)[:, None, :] & (
+                occupant[:, None, :] != np.arange(n)[None, :, None])       # (B,N,G)
+            rg = np.where(taken, np.inf, rg)
+        g_idx, g_dist = _select(rg, config.sense_goals)
     else:
         r_idx = np.empty((b, n, k_rob), dtype=np.int64)
         r_dist = np.empty((b, n, k_rob))
@@ -189,9 +229,15 @@ def neighbourhoods(config: WorldConfig, positions: np.ndarray, goals: np.ndarray
             robots = kdtree(positions[e])
             goal_tree = kdtree(goals[e]) if goal_trees is None else goal_trees[e]
             r_idx[e], r_dist[e] = tree_knn(robots, positions[e], k_rob, exclude_self=True)
-            g_idx[e], g_dist[e] = tree_knn(goal_tree, positions[e], config.sense_goals,
-                                           exclude_self=False)
-            nearest[e] = robots.query(goals[e], k=1)[0]
+            if config.sense_free_goals:
+                nearest[e], occupant = robots.query(goals[e], k=1)
+                g_idx[e], g_dist[e] = free_goal_knn(goals[e], nearest[e], occupant,
+                                                    positions[e], config.sense_goals,
+                                                    config.goal_radius)
+            else:
+                g_idx[e], g_dist[e] = tree_knn(goal_tree, positions[e], config.sense_goals,
+                                               exclude_self=False)
+                nearest[e] = robots.query(goals[e], k=1)[0]
             pairs = robots.query_pairs(contact, output_type="ndarray")
             contacts.append(np.sort(pairs.min(1).astype(np.int64) * n + pairs.max(1)))
     k = obstacles.shape[1]

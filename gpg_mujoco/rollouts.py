@@ -21,7 +21,12 @@ import numpy as np
 import torch
 
 from gpg_mujoco.config import WorldConfig
-from gpg_mujoco.evaluation import capt_replan_expert, greedy_controller, hungarian_controller
+from gpg_mujoco.evaluation import (
+    capt_replan_expert,
+    greedy_controller,
+    hungarian_controller,
+    local_greedy_controller,
+)
 from gpg_mujoco.world import DiskWorld
 
 EXPERTS = {  # name -> f(world, **expert_kwargs) -> normalised actions (B, N, dim)
@@ -31,6 +36,7 @@ EXPERTS = {  # name -> f(world, **expert_kwargs) -> normalised actions (B, N, di
     "safe_hungarian": lambda world, **kw: capt_replan_expert(world, shared=False, **kw),
     "safe_greedy": lambda world, **kw: capt_replan_expert(world, shared=False, greedy=True,
                                                           **kw),
+    "local_greedy": lambda world, **kw: local_greedy_controller(world, **kw),
 }
 BACKENDS = ("inprocess", "ray")
 

@@ -47,7 +47,7 @@ def task_config(domain: str, task: str, *, config_type: Any = WorldConfig,
 
 
 SENSING_FIELDS = ("sense_robots", "sense_goals", "sense_obstacles", "degree", "sense_range",
-                  "sense_clip")
+                  "sense_clip", "sense_free_goals")
 
 
 def sensing_of(metadata: dict[str, Any]) -> dict[str, Any]:

@@ -338,3 +338,27 @@ def test_sampling_puts_a_point_on_corners_and_junctions() -> None:
     total = sum(np.linalg.norm(np.diff(s, axis=0), axis=1).sum() for s in strokes)
     n = 2000
     assert closest(sample_along_strokes(strokes, n)) > 0.4 * total / n
+
+
+def test_jitter_and_rotate_are_rigid_and_seeded():
+    from scipy.spatial.distance import pdist
+
+    spec = FormationSpec.from_dict({"name": "grid", "spacing": 0.6, "jitter": 1.0,
+                                    "rotate": True})
+    plain = sample_formation(FormationSpec.from_dict({"name": "grid", "spacing": 0.6}), 12,
+                             rng=np.random.default_rng(0), min_separation=0.3,
+                             default_scale=2.0)
+    a = sample_formation(spec, 12, rng=np.random.default_rng(0), min_separation=0.3,
+                         default_scale=2.0)
+    b = sample_formation(spec, 12, rng=np.random.default_rng(1), min_separation=0.3,
+                         default_scale=2.0)
+    np.testing.assert_allclose(np.sort(pdist(a)), np.sort(pdist(plain)), atol=1e-9)
+    assert not np.allclose(a, b)
+    again = sample_formation(spec, 12, rng=np.random.default_rng(0), min_separation=0.3,
+                             default_scale=2.0)
+    np.testing.assert_array_equal(a, again)
+    assert np.abs(a.mean(0) - plain.mean(0)).max() <= 1.0 + 1e-9
+    with pytest.raises(ConfigError, match="jitter"):
+        sample_formation(FormationSpec.from_dict({"name": "cube", "jitter": 0.5}), 12,
+                         rng=np.random.default_rng(0), min_separation=0.3, default_scale=2.0,
+                         dim=3)
