@@ -2,7 +2,10 @@
 
     python -m gpg_mujoco.studies --out results/studies [--quick] [--study table1 ...]
 
-Studies (each writes ``<out>/<name>.md``, ``.json`` and ``.png``):
+Studies (each writes ``<out>/<name>.md``, ``.json`` and ``.png``; the episodes of table1,
+formations and km are sweep cells, kept in ``<out>/<name>_cells.jsonl`` as each finishes, so
+a re-run with the same ``--out`` resumes, and ``--ray`` runs them as Ray tasks, see
+`gpg_mujoco.sweep`):
 
 * ``table1``: 30 robots, line to circle (``disks/line_to_circle``) for three circle sizes
   R1 < R2 < R3 (goal spacing 0.6 / 0.8 / 1.0 m), time to goals T and collisions C of CAPT,
@@ -52,6 +55,7 @@ from gpg_mujoco.evaluation import (
     wilson,
 )
 from gpg_mujoco.safety import VOSafetyLayer
+from gpg_mujoco.sweep import run_sweep
 
 __all__ = [
     "DEFAULT_POLICY",
@@ -211,6 +215,66 @@ def _method_controller(method: str, policy: torch.nn.Module | None, vo: dict[str
 
 LABELS = {"capt": "CAPT", "gpg": "GPG", "gpg_vo": "GPG+VO"}
 
+# ------------------------------------------------------------------------------------------
+# Sweep cells: plain parameters in, one JSON record out (see gpg_mujoco.sweep)
+# ------------------------------------------------------------------------------------------
+
+_GPG_CACHE: dict[tuple[str, str], tuple[torch.nn.Module, WorldConfig]] = {}
+
+
+def _cached_gpg(path: str, config: WorldConfig) -> tuple[torch.nn.Module, WorldConfig]:
+    """`load_gpg` once per process and (checkpoint, config): cells carry a path, not weights."""
+    key = (path, repr(config))
+    if key not in _GPG_CACHE:
+        _GPG_CACHE[key] = load_gpg(path, config)[:2]
+    return _GPG_CACHE[key]
+
+
+def file_digest(path: str | os.PathLike[str]) -> str:
+    """First 16 hex digits of the file's sha256: a retrained checkpoint is a new sweep cell."""
+    import hashlib
+
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()[:16]
+
+
+def _policy_fields(path: Path) -> dict[str, str]:
+    return {"policy": str(path), "policy_sha": file_digest(path)}
+
+
+def table1_cell(cell: dict[str, Any]) -> dict[str, Any]:
+    """One Table 1 episode: `cell` = method, spacing, run, phase (+ policy, vo for GPG)."""
+    method = cell["method"]
+    cfg0 = load_task("disks/line_to_circle", n_robots=cell["n_robots"],
+                     episode_steps=cell["episode_steps"])
+    policy = None
+    if method != "capt":
+        policy, cfg0 = _cached_gpg(cell["policy"], cfg0)
+    goals = FormationSpec.from_dict(
+        {**dict(cfg0.goals.params), "name": cfg0.goals.name, "center": list(cfg0.goals.center),
+         "spacing": cell["spacing"], "phase": cell["phase"]})
+    ctrl = _method_controller(method, policy, cell.get("vo") or {})
+    rec = rollout(ctrl, cfg0.replace(goals=goals), episodes=1, seed=cell["seed"] + cell["run"],
+                  batch_size=1, method=method, task="disks/line_to_circle")[0]
+    rec["run"] = cell["run"]
+    rec["phase"] = cell["phase"]
+    if isinstance(ctrl, VOSafetyLayer):
+        rec["interventions"] = int(ctrl.episode_interventions[0])
+    return rec
+
+
+def formations_cell(cell: dict[str, Any]) -> dict[str, Any]:
+    """All `runs` episodes of one (formation, N, method), batched in one world as before, so
+    the layouts (drawn together from the seed) and numbers match the unswept study."""
+    method = cell["method"]
+    c = formation_config(cell["n_robots"], cell["gap"])
+    policy = None
+    if method != "capt":
+        policy, c = _cached_gpg(cell["policy"], c)
+    ctrl = _method_controller(method, policy, {})
+    recs = rollout(ctrl, c, episodes=cell["runs"], seed=cell["seed"], batch_size=cell["runs"],
+                   method=method, task=cell["formation"])
+    return {"records": recs, "episode_s": c.episode_steps * c.control_timestep}
+
 
 # ------------------------------------------------------------------------------------------
 # Table 1: line to circle, 30 robots, R1 < R2 < R3
@@ -222,40 +286,37 @@ def table1_study(out: str | os.PathLike[str], *, runs: int = 20, n_robots: int =
                  methods: Sequence[str] = ("capt", "gpg", "gpg_vo"),
                  policy: str | os.PathLike[str] | None = None, episode_steps: int = 1000,
                  seed: int = 2024, vo: dict[str, Any] | None = None, quick: bool = False,
-                 progress: bool = True) -> dict[str, Any]:
-    """The paper's Table 1 on `disks/line_to_circle` (see the module docstring)."""
+                 progress: bool = True, backend: str = "inprocess") -> dict[str, Any]:
+    """The paper's Table 1 on `disks/line_to_circle` (see the module docstring).
+
+    One sweep cell per (circle size, method, run); finished cells are kept in
+    ``<out>/table1_cells.jsonl``, so a re-run with the same `out` evaluates only the rest.
+    """
     out = Path(out)
     vo = dict(vo or {"horizon": 1.0, "radius_margin": 0.1})
     ppath = Path(policy) if policy else policy_path()
     base_cfg = load_task("disks/line_to_circle", n_robots=n_robots, episode_steps=episode_steps)
-    gpg_policy, gpg_cfg = None, base_cfg
-    if any(m != "capt" for m in methods):
-        gpg_policy, gpg_cfg, _ = load_gpg(ppath, base_cfg)
+    uses_gpg = any(m != "capt" for m in methods)
+    if uses_gpg:
+        load_gpg(ppath, base_cfg)  # fail now, naming the file, not inside a worker
     phases = np.random.default_rng(seed).uniform(0, 2 * math.pi / n_robots, runs)
+    common = {"study": "table1", "n_robots": n_robots, "episode_steps": episode_steps,
+              "seed": seed, "code": code_version()}
+    gpg_fields = _policy_fields(ppath) if uses_gpg else {}
+    cells = [{**common, "method": method, "spacing": float(spacing), "run": run,
+              "phase": float(phase), **(gpg_fields if method != "capt" else {}),
+              **({"vo": vo} if method == "gpg_vo" else {})}
+             for spacing in spacings for method in methods
+             for run, phase in enumerate(phases)]
+    recs = iter(run_sweep(cells, table1_cell, out / "table1_cells.jsonl", backend=backend,
+                          progress=progress, desc="table1"))
     results: dict[str, Any] = {}
-    bar = tqdm(total=len(spacings) * len(methods) * runs, desc="table1", disable=not progress)
     for r_idx, spacing in enumerate(spacings):
         row: dict[str, Any] = {"goal_spacing": spacing,
                                "circle_radius": spacing / (2 * math.sin(math.pi / n_robots))}
         for method in methods:
-            cfg0 = base_cfg if method == "capt" else gpg_cfg
-            records, interventions = [], []
-            for run, phase in enumerate(phases):
-                goals = FormationSpec.from_dict(
-                    {**dict(cfg0.goals.params), "name": cfg0.goals.name,
-                     "center": list(cfg0.goals.center), "spacing": spacing,
-                     "phase": float(phase)})
-                cfg = cfg0.replace(goals=goals)
-                ctrl = _method_controller(method, gpg_policy, vo)
-                rec = rollout(ctrl, cfg, episodes=1, seed=seed + run, batch_size=1,
-                              method=method, task="disks/line_to_circle")[0]
-                rec["run"] = run
-                rec["phase"] = float(phase)
-                if isinstance(ctrl, VOSafetyLayer):
-                    rec["interventions"] = int(ctrl.episode_interventions[0])
-                    interventions.append(rec["interventions"])
-                records.append(rec)
-                bar.update(1)
+            records = [next(recs) for _ in range(runs)]
+            interventions = [r["interventions"] for r in records] if method == "gpg_vo" else []
             t = [r["time_to_goals"] for r in records]
             row[method] = {
                 "time_to_goals": _mean_ci(t),
@@ -268,9 +329,8 @@ def table1_study(out: str | os.PathLike[str], *, runs: int = 20, n_robots: int =
                 "records": records,
             }
         results[f"R{r_idx + 1}"] = row
-    bar.close()
     data = {"study": "table1", "n_robots": n_robots, "runs": runs, "methods": list(methods),
-            "policy": str(ppath) if gpg_policy is not None else None,
+            "policy": str(ppath) if uses_gpg else None,
             "episode_steps": episode_steps, "control_timestep": base_cfg.control_timestep,
             "vo": vo, "seed": seed, "quick": quick, "rows": results,
             "code_version": code_version()}
@@ -282,7 +342,7 @@ def table1_study(out: str | os.PathLike[str], *, runs: int = 20, n_robots: int =
            f"robot-obstacle); cov: mean fraction of goals covered at the end. Episodes last "
            f"{episode_steps * base_cfg.control_timestep:g} s.",
            ""]
-    if gpg_policy is not None:
+    if uses_gpg:
         md += [f"GPG policy: `{ppath}` (deterministic mean action); GPG+VO: the same policy "
                f"under `VOSafetyLayer({', '.join(f'{k}={v}' for k, v in vo.items())})`.", ""]
     head = "| | circle radius (m) |"
@@ -356,35 +416,32 @@ def formations_study(out: str | os.PathLike[str], *, ns: Sequence[int] = (10, 20
                      gaps: Sequence[float] = (2.0, 5.0, 10.0), runs: int = 10,
                      methods: Sequence[str] = ("capt", "gpg"),
                      policy: str | os.PathLike[str] | None = None, seed: int = 7,
-                     quick: bool = False, progress: bool = True) -> dict[str, Any]:
-    """Time to goals vs N for formations F1 < F2 < F3, CAPT vs GPG."""
+                     quick: bool = False, progress: bool = True,
+                     backend: str = "inprocess") -> dict[str, Any]:
+    """Time to goals vs N for formations F1 < F2 < F3, CAPT vs GPG.
+
+    One sweep cell per (formation, N, method) holding all `runs` episodes (see
+    `formations_cell`); finished cells are kept in ``<out>/formations_cells.jsonl``.
+    """
     out = Path(out)
     ppath = Path(policy) if policy else policy_path()
-    if any(m != "capt" for m in methods):
-        require_policy(ppath)
+    gpg_fields = _policy_fields(require_policy(ppath)) if any(
+        m != "capt" for m in methods) else {}
+    grid = [(f"F{f_idx + 1}", gap, n, method) for f_idx, gap in enumerate(gaps) for n in ns
+            for method in methods]
+    cells = [{"study": "formations", "formation": name, "gap": float(gap), "n_robots": n,
+              "method": method, "runs": runs, "seed": seed, "code": code_version(),
+              **(gpg_fields if method != "capt" else {})} for name, gap, n, method in grid]
+    results = run_sweep(cells, formations_cell, out / "formations_cells.jsonl",
+                        backend=backend, progress=progress, desc="formations")
     rows: list[dict[str, Any]] = []
-    bar = tqdm(total=len(ns) * len(gaps) * len(methods), desc="formations",
-               disable=not progress)
-    for f_idx, gap in enumerate(gaps):
-        for n in ns:
-            cfg = formation_config(n, gap)
-            for method in methods:
-                policy_obj, c = None, cfg
-                if method != "capt":
-                    policy_obj, c, _ = load_gpg(ppath, cfg)
-                ctrl = _method_controller(method, policy_obj, {})
-                recs = rollout(ctrl, c, episodes=runs, seed=seed, batch_size=runs,
-                               method=method, task=f"F{f_idx + 1}")
-                s = summarize(recs)
-                rows.append({"formation": f"F{f_idx + 1}", "gap": gap, "n_robots": n,
-                             "method": method, "time_to_goals": s["time_to_goals"],
-                             "never_covered": s["time_to_goals"]["never_covered"],
-                             "collisions": s["collisions"],
-                             "final_coverage": s["coverage"],
-                             "strict_success": s["strict_success"],
-                             "episode_s": c.episode_steps * c.control_timestep})
-                bar.update(1)
-    bar.close()
+    for (name, gap, n, method), res in zip(grid, results, strict=True):
+        s = summarize(res["records"])
+        rows.append({"formation": name, "gap": gap, "n_robots": n, "method": method,
+                     "time_to_goals": s["time_to_goals"],
+                     "never_covered": s["time_to_goals"]["never_covered"],
+                     "collisions": s["collisions"], "final_coverage": s["coverage"],
+                     "strict_success": s["strict_success"], "episode_s": res["episode_s"]})
     data = {"study": "formations", "ns": list(ns), "gaps": list(gaps), "runs": runs,
             "methods": list(methods), "seed": seed, "quick": quick, "rows": rows,
             "policy": str(ppath) if any(m != "capt" for m in methods) else None,
@@ -529,6 +586,11 @@ def planning_study(out: str | os.PathLike[str], *,
                    solvers: Sequence[str] = ("scipy",), repeats: int = 3,
                    capt_max_n: int | None = None, quick: bool = False,
                    progress: bool = True) -> dict[str, Any]:
+    """Planning time vs N (see `planning_times`).
+
+    Always in-process, one thread, one measurement at a time: it measures wall time, and
+    timings taken on shared or different machines (a Ray sweep) would not be comparable.
+    """
     out = Path(out)
     torch.set_num_threads(1)
     ppath = Path(policy) if policy else policy_path()
@@ -593,39 +655,48 @@ def find_checkpoints(spec: str | os.PathLike[str]) -> list[Path]:
     return paths
 
 
+def km_cell(cell: dict[str, Any]) -> dict[str, Any]:
+    """Evaluate one checkpoint (`cell["path"]`) on its training task: one K/M training run."""
+    from gpg_mujoco.policy import load_policy
+
+    path, task, episodes = Path(cell["path"]), cell["task"], cell["episodes"]
+    _, ckpt = load_policy(path)
+    meta = ckpt.get("metadata") or {}
+    t = task or meta.get("task")
+    if not t:
+        raise ValueError(f"{path}: checkpoint stores no task; pass --task")
+    cfg = load_task(t, **dict(meta.get("task_overrides") or {}))
+    policy, cfg, _ = load_gpg(path, cfg)
+    s = summarize(rollout(policy_controller(policy), cfg, episodes, cell["seed"],
+                          batch_size=min(50, episodes), method="gpg", task=t))
+    spec = meta.get("spec") or {}
+    train_seed = spec.get("seed") if isinstance(spec, dict) else None
+    return {"path": str(path), "task": t, "n_robots": cfg.n_robots,
+            "K": int(ckpt["policy_config"].get("taps", 1)),
+            "M": int(getattr(cfg, cell["m_field"])), "sense_robots": cfg.sense_robots,
+            "sense_goals": cfg.sense_goals, "train_seed": train_seed,
+            "strict_success": s["strict_success"]["mean"],
+            "coverage_success": s["coverage_success"]["mean"],
+            "collisions": s["collisions"]["mean"], "episodes": episodes}
+
+
 def km_study(out: str | os.PathLike[str], checkpoints: str | os.PathLike[str], *,
              episodes: int = 100, seed: int = 12345, task: str | None = None,
-             m_field: str = "sense_robots", quick: bool = False, progress: bool = True
-             ) -> dict[str, Any]:
+             m_field: str = "sense_robots", quick: bool = False, progress: bool = True,
+             backend: str = "inprocess") -> dict[str, Any]:
     """Evaluate every checkpoint on its training task; success vs K and vs M.
 
     K is the policy's filter taps; M is `m_field` of its sensing ("sense_robots", or
-    "sense_goals" when the sweep varied the sensed goals).
+    "sense_goals" when the sweep varied the sensed goals). One sweep cell per checkpoint
+    (`km_cell`), kept in ``<out>/km_cells.jsonl``.
     """
-    from gpg_mujoco.policy import load_policy
-
     out = Path(out)
     paths = find_checkpoints(checkpoints)
-    runs = []
-    for path in tqdm(paths, desc="K/M checkpoints", disable=not progress):
-        _, ckpt = load_policy(path)
-        meta = ckpt.get("metadata") or {}
-        t = task or meta.get("task")
-        if not t:
-            raise ValueError(f"{path}: checkpoint stores no task; pass --task")
-        cfg = load_task(t, **dict(meta.get("task_overrides") or {}))
-        policy, cfg, _ = load_gpg(path, cfg)
-        s = summarize(rollout(policy_controller(policy), cfg, episodes, seed,
-                              batch_size=min(50, episodes), method="gpg", task=t))
-        spec = meta.get("spec") or {}
-        train_seed = spec.get("seed") if isinstance(spec, dict) else None
-        runs.append({"path": str(path), "task": t, "n_robots": cfg.n_robots,
-                     "K": int(ckpt["policy_config"].get("taps", 1)),
-                     "M": int(getattr(cfg, m_field)), "sense_robots": cfg.sense_robots,
-                     "sense_goals": cfg.sense_goals, "train_seed": train_seed,
-                     "strict_success": s["strict_success"]["mean"],
-                     "coverage_success": s["coverage_success"]["mean"],
-                     "collisions": s["collisions"]["mean"], "episodes": episodes})
+    cells = [{"study": "km", "path": str(p), "policy_sha": file_digest(p), "task": task,
+              "m_field": m_field, "episodes": episodes, "seed": seed, "code": code_version()}
+             for p in paths]
+    runs = run_sweep(cells, km_cell, out / "km_cells.jsonl", backend=backend,
+                     progress=progress, desc="K/M checkpoints")
 
     def group(key: str) -> list[dict[str, Any]]:
         out_rows = []
@@ -711,6 +782,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="K/M study: which sensing count is M")
     parser.add_argument("--solvers", nargs="+", default=["scipy"],
                         help="CAPT assignment solvers to time (scipy, lap)")
+    parser.add_argument("--ray", action="store_true",
+                        help="run table1/formations/km cells as Ray tasks (RAY_ADDRESS or a "
+                             "local Ray; needs pip install .[ray]); the planning-time study "
+                             "always runs in-process")
     parser.add_argument("--no-progress", action="store_true")
 
 
@@ -719,6 +794,7 @@ def run(args: argparse.Namespace) -> int:
     out = Path(args.out)
     studies = STUDIES if "all" in args.study else tuple(args.study)
     prog = not args.no_progress
+    backend = "ray" if getattr(args, "ray", False) else "inprocess"
     failures: dict[str, str] = {}
 
     def methods(default: Sequence[str]) -> list[str]:
@@ -730,12 +806,12 @@ def run(args: argparse.Namespace) -> int:
                 table1_study(out, runs=args.runs or (2 if args.quick else 20),
                              methods=methods(("capt", "gpg", "gpg_vo")), policy=args.policy,
                              episode_steps=600 if args.quick else 1000, quick=args.quick,
-                             progress=prog)
+                             progress=prog, backend=backend)
             elif name == "formations":
                 formations_study(out, ns=(10, 20) if args.quick else (10, 20, 50, 100),
                                  runs=args.runs or (2 if args.quick else 10),
                                  methods=methods(("capt", "gpg")), policy=args.policy,
-                                 quick=args.quick, progress=prog)
+                                 quick=args.quick, progress=prog, backend=backend)
             elif name == "planning":
                 ns = (10, 100, 1000) if args.quick else (10, 30, 100, 300, 1000, 3000, 10000)
                 planning_study(out, ns=ns, methods=methods(("capt", "gpg")),
@@ -747,7 +823,8 @@ def run(args: argparse.Namespace) -> int:
                         "the K/M study needs --checkpoints (a folder or glob of policy.pt "
                         "files trained with different K and M)")
                 km_study(out, args.checkpoints, episodes=20 if args.quick else 100,
-                         m_field=args.m_field, quick=args.quick, progress=prog)
+                         m_field=args.m_field, quick=args.quick, progress=prog,
+                         backend=backend)
             print(f"[{name}] wrote {out}/{'planning_time' if name == 'planning' else name}.*")
         except MissingPolicyError as e:
             failures[name] = str(e)

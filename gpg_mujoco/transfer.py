@@ -4,6 +4,8 @@ For each formation and N the robots start in a compact block placed beside the g
 (a gap of `gap` metres below its bounding box, so every robot must travel), as in the paper's
 inference experiments. The same layouts are given to every method (GPG, the greedy heuristic,
 CAPT where its assignment is affordable), and every method is judged by `evaluation.rollout`.
+Each episode is a sweep cell (`gpg_mujoco.sweep`): kept in ``<out>/cells.jsonl`` as it
+finishes, resumed on a re-run, run as Ray tasks with ``--ray``.
 
     python -m gpg_mujoco.transfer --policy assets/policies/transfer_single_integrator \
         --out results/transfer
@@ -19,13 +21,14 @@ from typing import Any
 
 import numpy as np
 import torch
-from tqdm import tqdm
 
 from gpg_mujoco.config import FormationSpec, WorldConfig
-from gpg_mujoco.evaluation import make_controller, rollout
+from gpg_mujoco.evaluation import code_version, make_controller, rollout
 from gpg_mujoco.formations import sample_formation
 from gpg_mujoco.observation import ObservationLayout
 from gpg_mujoco.policy import load_policy
+from gpg_mujoco.studies import file_digest
+from gpg_mujoco.sweep import run_sweep
 from gpg_mujoco.tasks import sensing_of, task_config
 
 # formation name -> (task the physics/sensing come from, goal formation)
@@ -68,40 +71,80 @@ def episode_steps(goals: np.ndarray, starts: np.ndarray, config: WorldConfig) ->
     return int(math.ceil((2 * span / config.max_speed + 10.0) / config.control_timestep))
 
 
-def run_study(policy_path: str | None, formations: list[str], sizes: list[int], seeds: int,
-              methods: list[str], out: Path, progress: bool = True) -> list[dict[str, Any]]:
-    torch.set_num_threads(1)
-    policy = meta = None
-    if policy_path is not None:
-        path = Path(policy_path)
-        path = path / "policy.pt" if path.is_dir() else path
+_POLICIES: dict[str, tuple[torch.nn.Module, dict[str, Any]]] = {}
+
+
+def _policy(path: str) -> tuple[torch.nn.Module, dict[str, Any]]:
+    """(policy in eval mode, metadata), loaded once per process: cells carry only the path."""
+    if path not in _POLICIES:
         policy, ckpt = load_policy(path)
         policy.eval()
-        meta = ckpt["metadata"]
-    rows: list[dict[str, Any]] = []
+        _POLICIES[path] = (policy, ckpt["metadata"])
+    return _POLICIES[path]
+
+
+def _resolve(policy_path: str | None) -> str | None:
+    if policy_path is None:
+        return None
+    path = Path(policy_path)
+    return str(path / "policy.pt" if path.is_dir() else path)
+
+
+def base_config(formation: str, n: int, meta: dict[str, Any] | None) -> WorldConfig:
+    """The task of `formation` for n robots, sensing what the policy was trained with (every
+    method gets it, so layouts match across rows)."""
+    overrides = sensing_of(meta) if meta is not None else {}
+    return task_config("disks", FORMATIONS[formation][0], n_robots=n, **overrides)
+
+
+def transfer_cell(cell: dict[str, Any]) -> dict[str, Any]:
+    """One episode: `cell` = formation, n_robots, method, seed (+ policy path)."""
+    formation, n, method, seed = (cell["formation"], cell["n_robots"], cell["method"],
+                                  cell["seed"])
+    policy, meta = _policy(cell["policy"]) if cell.get("policy") else (None, None)
+    base = base_config(formation, n, meta)
+    goals, starts = layout(formation, n, seed, base)
+    cfg = base.replace(episode_steps=episode_steps(goals, starts, base))
+    controller = make_controller(method, policy if method == "gpg" else None)
+    return rollout(controller, cfg, episodes=1, seed=seed, batch_size=1, method=method,
+                   task=f"transfer/{formation}", goals=goals, starts=starts)[0]
+
+
+def run_study(policy_path: str | None, formations: list[str], sizes: list[int], seeds: int,
+              methods: list[str], out: Path, progress: bool = True,
+              backend: str = "inprocess") -> list[dict[str, Any]]:
+    """One sweep cell per (formation, N, method, seed) episode, kept in
+    ``<out>/cells.jsonl`` as each finishes (a re-run with the same `out` resumes); `backend`
+    "ray" runs them as Ray tasks. Rows, transfer.json/.md and the plot come from the records.
+    """
+    torch.set_num_threads(1)
+    out = Path(out)
+    path = _resolve(policy_path)
+    policy_fields: dict[str, Any] = {}
+    if path is not None:
+        _, meta = _policy(path)
+        policy_fields = {"policy": path, "policy_sha": file_digest(path)}
+        if "gpg" in methods:  # fail now, not inside a worker
+            for formation in formations:
+                for n in sizes:
+                    expected = ObservationLayout.from_config(
+                        base_config(formation, n, meta)).to_dict()
+                    saved = meta.get("observation_layout")
+                    if saved != expected:
+                        raise ValueError(f"policy observation layout {saved} does not match "
+                                         f"the transfer task's {expected}")
+    groups = [(f, n, m) for f in formations for n in sizes for m in methods
+              if not (m == "capt" and n > CAPT_MAX_N)]
+    cells = [{"study": "transfer", "formation": f, "n_robots": n, "method": m, "seed": seed,
+              "code": code_version(), **policy_fields}
+             for f, n, m in groups for seed in range(seeds)]
     out.mkdir(parents=True, exist_ok=True)
-    cells = [(f, n, m) for f in formations for n in sizes for m in methods
-             if not (m == "capt" and n > CAPT_MAX_N)]
-    for formation, n, method in tqdm(cells, desc="transfer", disable=not progress):
-        task, _ = FORMATIONS[formation]
-        # Every method senses what the policy was trained with, so layouts match across rows.
-        overrides = sensing_of(meta) if meta is not None else {}
-        base = task_config("disks", task, n_robots=n, **overrides)
-        if method == "gpg":
-            expected = ObservationLayout.from_config(base).to_dict()
-            saved = meta.get("observation_layout")
-            if saved != expected:
-                raise ValueError(f"policy observation layout {saved} does not match the "
-                                 f"transfer task's {expected}")
-        records = []
-        for seed in range(seeds):
-            goals, starts = layout(formation, n, seed, base)
-            cfg = base.replace(episode_steps=episode_steps(goals, starts, base))
-            controller = make_controller(method, policy if method == "gpg" else None)
-            records += rollout(controller, cfg, episodes=1, seed=seed, batch_size=1,
-                               method=method, task=f"transfer/{formation}", goals=goals,
-                               starts=starts)
-        row = {
+    results = iter(run_sweep(cells, transfer_cell, out / "cells.jsonl", backend=backend,
+                             progress=progress, desc="transfer"))
+    rows: list[dict[str, Any]] = []
+    for formation, n, method in groups:
+        records = [next(results) for _ in range(seeds)]
+        rows.append({
             "formation": formation, "n_robots": n, "method": method, "seeds": seeds,
             "coverage": float(np.mean([r["coverage"] for r in records])),
             "coverage_min": float(np.min([r["coverage"] for r in records])),
@@ -110,10 +153,9 @@ def run_study(policy_path: str | None, formations: list[str], sizes: list[int], 
             if any(np.isfinite(r["time_to_95"]) for r in records) else math.nan,
             "collisions_per_robot": float(np.mean([r["collisions"] for r in records]) / n),
             "decision_ms": 1e3 * float(np.mean([r["decision_time"] for r in records])),
-        }
-        rows.append(row)
-        (out / "transfer.json").write_text(json.dumps({"rows": rows, "policy": policy_path},
-                                                      indent=1))
+        })
+    (out / "transfer.json").write_text(json.dumps({"rows": rows, "policy": policy_path},
+                                                  indent=1))
     write_outputs(rows, out)
     return rows
 
@@ -160,12 +202,19 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seeds", type=int, default=3)
     p.add_argument("--methods", nargs="+", default=["gpg", "greedy", "capt"],
                    choices=["gpg", "greedy", "capt", "hungarian"])
-    p.add_argument("--out", default="results/transfer")
+    p.add_argument("--out", default="results/transfer",
+                   help="results folder; <out>/cells.jsonl keeps finished episodes, so a "
+                        "re-run with the same --out resumes")
+    p.add_argument("--ray", action="store_true",
+                   help="run the episodes as Ray tasks (RAY_ADDRESS or a local Ray; needs "
+                        "pip install .[ray])")
+    p.add_argument("--no-progress", action="store_true")
 
 
 def run(args: argparse.Namespace) -> int:
     run_study(args.policy if "gpg" in args.methods else None, args.formations, args.sizes,
-              args.seeds, args.methods, Path(args.out))
+              args.seeds, args.methods, Path(args.out), progress=not args.no_progress,
+              backend="ray" if args.ray else "inprocess")
     print(Path(args.out, "transfer.md").read_text())
     return 0
 
