@@ -31,6 +31,7 @@ import numpy as np
 from gpg_mujoco.quadrotor import QuadrotorConfig, QuadrotorWorld
 from gpg_mujoco.quadrotor.analysis import (
     AssignedGoalController,
+    SeparationFilter,
     evaluate,
     step_response,
     tracking_error,
@@ -67,26 +68,37 @@ def speed(n: int, actuation: str, takeoff_s: float, control_steps: int) -> dict:
     return out
 
 
-def transfer(policy_path: str | None, n: int, seeds: int) -> dict:
+def transfer(policy_path: str | None, n: int, seeds: int, safety: bool = False) -> dict:
+    """Swarm episodes on the cube and the W; the policy senses what it was trained with."""
     from gpg_mujoco.suite.quadrotors import task_config
 
     results = {}
+    policy = sensing = None
+    if policy_path:
+        from gpg_mujoco.policy import load_policy
+        from gpg_mujoco.tasks import sensing_of
+
+        policy, ckpt = load_policy(policy_path)
+        policy.eval()
+        sensing = sensing_of(ckpt["metadata"])
     for task in ("cube", "word_w"):
-        overrides: dict = {"n_robots": n, "episode_steps": 400}
+        overrides: dict = {"n_robots": n, "episode_steps": 400, **(sensing or {})}
         if task == "word_w":      # the W's closest pair shrinks with N: keep it >= 0.25 m
             overrides["goals"] = {"name": "text", "text": "W", "scale": max(8.0, 0.15 * n)}
         cfg = task_config(task, **overrides)
-        if policy_path:
+        if policy is not None:
             from gpg_mujoco.evaluation import policy_controller
             from gpg_mujoco.observation import ObservationLayout
-            from gpg_mujoco.policy import load_policy
 
-            layout = ObservationLayout.from_config(cfg.world, dim=3)
-            policy, _ = load_policy(policy_path, expected_obs_dim=layout.size,
-                                    expected_layout=layout.to_dict())
+            layout = ObservationLayout.from_config(cfg.world)
+            saved = ckpt["metadata"].get("observation_layout")
+            if saved != layout.to_dict():
+                raise ValueError(f"policy layout {saved} != quadrotor task {layout.to_dict()}")
             controller, method = policy_controller(policy), f"policy:{policy_path}"
         else:
             controller, method = AssignedGoalController(), "assigned_goal_baseline"
+        if safety:
+            controller, method = SeparationFilter(controller), method + "+separation"
         runs = evaluate(controller, cfg, list(range(seeds)))
         summary = {"method": method, "n_robots": n, "episodes": len(runs),
                    "mean_coverage": float(np.mean([r["coverage"] for r in runs])),
@@ -111,13 +123,16 @@ def main() -> None:
     ap.add_argument("--policy", default=None, help="checkpoint for --transfer")
     ap.add_argument("--swarm", type=int, default=50, help="robots for --transfer")
     ap.add_argument("--seeds", type=int, default=5, help="episodes per task for --transfer")
+    ap.add_argument("--safety", action="store_true",
+                    help="wrap the controller in the decentralised SeparationFilter")
     args = ap.parse_args()
     result: dict = {"mujoco": mujoco.__version__,
                     "machine": platform.processor() or platform.machine()}
     if not args.no_speed:
         result.update(benchmark(args.quick))
     if args.transfer:
-        result["transfer"] = transfer(args.policy, args.swarm, args.seeds)
+        result["transfer"] = transfer(args.policy, args.swarm, args.seeds,
+                                      safety=args.safety)
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(result, indent=2))

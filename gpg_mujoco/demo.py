@@ -2,8 +2,8 @@
 
 `gpg-mujoco demo` (no arguments) picks the shipped policy by this rule:
 
-1. `assets/policies/single_integrator_10` (trained with 10 robots, the paper's largest
-   single-integrator setting), if it holds a `policy.pt`;
+1. `assets/policies/transfer_free_goals` (trained with 10 robots that see the nearest
+   unoccupied goals, the policy that transfers to large swarms), if it holds a `policy.pt`;
 2. otherwise the `assets/policies/single_integrator_*` directory holding a `policy.pt` that was
    trained with the most robots (the number after the last underscore);
 3. otherwise it exits with status 2 and names the missing directory. It never falls back to
@@ -29,14 +29,18 @@ import numpy as np
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
 POLICIES_DIR = REPO_ROOT / "assets" / "policies"
-PREFERRED_POLICY = "single_integrator_10"
+PREFERRED_POLICY = "transfer_free_goals"
 POLICY_FAMILY = "single_integrator"
 
 # (task, robots, control steps) rendered by default; block_to_word is the headline demo.
 DEMOS: tuple[tuple[str, int, int | None], ...] = (
     ("block_to_word", 100, None),
-    ("line_to_circle", 30, 300),
+    ("line_to_circle", 30, None),
 )
+# Demo tasks drawn with the transfer study's layout (gpg_mujoco.transfer.layout): the start
+# block 2 m below the formation and an episode long enough to cross it twice, so the video
+# shows what the transfer table measures.
+TRANSFER_LAYOUTS = {"block_to_word": "word", "line_to_circle": "circle"}
 
 
 class MissingPolicyError(FileNotFoundError):
@@ -83,10 +87,14 @@ def _small_gif_frame(frame: np.ndarray, side: int) -> np.ndarray:
 def render_demo(task: str, n_robots: int, policy_dir: Path, out_dir: Path, *,
                 steps: int | None = None, width: int = 480, height: int = 480,
                 stride: int = 3, fps: float = 20.0, gif: bool = True, gif_side: int = 240,
-                seed: int = 0, progress: bool = True) -> dict[str, Any]:
-    """Render one task with the policy; returns rollout_video's dict plus still/gif paths."""
+                seed: int = 0, progress: bool = True, hold_covered: int | None = 40
+                ) -> dict[str, Any]:
+    """Render one task with the policy; returns rollout_video's dict plus still/gif paths.
+
+    The video ends `hold_covered` control steps after every goal is covered (None: never)."""
     import imageio.v3 as iio3
 
+    from gpg_mujoco import transfer
     from gpg_mujoco.policy import load_policy
     from gpg_mujoco.render import policy_controller, resolve_policy_path, rollout_video
     from gpg_mujoco.tasks import sensing_of, task_config
@@ -94,7 +102,12 @@ def render_demo(task: str, n_robots: int, policy_dir: Path, out_dir: Path, *,
 
     _, ckpt = load_policy(resolve_policy_path(policy_dir))
     config = task_config("disks", task, n_robots=n_robots, **sensing_of(ckpt["metadata"]))
-    world = DiskWorld(config, batch_size=1, seed=seed)
+    layout: dict[str, np.ndarray] = {}
+    if task in TRANSFER_LAYOUTS:
+        goals, starts = transfer.layout(TRANSFER_LAYOUTS[task], n_robots, seed, config)
+        layout = {"goals": goals, "starts": starts}
+        config = config.replace(episode_steps=transfer.episode_steps(goals, starts, config))
+    world = DiskWorld(config, batch_size=1, seed=seed, **layout)
     world.reset()
     controller = policy_controller(policy_dir, world)
     gif_frames: list[np.ndarray] = []
@@ -107,7 +120,8 @@ def render_demo(task: str, n_robots: int, policy_dir: Path, out_dir: Path, *,
     info = rollout_video(world, controller, steps=steps, out_path=out_dir / f"{task}.mp4",
                          fps=fps, stride=stride, width=width, height=height,
                          progress=progress, title=f"{task}  GPG ({policy_dir.name})",
-                         still_path=out_dir / f"{task}.png", frame_callback=keep)
+                         still_path=out_dir / f"{task}.png", frame_callback=keep,
+                         hold_covered=hold_covered)
     info["gif"] = None
     if gif and gif_frames:
         gif_frames += [gif_frames[-1]] * 10          # hold the final formation a moment

@@ -535,8 +535,8 @@ def rollout_video(world: DiskWorld, controller: Controller, steps: int | None = 
                   height: int = 480, trails: bool = False, progress: bool = True, *,
                   episode: int = 0, title: str | None = None, caption: bool = True,
                   still_path: str | os.PathLike[str] | None = None,
-                  frame_callback: Callable[[int, np.ndarray], None] | None = None
-                  ) -> dict[str, Any]:
+                  frame_callback: Callable[[int, np.ndarray], None] | None = None,
+                  hold_covered: int | None = None) -> dict[str, Any]:
     """Run `controller` for `steps` control steps and write the episode as mp4 or GIF.
 
     Starts from the world's current state (it resets the world only if it never was): call
@@ -544,8 +544,10 @@ def rollout_video(world: DiskWorld, controller: Controller, steps: int | None = 
     step and the last step, so there are 1 + ceil(steps / stride). `fps` defaults to real time
     (1 / (control timestep * stride)). Stops early if the physics of `episode` blows up.
     `still_path` saves the last frame as an image; `frame_callback(index, frame)` sees every
-    frame. Returns path, frames, coverage (final fraction of covered goals), steps, fps,
-    seconds (wall) and ms_per_frame (rendering only).
+    frame. `hold_covered`: stop once every goal has stayed covered that many control steps
+    (a finished formation is not worth a minute of still video). Returns path, frames,
+    coverage (final fraction of covered goals), steps, fps, seconds (wall) and ms_per_frame
+    (rendering only).
     """
     if isinstance(stride, bool) or not isinstance(stride, int) or stride < 1:
         raise ValueError(f"stride must be an integer >= 1, got {stride!r}")
@@ -553,6 +555,9 @@ def rollout_video(world: DiskWorld, controller: Controller, steps: int | None = 
     steps = cfg.episode_steps if steps is None else steps
     if isinstance(steps, bool) or not isinstance(steps, int) or steps < 0:
         raise ValueError(f"steps must be an integer >= 0, got {steps!r}")
+    if hold_covered is not None and (isinstance(hold_covered, bool) or
+                                     not isinstance(hold_covered, int) or hold_covered < 1):
+        raise ValueError(f"hold_covered must be None or an integer >= 1, got {hold_covered!r}")
     fps = 1.0 / (cfg.control_timestep * stride) if fps is None else float(fps)
     if not (math.isfinite(fps) and fps > 0):
         raise ValueError(f"fps must be > 0, got {fps!r}")
@@ -569,6 +574,7 @@ def rollout_video(world: DiskWorld, controller: Controller, steps: int | None = 
     frames = 0
     last = None
     taken = 0
+    held = 0
     with DiskRenderer(world, width, height, episode=episode, trails=trails, caption=caption,
                       title=title) as renderer:
         writer = _Writer(path, fps)
@@ -592,9 +598,12 @@ def rollout_video(world: DiskWorld, controller: Controller, steps: int | None = 
                     taken = k
                     bar.update(1)
                     unstable = bool(result.info["physics_unstable"][episode])
-                    if k % stride == 0 or k == steps or unstable:
+                    full = float(result.info["coverage"][episode]) >= 1.0
+                    held = held + 1 if full else 0
+                    done = hold_covered is not None and held >= hold_covered
+                    if k % stride == 0 or k == steps or unstable or done:
                         emit()
-                    if unstable:
+                    if unstable or done:
                         break
         finally:
             writer.close()

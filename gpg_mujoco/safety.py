@@ -38,6 +38,7 @@ from typing import Any
 import numpy as np
 
 from gpg_mujoco.baselines.orca import ORCAParams, orca_lines, solve_lines
+from gpg_mujoco.observation import DENSE_MAX, kdtree
 
 __all__ = ["VOSafetyLayer", "time_to_collision"]
 
@@ -148,7 +149,9 @@ class VOSafetyLayer:
         n = pos.shape[1]
         r = cfg.robot_radius * (1.0 + self.radius_margin)
         risk = np.zeros(pos.shape[:2], dtype=bool)
-        if n > 1:
+        if n > DENSE_MAX:
+            risk |= self._robot_risk_sparse(pos, vel, v_cmd, r)
+        elif n > 1:
             rel = pos[:, None, :, :] - pos[:, :, None, :]          # [b, i, j] = p_j - p_i
             eye = np.eye(n, dtype=bool)[None]
             for v in (vel, v_cmd):
@@ -162,6 +165,30 @@ class VOSafetyLayer:
                 ttc = time_to_collision(rel_o, np.broadcast_to(v[:, :, None, :], rel_o.shape),
                                         r_o)
                 risk |= (ttc <= self.horizon).any(axis=2)
+        return risk
+
+    def _robot_risk_sparse(self, pos: np.ndarray, vel: np.ndarray, v_cmd: np.ndarray,
+                           r: float) -> np.ndarray:
+        """The robot-robot part of `at_risk` over KD-tree pairs that can meet in the horizon.
+
+        Two discs closer than 2r + horizon * (their top speeds) are the only ones that can
+        touch within the horizon, so the dense N x N test is replaced by those pairs.
+        """
+        risk = np.zeros(pos.shape[:2], dtype=bool)
+        for b in range(pos.shape[0]):
+            top = max(float(np.linalg.norm(vel[b], axis=-1).max()),
+                      float(np.linalg.norm(v_cmd[b], axis=-1).max()))
+            reach = 2.0 * r + 2.0 * top * self.horizon + 1e-9
+            pairs = kdtree(pos[b]).query_pairs(reach, output_type="ndarray")
+            if not len(pairs):
+                continue
+            i, j = pairs[:, 0], pairs[:, 1]
+            rel = pos[b, j] - pos[b, i]
+            hit = np.zeros(len(pairs), dtype=bool)
+            for v in (vel[b], v_cmd[b]):
+                hit |= time_to_collision(rel, v[i] - v[j], 2.0 * r) <= self.horizon
+            risk[b, i[hit]] = True
+            risk[b, j[hit]] = True
         return risk
 
     def __call__(self, obs: dict[str, np.ndarray], world: Any) -> np.ndarray:

@@ -7,7 +7,7 @@ CAPT where its assignment is affordable), and every method is judged by `evaluat
 Each episode is a sweep cell (`gpg_mujoco.sweep`): kept in ``<out>/cells.jsonl`` as it
 finishes, resumed on a re-run, run as Ray tasks with ``--ray``.
 
-    python -m gpg_mujoco.transfer --policy assets/policies/transfer_single_integrator \
+    python -m gpg_mujoco.transfer --policy assets/policies/transfer_free_goals \
         --out results/transfer
 """
 
@@ -41,11 +41,20 @@ FORMATIONS: dict[str, tuple[str, dict[str, Any]]] = {
 }
 SIZES = (10, 30, 100, 300, 1000)
 CAPT_MAX_N = 1000   # the squared-distance assignment stays under a second up to here
+# The greedy heuristic re-solves an O(N^2) matching every control step: ~0.45 s a step at
+# N = 1000, i.e. over an hour for one circle episode, so by default it stops at 300.
+GREEDY_MAX_N = 300
+POLICY_METHODS = ("gpg", "gpg_vo")  # methods driven by the policy (gpg_vo: + VO safety backup)
 
 
 def layout(formation: str, n: int, seed: int, config: WorldConfig, gap: float = 2.0
            ) -> tuple[np.ndarray, np.ndarray]:
-    """Goals of `formation` for n robots and a start block below them, deterministic in seed."""
+    """Goals of `formation` for n robots and a start block below them, deterministic in seed.
+
+    The block sits `gap` metres below the formation, shifted sideways by a seeded offset of
+    up to a quarter of the formation's width, so seeds of a fixed formation are different
+    episodes.
+    """
     rng = np.random.default_rng([seed, n])
     spec = FormationSpec.from_dict(FORMATIONS[formation][1])
     goals = sample_formation(spec, n, rng=rng, min_separation=config.goal_separation,
@@ -59,7 +68,8 @@ def layout(formation: str, n: int, seed: int, config: WorldConfig, gap: float = 
                                  default_scale=config.default_scale)
         return goals, block
     shift = goals[:, 1].min() - gap - block[:, 1].max()
-    block = block + [goals[:, 0].mean() - block[:, 0].mean(), shift]
+    side = rng.uniform(-0.25, 0.25) * float(np.ptp(goals[:, 0]))
+    block = block + [goals[:, 0].mean() - block[:, 0].mean() + side, shift]
     return goals, block
 
 
@@ -105,14 +115,15 @@ def transfer_cell(cell: dict[str, Any]) -> dict[str, Any]:
     base = base_config(formation, n, meta)
     goals, starts = layout(formation, n, seed, base)
     cfg = base.replace(episode_steps=episode_steps(goals, starts, base))
-    controller = make_controller(method, policy if method == "gpg" else None)
+    controller = make_controller(method, policy if method in POLICY_METHODS else None)
     return rollout(controller, cfg, episodes=1, seed=seed, batch_size=1, method=method,
                    task=f"transfer/{formation}", goals=goals, starts=starts)[0]
 
 
 def run_study(policy_path: str | None, formations: list[str], sizes: list[int], seeds: int,
               methods: list[str], out: Path, progress: bool = True,
-              backend: str = "inprocess") -> list[dict[str, Any]]:
+              backend: str = "inprocess", greedy_max_n: int = GREEDY_MAX_N
+              ) -> list[dict[str, Any]]:
     """One sweep cell per (formation, N, method, seed) episode, kept in
     ``<out>/cells.jsonl`` as each finishes (a re-run with the same `out` resumes); `backend`
     "ray" runs them as Ray tasks. Rows, transfer.json/.md and the plot come from the records.
@@ -124,7 +135,7 @@ def run_study(policy_path: str | None, formations: list[str], sizes: list[int], 
     if path is not None:
         _, meta = _policy(path)
         policy_fields = {"policy": path, "policy_sha": file_digest(path)}
-        if "gpg" in methods:  # fail now, not inside a worker
+        if set(methods) & set(POLICY_METHODS):  # fail now, not inside a worker
             for formation in formations:
                 for n in sizes:
                     expected = ObservationLayout.from_config(
@@ -134,7 +145,8 @@ def run_study(policy_path: str | None, formations: list[str], sizes: list[int], 
                         raise ValueError(f"policy observation layout {saved} does not match "
                                          f"the transfer task's {expected}")
     groups = [(f, n, m) for f in formations for n in sizes for m in methods
-              if not (m == "capt" and n > CAPT_MAX_N)]
+              if not (m == "capt" and n > CAPT_MAX_N)
+              and not (m == "greedy" and n > greedy_max_n)]
     cells = [{"study": "transfer", "formation": f, "n_robots": n, "method": m, "seed": seed,
               "code": code_version(), **policy_fields}
              for f, n, m in groups for seed in range(seeds)]
@@ -176,7 +188,8 @@ def write_outputs(rows: list[dict[str, Any]], out: Path) -> None:
     (out / "transfer.md").write_text("\n".join(lines) + "\n")
     fig, ax = plt.subplots(figsize=(7, 4.5))
     for formation in dict.fromkeys(r["formation"] for r in rows):
-        for method, style in (("gpg", "-o"), ("greedy", ":s"), ("capt", "--^")):
+        for method, style in (("gpg", "-o"), ("gpg_vo", "-D"), ("greedy", ":s"),
+                              ("capt", "--^"), ("local_greedy", "-.x")):
             pts = [(r["n_robots"], r["coverage"]) for r in rows
                    if r["formation"] == formation and r["method"] == method]
             if pts:
@@ -195,26 +208,29 @@ def write_outputs(rows: list[dict[str, Any]], out: Path) -> None:
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--policy", default="assets/policies/transfer_single_integrator")
+    p.add_argument("--policy", default="assets/policies/transfer_free_goals")
     p.add_argument("--formations", nargs="+", default=list(FORMATIONS),
                    choices=list(FORMATIONS))
     p.add_argument("--sizes", nargs="+", type=int, default=list(SIZES))
     p.add_argument("--seeds", type=int, default=3)
     p.add_argument("--methods", nargs="+", default=["gpg", "greedy", "capt"],
-                   choices=["gpg", "greedy", "capt", "hungarian"])
+                   choices=[*POLICY_METHODS, "greedy", "capt", "hungarian", "local_greedy"])
     p.add_argument("--out", default="results/transfer",
                    help="results folder; <out>/cells.jsonl keeps finished episodes, so a "
                         "re-run with the same --out resumes")
     p.add_argument("--ray", action="store_true",
                    help="run the episodes as Ray tasks (RAY_ADDRESS or a local Ray; needs "
                         "pip install .[ray])")
+    p.add_argument("--greedy-max-n", type=int, default=GREEDY_MAX_N,
+                   help="largest N the (O(N^2) per step) greedy heuristic is run at")
     p.add_argument("--no-progress", action="store_true")
 
 
 def run(args: argparse.Namespace) -> int:
-    run_study(args.policy if "gpg" in args.methods else None, args.formations, args.sizes,
-              args.seeds, args.methods, Path(args.out), progress=not args.no_progress,
-              backend="ray" if args.ray else "inprocess")
+    uses_policy = bool(set(args.methods) & set(POLICY_METHODS))
+    run_study(args.policy if uses_policy else None, args.formations, args.sizes, args.seeds,
+              args.methods, Path(args.out), progress=not args.no_progress,
+              backend="ray" if args.ray else "inprocess", greedy_max_n=args.greedy_max_n)
     print(Path(args.out, "transfer.md").read_text())
     return 0
 

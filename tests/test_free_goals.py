@@ -73,3 +73,4 @@ def test_local_greedy_covers_a_small_swarm(goals_name):
     cfg = config(12, episode_steps=120).replace(goals={"name": goals_name})
     rec = rollout(lambda obs, world: local_greedy_controller(world), cfg, episodes=2, seed=1)
     assert min(r["coverage"] for r in rec) >= 0.9
+

@@ -258,3 +258,29 @@ def test_dense_jittery_controller() -> None:
     rng = np.random.default_rng(0)
     out = summarize(rollout(VOSafetyLayer(jitter), cfg, episodes=8, seed=0, batch_size=8))
     assert out["collisions"]["mean"] == 0, out["collisions"]
+
+
+def test_sparse_vo_and_orca_neighbours_match_dense(monkeypatch):
+    """The KD-tree paths of the VO layer (large N) give the dense paths' answers."""
+    from gpg_mujoco.baselines import orca
+
+    rng = np.random.default_rng(0)
+    n = 60
+    pos = rng.uniform(0, 4, size=(2, n, 2))
+    vel = rng.uniform(-1, 1, size=(2, n, 2)) * 0.7
+    v_cmd = rng.uniform(-1, 1, size=(2, n, 2)) * 0.7
+
+    class FakeWorld:
+        config = WorldConfig(n_robots=n)
+        positions, velocities = pos, vel
+
+    layer = VOSafetyLayer(lambda obs, world: v_cmd)
+    dense_risk = layer.at_risk(FakeWorld, v_cmd)
+    dense_nb = orca._neighbours(pos, 10, 1.5)
+    monkeypatch.setattr("gpg_mujoco.safety.DENSE_MAX", 4)
+    monkeypatch.setattr(orca, "DENSE_MAX", 4)
+    assert dense_risk.any() and not dense_risk.all()
+    np.testing.assert_array_equal(layer.at_risk(FakeWorld, v_cmd), dense_risk)
+    sparse_nb = orca._neighbours(pos, 10, 1.5)
+    np.testing.assert_array_equal(np.sort(sparse_nb[0], -1), np.sort(dense_nb[0], -1))
+    np.testing.assert_array_equal(sparse_nb[1], dense_nb[1])

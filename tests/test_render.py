@@ -211,7 +211,7 @@ def test_cli_render_with_a_policy(tmp_path):
 
 def test_demo_policy_rule(tmp_path, capsys):
     root = tmp_path / "policies"
-    with pytest.raises(demo.MissingPolicyError, match="single_integrator_10"):
+    with pytest.raises(demo.MissingPolicyError, match="transfer_free_goals"):
         demo.find_policy(root)
     for name in ("single_integrator_3", "single_integrator_5", "point_mass_10"):
         (root / name).mkdir(parents=True)
@@ -220,6 +220,9 @@ def test_demo_policy_rule(tmp_path, capsys):
     (root / "single_integrator_10").mkdir()
     (root / "single_integrator_10" / "policy.pt").write_bytes(b"")
     assert demo.find_policy(root).name == "single_integrator_10"
+    (root / "transfer_free_goals").mkdir()
+    (root / "transfer_free_goals" / "policy.pt").write_bytes(b"")
+    assert demo.find_policy(root).name == "transfer_free_goals"
     args = argparse.Namespace(policy_dir=str(tmp_path / "nowhere"), out_dir=str(tmp_path),
                               tasks=None, width=64, height=64, stride=3, no_gif=True,
                               quiet=True)

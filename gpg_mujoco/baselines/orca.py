@@ -29,6 +29,8 @@ from typing import Any
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
+from gpg_mujoco.observation import DENSE_MAX, kdtree, tree_knn
+
 __all__ = ["ORCABaseline", "ORCAParams", "orca_lines", "orca_velocities", "solve_lines"]
 
 _EPS = 1e-5  # RVO_EPSILON
@@ -117,6 +119,12 @@ def _neighbours(pos: np.ndarray, k: int, max_dist: float) -> tuple[np.ndarray, n
     k = min(k, n - 1)
     if k <= 0:
         return np.zeros((b, n, 0), dtype=np.int64), np.zeros((b, n, 0), dtype=bool)
+    if n > DENSE_MAX:  # exact kNN from a KD-tree per episode: O(N k log N), not O(N^2)
+        idx = np.empty((b, n, k), dtype=np.int64)
+        dist = np.empty((b, n, k))
+        for e in range(b):
+            idx[e], dist[e] = tree_knn(kdtree(pos[e]), pos[e], k, exclude_self=True)
+        return idx, dist < max_dist
     d = pos[:, :, None, :] - pos[:, None, :, :]
     d2 = np.einsum("bijk,bijk->bij", d, d)
     d2[:, np.arange(n), np.arange(n)] = np.inf

@@ -1,0 +1,63 @@
+"""Ship a transfer policy: copy a run's policy.pt and recipe, record the measured transfer rows.
+
+    python train/ship_transfer.py RUN_DIR SPEC --name NAME TRANSFER_JSON... [--note TEXT]
+
+RUN_DIR holds the policy.pt written by `gpg-mujoco train SPEC --out RUN_DIR`; each
+TRANSFER_JSON is a `transfer.json` of `gpg-mujoco transfer` (its rows are copied verbatim).
+Writes assets/policies/NAME/{policy.pt, recipe.toml, metadata.json}.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+import sys
+from pathlib import Path
+
+import torch
+
+from gpg_mujoco.evaluation import code_version
+from gpg_mujoco.training import load_spec
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from ship import describe  # noqa: E402
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("run")
+    ap.add_argument("spec")
+    ap.add_argument("transfer_json", nargs="*")
+    ap.add_argument("--name", required=True)
+    ap.add_argument("--note", default="")
+    ap.add_argument("--reproduce-eval", nargs="*", default=[])
+    args = ap.parse_args()
+    run, spec = Path(args.run), Path(args.spec)
+    ship = Path("assets/policies") / args.name
+    ship.mkdir(parents=True, exist_ok=True)
+    shutil.copy(run / "policy.pt", ship / "policy.pt")
+    shutil.copy(spec, ship / "recipe.toml")
+    ckpt = torch.load(ship / "policy.pt", map_location="cpu", weights_only=False)
+    meta = ckpt["metadata"]
+    rows = [r for p in args.transfer_json for r in json.loads(Path(p).read_text())["rows"]]
+    out = {
+        "name": args.name,
+        "task": meta.get("task"), "task_overrides": meta.get("task_overrides"),
+        "policy_config": ckpt.get("policy_config"),
+        "observation_layout": meta.get("observation_layout"),
+        "recipe": "see recipe.toml: " + " -> ".join(describe(st) for st in load_spec(spec)),
+        "training_wall_s": meta.get("training_wall_s"),
+        "code_version": code_version(),
+        "note": args.note,
+        "transfer": {"rows": rows, "collision_convention":
+                     "contact onsets, robot-robot, per robot over the episode"},
+        "reproduce_train": f"gpg-mujoco train {spec.as_posix()} --out {run.as_posix()}",
+        "reproduce_eval": args.reproduce_eval,
+    }
+    (ship / "metadata.json").write_text(json.dumps(out, indent=1))
+    print(f"shipped {ship}")
+
+
+if __name__ == "__main__":
+    main()
