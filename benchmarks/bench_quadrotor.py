@@ -68,7 +68,8 @@ def speed(n: int, actuation: str, takeoff_s: float, control_steps: int) -> dict:
     return out
 
 
-def transfer(policy_path: str | None, n: int, seeds: int, safety: bool = False) -> dict:
+def transfer(policy_path: str | None, n: int, seeds: int, safety: bool = False,
+             steps: int = 900, tasks: tuple[str, ...] = ("cube", "word_w")) -> dict:
     """Swarm episodes on the cube and the W; the policy senses what it was trained with."""
     from gpg_mujoco.suite.quadrotors import task_config
 
@@ -81,8 +82,8 @@ def transfer(policy_path: str | None, n: int, seeds: int, safety: bool = False) 
         policy, ckpt = load_policy(policy_path)
         policy.eval()
         sensing = sensing_of(ckpt["metadata"])
-    for task in ("cube", "word_w"):
-        overrides: dict = {"n_robots": n, "episode_steps": 400, **(sensing or {})}
+    for task in tasks:
+        overrides: dict = {"n_robots": n, "episode_steps": steps, **(sensing or {})}
         if task == "word_w":      # the W's closest pair shrinks with N: keep it >= 0.25 m
             overrides["goals"] = {"name": "text", "text": "W", "scale": max(8.0, 0.15 * n)}
         cfg = task_config(task, **overrides)
@@ -98,7 +99,10 @@ def transfer(policy_path: str | None, n: int, seeds: int, safety: bool = False) 
         else:
             controller, method = AssignedGoalController(), "assigned_goal_baseline"
         if safety:
-            controller, method = SeparationFilter(controller), method + "+separation"
+            from gpg_mujoco.demo import SEPARATION
+
+            controller = SeparationFilter(controller, **SEPARATION)
+            method += "+separation"
         runs = evaluate(controller, cfg, list(range(seeds)))
         summary = {"method": method, "n_robots": n, "episodes": len(runs),
                    "mean_coverage": float(np.mean([r["coverage"] for r in runs])),
@@ -125,6 +129,8 @@ def main() -> None:
     ap.add_argument("--seeds", type=int, default=5, help="episodes per task for --transfer")
     ap.add_argument("--safety", action="store_true",
                     help="wrap the controller in the decentralised SeparationFilter")
+    ap.add_argument("--steps", type=int, default=900, help="control steps per episode")
+    ap.add_argument("--tasks", nargs="+", default=["cube", "word_w"])
     args = ap.parse_args()
     result: dict = {"mujoco": mujoco.__version__,
                     "machine": platform.processor() or platform.machine()}
@@ -132,7 +138,8 @@ def main() -> None:
         result.update(benchmark(args.quick))
     if args.transfer:
         result["transfer"] = transfer(args.policy, args.swarm, args.seeds,
-                                      safety=args.safety)
+                                      safety=args.safety, steps=args.steps,
+                                      tasks=tuple(args.tasks))
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(result, indent=2))

@@ -41,6 +41,11 @@ DEMOS: tuple[tuple[str, int, int | None], ...] = (
 # block 2 m below the formation and an episode long enough to cross it twice, so the video
 # shows what the transfer table measures.
 TRANSFER_LAYOUTS = {"block_to_word": "word", "line_to_circle": "circle"}
+# Quadrotor demos: (quadrotors task, robots, control steps), flown by the shipped 3-D policy
+# (trained on point masses, transferred unchanged) behind the decentralised separation
+# filter, since a quadrotor that touches another one crashes.
+QUAD_POLICY = "transfer_free_goals_3d"
+QUAD_DEMOS: tuple[tuple[str, int, int], ...] = (("cube", 50, 900), ("word_w", 50, 900))
 
 
 class MissingPolicyError(FileNotFoundError):
@@ -133,6 +138,41 @@ def render_demo(task: str, n_robots: int, policy_dir: Path, out_dir: Path, *,
     return info
 
 
+def render_quadrotor_demo(task: str, n_robots: int, steps: int, policy_dir: Path,
+                          out_dir: Path, *, width: int = 480, height: int = 480,
+                          stride: int = 2, seed: int = 0, progress: bool = True
+                          ) -> dict[str, Any]:
+    """Fly one quadrotor task with the 3-D policy (+ separation filter) into out_dir."""
+    from gpg_mujoco.evaluation import policy_controller
+    from gpg_mujoco.policy import load_policy
+    from gpg_mujoco.quadrotor.analysis import SeparationFilter
+    from gpg_mujoco.quadrotor.render import quadrotor_video
+    from gpg_mujoco.quadrotor.world import QuadrotorWorld
+    from gpg_mujoco.suite.quadrotors import task_config
+    from gpg_mujoco.tasks import sensing_of
+
+    policy, ckpt = load_policy(policy_dir / "policy.pt")
+    policy.eval()
+    overrides: dict[str, Any] = {"n_robots": n_robots, "episode_steps": steps,
+                                 **sensing_of(ckpt["metadata"])}
+    world = QuadrotorWorld(task_config(task, **overrides), seed=seed)
+    world.reset()                                       # scripted take-off
+    controller = SeparationFilter(policy_controller(policy), **SEPARATION)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    info = quadrotor_video(world, controller, out_dir / f"quadrotors_{task}.mp4",
+                           stride=stride, width=width, height=height, fps=15.0,
+                           title=f"quadrotors/{task}  GPG + separation ({policy_dir.name})",
+                           still_path=str(out_dir / f"quadrotors_{task}.png"),
+                           progress=progress)
+    info["task"], info["n_robots"] = f"quadrotors/{task}", n_robots
+    return info
+
+
+# The separation filter's settings for the demo and the quadrotor study (margin in metres
+# beyond contact, no push apart: robots may sit on neighbouring goals).
+SEPARATION = {"margin": 0.6, "push": 0.0, "lookahead": 0.3}
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--policy-dir", default=None,
                         help=f"policy directory with policy.pt (default: {PREFERRED_POLICY} "
@@ -145,6 +185,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--stride", type=int, default=3, help="render every K control steps")
     parser.add_argument("--no-gif", action="store_true", help="skip the small GIFs")
     parser.add_argument("--quiet", action="store_true", help="no progress bars")
+    parser.add_argument("--no-quadrotors", action="store_true",
+                        help=f"skip the quadrotor videos ({' '.join(t for t, _, _ in QUAD_DEMOS)})")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -174,5 +216,17 @@ def run(args: argparse.Namespace) -> int:
               f"{100 * info['coverage']:.1f}%, {info['collisions']} collisions")
         for key in ("path", "still", "gif"):
             if info.get(key):
+                print(f"  wrote {Path(info[key]).resolve()}")
+    if args.tasks is None and not args.no_quadrotors:
+        quad_dir = POLICIES_DIR / QUAD_POLICY
+        if not (quad_dir / "policy.pt").is_file():
+            print(f"quadrotors: skipped, no shipped 3-D policy at {quad_dir}")
+            return 0
+        for task, n, steps in QUAD_DEMOS:
+            info = render_quadrotor_demo(task, n, steps, quad_dir, out_dir, width=args.width,
+                                         height=args.height, progress=not args.quiet)
+            print(f"quadrotors/{task}: {n} quadrotors, {info['steps']} control steps, "
+                  f"coverage {100 * info['coverage']:.1f}%, {info['crashed']} crashed")
+            for key in ("path", "still"):
                 print(f"  wrote {Path(info[key]).resolve()}")
     return 0

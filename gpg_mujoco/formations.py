@@ -59,7 +59,9 @@ _MAX_DRAWS_PER_POINT = 200  # dart-throwing budget: candidates drawn per request
 # Every 2-D formation also takes `jitter` (metres: the whole formation is shifted by a uniform
 # offset in [-jitter, jitter]^2) and `rotate` (true: turned by a uniform random angle about
 # its centre): rigid motions, so a fixed layout becomes a distribution to train on.
-_RIGID = frozenset({"jitter", "rotate"})
+# With dim = 3, `vertical = true` stands a 2-D formation up in the x-z plane (at y = centre
+# y, its own y becoming height above centre z): letters on a wall, as the quadrotors draw.
+_RIGID = frozenset({"jitter", "rotate", "vertical"})
 _PARAMS: dict[str, frozenset[str]] = {
     "random": frozenset(),
     "line": frozenset({"angle", "spacing"}),
@@ -373,12 +375,18 @@ def sample_formation(spec: FormationSpec, n: int, *, rng: np.random.Generator,
                           f"allowed: {sorted(_PARAMS[spec.name] | _RIGID)}")
     jitter = _number(params, "jitter", 0.0, positive=False)
     rotate = params.pop("rotate", False)
+    vertical = params.pop("vertical", False)
+    if not isinstance(vertical, bool) or (vertical and (dim != 3 or spec.name in
+                                                        ("cube", "random"))):
+        raise ConfigError(f"formation parameter vertical must be true or false, and true only "
+                          f"for 2-D drawings (not cube/random) with dim = 3; got {vertical!r} "
+                          f"for {spec.name!r} with dim = {dim}")
     params.pop("jitter", None)
     if jitter is None or jitter < 0:
         raise ConfigError(f"formation parameter jitter must be >= 0, got {jitter!r}")
     if not isinstance(rotate, bool):
         raise ConfigError(f"formation parameter rotate must be true or false, got {rotate!r}")
-    if (jitter or rotate) and (dim == 3 or spec.name == "cube"):
+    if (jitter or rotate) and (spec.name == "cube" or (dim == 3 and not vertical)):
         raise ConfigError("formation parameters jitter and rotate are 2-D only; remove them "
                           f"from the {spec.name!r} formation with dim = {dim}")
 
@@ -394,10 +402,13 @@ def sample_formation(spec: FormationSpec, n: int, *, rng: np.random.Generator,
             pts = pts @ _rotation(float(rng.uniform(0.0, 2 * math.pi))).T
         if jitter:
             pts = pts + rng.uniform(-jitter, jitter, size=2)
-        pts = pts + center[:2]
-        if dim == 3:
-            z = center[2] if len(center) == 3 else 0.0
-            pts = np.concatenate([pts, np.full((n, 1), z)], axis=1)
+        z = center[2] if len(center) == 3 else 0.0
+        if vertical:
+            pts = np.stack([pts[:, 0] + center[0], np.full(n, center[1]), pts[:, 1] + z], 1)
+        else:
+            pts = pts + center[:2]
+            if dim == 3:
+                pts = np.concatenate([pts, np.full((n, 1), z)], axis=1)
     d, i, j = _closest_pair(pts)
     if d < sep * (1 - _TOL):  # pragma: no cover - every builder guarantees this already
         raise ConfigError(f"{spec.name} formation: points {i} and {j} are {d:.4g} apart, "

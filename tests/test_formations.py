@@ -362,3 +362,16 @@ def test_jitter_and_rotate_are_rigid_and_seeded():
         sample_formation(FormationSpec.from_dict({"name": "cube", "jitter": 0.5}), 12,
                          rng=np.random.default_rng(0), min_separation=0.3, default_scale=2.0,
                          dim=3)
+
+
+def test_vertical_drawing_stands_in_the_xz_plane():
+    spec = FormationSpec.from_dict({"name": "text", "text": "W", "vertical": True,
+                                    "center": [1.0, 2.0, 3.0]})
+    pts = sample_formation(spec, 20, rng=np.random.default_rng(0), min_separation=0.3,
+                           default_scale=4.0, dim=3)
+    assert pts.shape == (20, 3)
+    np.testing.assert_allclose(pts[:, 1], 2.0)
+    assert np.ptp(pts[:, 2]) > 1.0
+    with pytest.raises(ConfigError, match="vertical"):
+        sample_formation(spec, 20, rng=np.random.default_rng(0), min_separation=0.3,
+                         default_scale=4.0, dim=2)

@@ -238,3 +238,26 @@ def test_demo_renders_video_still_and_gif(tmp_path):
     assert info["frames"] == 2
     for key in ("path", "still", "gif"):
         assert (tmp_path / "videos").joinpath(f"block_to_word{info[key][-4:]}").exists()
+
+
+def test_quadrotor_video_orbits_and_shows_goals(tmp_path):
+    from gpg_mujoco.quadrotor.render import QuadrotorRenderer, quadrotor_video
+    from gpg_mujoco.quadrotor.world import QuadrotorWorld
+    from gpg_mujoco.suite.quadrotors import task_config as quad_task
+
+    world = QuadrotorWorld(quad_task("random_10", n_robots=4, episode_steps=6), seed=0)
+    world.reset()
+    with QuadrotorRenderer(world, 96, 96) as renderer:
+        first = renderer.render()
+        az0 = renderer.camera.azimuth
+        assert first.shape == (96, 96, 3) and first.std() > 5
+        assert _orange(first).sum() > 10, "uncovered goal spheres not visible"
+    hover = lambda obs, w: np.zeros((1, 4, 3))  # noqa: E731 - zero acceleration: hover
+    out = tmp_path / "quad.mp4"
+    info = quadrotor_video(world, hover, out, stride=2, width=96, height=96,
+                           hold_covered=None, progress=False)
+    assert info["frames"] == 4 and info["crashed"] == 0
+    assert iio.imread(out, plugin="FFMPEG", index=None).shape == (4, 96, 96, 3)
+    with QuadrotorRenderer(world, 96, 96) as renderer:
+        renderer.render()
+        assert renderer.camera.azimuth != az0   # later in the episode: camera has orbited
