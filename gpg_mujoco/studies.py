@@ -56,6 +56,7 @@ from gpg_mujoco.evaluation import (
 )
 from gpg_mujoco.safety import VOSafetyLayer
 from gpg_mujoco.sweep import run_sweep
+from gpg_mujoco.tasks import SENSING_FIELDS
 
 __all__ = [
     "DEFAULT_POLICY",
@@ -74,8 +75,7 @@ ROOT = Path(__file__).resolve().parent.parent
 POLICY_DIR = ROOT / "assets" / "policies"
 DEFAULT_POLICY = "single_integrator_10"
 #: WorldConfig fields that define what a policy observes; copied from its training task.
-SENSING = ("sense_robots", "sense_goals", "sense_obstacles", "sense_range", "sense_clip",
-           "degree")
+SENSING = SENSING_FIELDS
 STUDIES = ("table1", "formations", "planning", "km")
 
 
