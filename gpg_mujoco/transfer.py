@@ -186,22 +186,26 @@ def write_outputs(rows: list[dict[str, Any]], out: Path) -> None:
                      f"{r['coverage']:.3f} / {r['coverage_min']:.3f} | {r['success']:.2f} | "
                      f"{r['time_to_95']:.1f} | {r['collisions_per_robot']:.3f} |")
     (out / "transfer.md").write_text("\n".join(lines) + "\n")
-    fig, ax = plt.subplots(figsize=(7, 4.5))
-    for formation in dict.fromkeys(r["formation"] for r in rows):
-        for method, style in (("gpg", "-o"), ("gpg_vo", "-D"), ("greedy", ":s"),
-                              ("capt", "--^"), ("local_greedy", "-.x")):
+    formations = list(dict.fromkeys(r["formation"] for r in rows))
+    fig, axes = plt.subplots(1, len(formations), figsize=(3.2 * len(formations), 3.6),
+                             sharey=True, squeeze=False)
+    styles = {"gpg": "-o", "gpg_vo": "-D", "local_greedy": "-.x", "greedy": ":s",
+              "capt": "--^", "hungarian": ":v"}
+    for ax, formation in zip(axes[0], formations, strict=True):
+        for method, style in styles.items():
             pts = [(r["n_robots"], r["coverage"]) for r in rows
                    if r["formation"] == formation and r["method"] == method]
             if pts:
                 x, y = zip(*pts, strict=True)
-                ax.plot(x, y, style, label=f"{formation} / {method}")
-    ax.set_xscale("log")
-    ax.set_xlabel("number of robots N")
-    ax.set_ylabel("final coverage")
-    ax.axhline(0.95, color="grey", lw=0.5)
-    ax.axhline(0.90, color="grey", lw=0.5, ls=":")
-    ax.legend(fontsize=7, ncol=2)
-    ax.set_title("Zero-shot transfer: final coverage vs N")
+                ax.plot(x, y, style, label=method, ms=4)
+        ax.set_xscale("log")
+        ax.set_xlabel("number of robots N")
+        ax.set_title(formation)
+        ax.axhline(0.95, color="grey", lw=0.5)
+        ax.axhline(0.90, color="grey", lw=0.5, ls=":")
+    axes[0][0].set_ylabel("final coverage")
+    axes[0][-1].legend(fontsize=7, loc="lower left")
+    fig.suptitle("Zero-shot transfer: final coverage vs N (grey: 95 % and 90 %)")
     fig.tight_layout()
     fig.savefig(out / "transfer_coverage.png", dpi=120)
     plt.close(fig)
