@@ -30,6 +30,7 @@ import numpy as np
 
 from gpg_mujoco.quadrotor import QuadrotorConfig, QuadrotorWorld
 from gpg_mujoco.quadrotor.analysis import (
+    SWARM_SEPARATION,
     AssignedGoalController,
     SeparationFilter,
     evaluate,
@@ -99,9 +100,7 @@ def transfer(policy_path: str | None, n: int, seeds: int, safety: bool = False,
         else:
             controller, method = AssignedGoalController(), "assigned_goal_baseline"
         if safety:
-            from gpg_mujoco.demo import SEPARATION
-
-            controller = SeparationFilter(controller, **SEPARATION)
+            controller = SeparationFilter(controller, **SWARM_SEPARATION)
             method += "+separation"
         runs = evaluate(controller, cfg, list(range(seeds)))
         summary = {"method": method, "n_robots": n, "episodes": len(runs),

@@ -145,7 +145,7 @@ def render_quadrotor_demo(task: str, n_robots: int, steps: int, policy_dir: Path
     """Fly one quadrotor task with the 3-D policy (+ separation filter) into out_dir."""
     from gpg_mujoco.evaluation import policy_controller
     from gpg_mujoco.policy import load_policy
-    from gpg_mujoco.quadrotor.analysis import SeparationFilter
+    from gpg_mujoco.quadrotor.analysis import SWARM_SEPARATION, SeparationFilter
     from gpg_mujoco.quadrotor.render import quadrotor_video
     from gpg_mujoco.quadrotor.world import QuadrotorWorld
     from gpg_mujoco.suite.quadrotors import task_config
@@ -157,7 +157,7 @@ def render_quadrotor_demo(task: str, n_robots: int, steps: int, policy_dir: Path
                                  **sensing_of(ckpt["metadata"])}
     world = QuadrotorWorld(task_config(task, **overrides), seed=seed)
     world.reset()                                       # scripted take-off
-    controller = SeparationFilter(policy_controller(policy), **SEPARATION)
+    controller = SeparationFilter(policy_controller(policy), **SWARM_SEPARATION)
     out_dir.mkdir(parents=True, exist_ok=True)
     info = quadrotor_video(world, controller, out_dir / f"quadrotors_{task}.mp4",
                            stride=stride, width=width, height=height, fps=15.0,
@@ -166,11 +166,6 @@ def render_quadrotor_demo(task: str, n_robots: int, steps: int, policy_dir: Path
                            progress=progress)
     info["task"], info["n_robots"] = f"quadrotors/{task}", n_robots
     return info
-
-
-# The separation filter's settings for the demo and the quadrotor study (margin in metres
-# beyond contact, no push apart: robots may sit on neighbouring goals).
-SEPARATION = {"margin": 0.6, "push": 0.0, "lookahead": 0.3}
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

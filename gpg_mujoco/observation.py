@@ -227,17 +227,16 @@ def neighbourhoods(config: WorldConfig, positions: np.ndarray, goals: np.ndarray
         contacts = []
         for e in range(b):
             robots = kdtree(positions[e])
-            goal_tree = kdtree(goals[e]) if goal_trees is None else goal_trees[e]
             r_idx[e], r_dist[e] = tree_knn(robots, positions[e], k_rob, exclude_self=True)
-            if config.sense_free_goals:
-                nearest[e], occupant = robots.query(goals[e], k=1)
+            nearest[e], occupant = robots.query(goals[e], k=1)
+            if config.sense_free_goals:  # the free goals change every step: no cached tree
                 g_idx[e], g_dist[e] = free_goal_knn(goals[e], nearest[e], occupant,
                                                     positions[e], config.sense_goals,
                                                     config.goal_radius)
             else:
+                goal_tree = kdtree(goals[e]) if goal_trees is None else goal_trees[e]
                 g_idx[e], g_dist[e] = tree_knn(goal_tree, positions[e], config.sense_goals,
                                                exclude_self=False)
-                nearest[e] = robots.query(goals[e], k=1)[0]
             pairs = robots.query_pairs(contact, output_type="ndarray")
             contacts.append(np.sort(pairs.min(1).astype(np.int64) * n + pairs.max(1)))
     k = obstacles.shape[1]

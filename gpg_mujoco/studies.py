@@ -74,8 +74,6 @@ __all__ = [
 ROOT = Path(__file__).resolve().parent.parent
 POLICY_DIR = ROOT / "assets" / "policies"
 DEFAULT_POLICY = "single_integrator_10"
-#: WorldConfig fields that define what a policy observes; copied from its training task.
-SENSING = SENSING_FIELDS
 STUDIES = ("table1", "formations", "planning", "km")
 
 
@@ -109,7 +107,7 @@ def _policy_sensing(ckpt: dict[str, Any]) -> dict[str, Any]:
     task = meta.get("task")
     if task:
         trained = load_task(task, **dict(meta.get("task_overrides") or {}))
-        return {k: getattr(trained, k) for k in SENSING} | {"dynamics": trained.dynamics}
+        return {k: getattr(trained, k) for k in SENSING_FIELDS} | {"dynamics": trained.dynamics}
     layout = meta.get("observation_layout") or {}
     return {k: layout[k] for k in ("sense_robots", "sense_goals", "sense_obstacles")
             if k in layout}

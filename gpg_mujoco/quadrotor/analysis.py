@@ -188,6 +188,11 @@ def evaluate(controller: Any, config: QuadrotorConfig, seeds: list[int] | tuple[
     return out
 
 
+# The filter settings the demo and the quadrotor transfer benchmark fly with: margin in metres
+# beyond contact, no push apart (robots may sit on neighbouring goals; a push keeps them off).
+SWARM_SEPARATION = {"margin": 0.6, "push": 0.0, "lookahead": 0.3}
+
+
 class SeparationFilter:
     """Decentralised safety layer around any controller (the paper's GPG+VO role).
 
