@@ -37,7 +37,7 @@ from tqdm import tqdm
 from gpg_mujoco.baselines.capt import CAPTController, assign, plan_capt
 from gpg_mujoco.baselines.experts import goal_seeking_action, greedy_assignment
 from gpg_mujoco.config import WorldConfig
-from gpg_mujoco.observation import free_goal_knn, kdtree
+from gpg_mujoco.observation import PointIndex, free_goal_knn, kdtree
 from gpg_mujoco.world import DiskWorld
 
 Controller = Callable[[dict[str, np.ndarray], DiskWorld], np.ndarray]
@@ -189,8 +189,8 @@ def nearest_free_goals(world: DiskWorld) -> tuple[np.ndarray, np.ndarray]:
     target = pos.copy()
     found = np.zeros(pos.shape[:2], dtype=bool)
     for b in range(pos.shape[0]):
-        nearest, occupant = kdtree(pos[b]).query(world.goals[b], k=1)
-        idx, dist = free_goal_knn(world.goals[b], nearest, occupant, pos[b], 1,
+        occupant, nearest = PointIndex(pos[b]).query(world.goals[b], 1, bound=cfg.goal_radius)
+        idx, dist = free_goal_knn(world.goals[b], nearest[:, 0], occupant[:, 0], pos[b], 1,
                                   cfg.goal_radius)
         found[b] = np.isfinite(dist[:, 0])
         target[b, found[b]] = world.goals[b, idx[found[b], 0]]

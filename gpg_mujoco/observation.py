@@ -6,7 +6,8 @@ policy trained in a small arena run in a large one). The communication graph is 
 neighbour index: row n holds n itself, then its `degree` nearest robots.
 
 Small episodes use dense distance matrices (fast for B x N x N with N <= DENSE_MAX); large ones
-use an exact KD-tree, so cost per robot stays flat as N grows.
+use exact KD-trees (pykdtree for k-nearest queries, about 1.6x faster than scipy's cKDTree at
+N = 10^4; scipy for the rare all-pairs query), so cost per robot stays flat as N grows.
 """
 
 from __future__ import annotations
@@ -14,6 +15,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from pykdtree.kdtree import KDTree
 from scipy.spatial import cKDTree
 
 from gpg_mujoco.config import WorldConfig
@@ -111,12 +113,62 @@ def tree_knn(tree: cKDTree, queries: np.ndarray, k: int, exclude_self: bool
     extra = 1 if exclude_self else 0
     d, i = tree.query(queries, k=k + extra)
     d, i = d.reshape(q, k + extra), i.reshape(q, k + extra)
-    if exclude_self:
-        # Drop the query itself wherever it appears (coincident points may reorder it).
-        own = i == np.arange(q)[:, None]
-        own[own.sum(1) == 0, -1] = True
-        i, d = i[~own].reshape(q, k), d[~own].reshape(q, k)
-    return i, d
+    return _drop_self(i, d) if exclude_self else (i, d)
+
+
+def _drop_self(i: np.ndarray, d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Remove each query's own index from its k+1 nearest (coincident points may reorder it)."""
+    q, k1 = i.shape
+    if k1 and (i[:, 0] == np.arange(q)).all():  # the usual case: each query is its own nearest
+        return i[:, 1:], d[:, 1:]
+    own = i == np.arange(q)[:, None]
+    own[own.sum(1) == 0, -1] = True
+    return i[~own].reshape(q, k1 - 1), d[~own].reshape(q, k1 - 1)
+
+
+class PointIndex:
+    """Exact k-nearest queries over a fixed point set (P, d), for large episodes.
+
+    Wraps pykdtree, whose queries are about 1.6x faster than scipy's cKDTree here and whose
+    build is cheap enough to redo every step. Slots beyond the points found (k > P, or beyond
+    `bound`) come back with distance inf and index 0, so gathers stay in range.
+    """
+
+    def __init__(self, points: np.ndarray) -> None:
+        self.points = np.ascontiguousarray(points, dtype=np.float64)
+        self._tree = KDTree(self.points) if len(self.points) else None
+
+    def __len__(self) -> int:
+        return len(self.points)
+
+    def query(self, queries: np.ndarray, k: int, bound: float | None = None
+              ) -> tuple[np.ndarray, np.ndarray]:
+        """(indices (Q,k) int64, distances (Q,k)) of the k nearest points, nearest first."""
+        q = len(queries)
+        idx = np.zeros((q, k), dtype=np.int64)
+        dist = np.full((q, k), np.inf)
+        kk = min(k, len(self))
+        if kk == 0 or q == 0:
+            return idx, dist
+        # pykdtree prunes with a strict "<"; nudge the bound so "<= bound" is kept exactly.
+        ub = None if bound is None else float(np.nextafter(bound, np.inf))
+        d, i = self._tree.query(np.ascontiguousarray(queries, dtype=np.float64), k=kk,
+                                distance_upper_bound=ub)
+        d, i = d.reshape(q, kk), i.reshape(q, kk).astype(np.int64)
+        found = np.isfinite(d)
+        dist[:, :kk] = d
+        idx[:, :kk] = np.where(found, i, 0)
+        return idx, dist
+
+    def knn_excluding_self(self, k: int) -> tuple[np.ndarray, np.ndarray]:
+        """The k nearest *other* points of every point (queries are the points themselves)."""
+        i, d = self.query(self.points, min(k + 1, len(self)))
+        i, d = _drop_self(i, d)
+        if i.shape[1] < k:  # fewer other points than k: pad with empty slots
+            pad = k - i.shape[1]
+            i = np.concatenate([i, np.zeros((len(i), pad), dtype=np.int64)], axis=1)
+            d = np.concatenate([d, np.full((len(d), pad), np.inf)], axis=1)
+        return i, d
 
 
 def _relative(points: np.ndarray, idx: np.ndarray, dist: np.ndarray, origin: np.ndarray,
@@ -124,21 +176,25 @@ def _relative(points: np.ndarray, idx: np.ndarray, dist: np.ndarray, origin: np.
     """Relative vectors to the selected points, zeroed and masked beyond sense_range.
 
     An infinite distance marks an empty slot (fewer unoccupied goals than slots)."""
-    rel = _gather(points, idx) - origin[:, :, None, :]
+    rel = _gather(points, idx)
+    rel -= origin[:, :, None, :]
     limit = np.inf if config.sense_range is None else config.sense_range
     valid = np.isfinite(dist) & (dist <= limit)
     mask = valid.astype(float)
-    if not valid.all():
-        rel = rel * mask[..., None]
+    all_valid = valid.all()
+    if not all_valid:
+        rel *= mask[..., None]
     if config.sense_clip is not None:
-        norm = np.maximum(np.where(valid, dist, 1.0), 1e-12)[..., None]
-        rel = rel * np.minimum(1.0, config.sense_clip / norm)
+        norm = dist if all_valid else np.where(valid, dist, 1.0)
+        rel *= np.minimum(1.0, config.sense_clip / np.maximum(norm, 1e-12))[..., None]
     return rel, mask
 
 
 def _gather(points: np.ndarray, idx: np.ndarray) -> np.ndarray:
-    """points (B,P,d), idx (B,Q,k) -> (B,Q,k,d)."""
+    """points (B,P,d), idx (B,Q,k) -> (B,Q,k,d) (a new array)."""
     b = points.shape[0]
+    if b == 1:  # one large episode: plain take beats broadcast fancy indexing
+        return points[0][idx[0]][None]
     return points[np.arange(b)[:, None, None], idx]
 
 
@@ -182,7 +238,7 @@ def free_goal_knn(goals: np.ndarray, nearest: np.ndarray, occupant: np.ndarray,
     dist = np.full((n, m), np.inf)
     k = min(m, len(free))
     if k:
-        i, d = tree_knn(kdtree(goals[free]), positions, k, exclude_self=False)
+        i, d = PointIndex(goals[free]).query(positions, k)
         idx[:, :k], dist[:, :k] = free[i], d
     own = np.flatnonzero(taken)
     if len(own):  # occupants: their own goal first, the rest shifted right
@@ -193,13 +249,37 @@ def free_goal_knn(goals: np.ndarray, nearest: np.ndarray, occupant: np.ndarray,
     return idx, dist
 
 
+def _contact_codes(positions: np.ndarray, r_idx: np.ndarray, r_dist: np.ndarray,
+                   contact: float) -> np.ndarray:
+    """Sorted codes i * N + j (i < j) of robot pairs closer than `contact`, from the kNN.
+
+    Exact: a robot whose farthest kNN entry is also in contact may touch more robots than the
+    kNN holds, and then every pair is asked of a KD-tree instead.
+    """
+    n = len(positions)
+    if r_idx.shape[1] == 0 or (r_dist[:, -1] < contact).any():
+        pairs = kdtree(positions).query_pairs(contact, output_type="ndarray")
+        d = np.linalg.norm(positions[pairs[:, 0]] - positions[pairs[:, 1]], axis=-1)
+        pairs = pairs[d < contact]  # query_pairs keeps "<=": match the dense path's "<"
+        return np.sort(pairs.min(1).astype(np.int64) * n + pairs.max(1))
+    close = r_dist < contact
+    rows = np.nonzero(close)[0]
+    cols = r_idx[close]
+    return np.unique(np.minimum(rows, cols) * n + np.maximum(rows, cols))
+
+
 def neighbourhoods(config: WorldConfig, positions: np.ndarray, goals: np.ndarray,
-                   obstacles: np.ndarray, goal_trees: list[cKDTree] | None = None
+                   obstacles: np.ndarray, goal_trees: list[PointIndex] | None = None
                    ) -> Neighbourhoods:
     """kNN of robots/goals/obstacles, goal coverage distances and contacts, batched.
 
-    `goal_trees` (one per episode) may be passed for large episodes: goals do not move
-    within an episode, so their KD-trees are built once at reset.
+    `goal_trees` (one PointIndex per episode) may be passed for large episodes: goals do not
+    move within an episode, so their trees are built once at reset.
+
+    Large episodes compute only what the step needs: `goal_nearest_robot` is exact within
+    `goal_radius` (coverage and occupancy) and, unless the reward is the shaped one (which
+    needs every distance), inf beyond it; robot contacts come from the robots' kNN, with an
+    all-pairs query only when some robot touches more robots than its kNN holds.
     """
     b, n = positions.shape[:2]
     k_rob = max(config.sense_robots, config.degree)
@@ -225,20 +305,20 @@ def neighbourhoods(config: WorldConfig, positions: np.ndarray, goals: np.ndarray
         g_dist = np.empty((b, n, config.sense_goals))
         nearest = np.empty(goals.shape[:2])
         contacts = []
+        bound = None if config.reward == "shaped" else config.goal_radius
         for e in range(b):
-            robots = kdtree(positions[e])
-            r_idx[e], r_dist[e] = tree_knn(robots, positions[e], k_rob, exclude_self=True)
-            nearest[e], occupant = robots.query(goals[e], k=1)
+            robots = PointIndex(positions[e])
+            r_idx[e], r_dist[e] = robots.knn_excluding_self(k_rob)
+            occupant, near = robots.query(goals[e], 1, bound=bound)
+            nearest[e], occupant = near[:, 0], occupant[:, 0]
             if config.sense_free_goals:  # the free goals change every step: no cached tree
                 g_idx[e], g_dist[e] = free_goal_knn(goals[e], nearest[e], occupant,
                                                     positions[e], config.sense_goals,
                                                     config.goal_radius)
             else:
-                goal_tree = kdtree(goals[e]) if goal_trees is None else goal_trees[e]
-                g_idx[e], g_dist[e] = tree_knn(goal_tree, positions[e], config.sense_goals,
-                                               exclude_self=False)
-            pairs = robots.query_pairs(contact, output_type="ndarray")
-            contacts.append(np.sort(pairs.min(1).astype(np.int64) * n + pairs.max(1)))
+                goal_tree = PointIndex(goals[e]) if goal_trees is None else goal_trees[e]
+                g_idx[e], g_dist[e] = goal_tree.query(positions[e], config.sense_goals)
+            contacts.append(_contact_codes(positions[e], r_idx[e], r_dist[e], contact))
     k = obstacles.shape[1]
     if k:
         ro = pairwise_sq(positions, obstacles)

@@ -525,7 +525,7 @@ def time_capt(starts: np.ndarray, goals: np.ndarray, v_max: float, solver: str =
 def time_gpg(policy: torch.nn.Module, cfg: WorldConfig, starts: np.ndarray, goals: np.ndarray,
              repeats: int = 5, budget: float = 5.0) -> dict[str, float]:
     """Seconds for one GPG decision of all robots: sensing + graph + forward, and forward."""
-    from gpg_mujoco.observation import DENSE_MAX, kdtree, neighbourhoods, observe
+    from gpg_mujoco.observation import DENSE_MAX, PointIndex, neighbourhoods, observe
 
     pos, gl = starts[None], goals[None]
     vel = np.zeros_like(pos)
@@ -533,7 +533,7 @@ def time_gpg(policy: torch.nn.Module, cfg: WorldConfig, starts: np.ndarray, goal
     big = starts.shape[0] > DENSE_MAX
 
     def sense() -> dict[str, np.ndarray]:
-        nb = neighbourhoods(cfg, pos, gl, obst, [kdtree(goals)] if big else None)
+        nb = neighbourhoods(cfg, pos, gl, obst, [PointIndex(goals)] if big else None)
         return observe(cfg, pos, vel, gl, obst, nb)
 
     obs = sense()

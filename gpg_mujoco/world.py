@@ -18,7 +18,13 @@ import numpy as np
 from gpg_mujoco import reward as rw
 from gpg_mujoco.config import ConfigError, WorldConfig
 from gpg_mujoco.formations import sample_formation, validate_positions
-from gpg_mujoco.observation import DENSE_MAX, ObservationLayout, kdtree, neighbourhoods, observe
+from gpg_mujoco.observation import (
+    DENSE_MAX,
+    ObservationLayout,
+    PointIndex,
+    neighbourhoods,
+    observe,
+)
 from gpg_mujoco.scene import compile_scene
 
 _MAX_OBSTACLE_TRIES = 50
@@ -68,7 +74,7 @@ class DiskWorld:
         self._qvel = self.data.qvel.reshape(b, n, d)
         self._ctrl = self.data.ctrl.reshape(b, n, d)
         self.observation: dict[str, np.ndarray] = {}
-        self._goal_trees: list = []   # per-episode KD-trees of the (static) goals, large N
+        self._goal_trees: list = []   # per-episode PointIndex of the (static) goals, large N
 
     # State views ---------------------------------------------------------------------
     @property
@@ -145,7 +151,7 @@ class DiskWorld:
             if len(self._goal_trees) != self.batch_size:
                 self._goal_trees = [None] * self.batch_size
             for e in rows:
-                self._goal_trees[e] = kdtree(self.goals[e])
+                self._goal_trees[e] = PointIndex(self.goals[e])
         trees = [self._goal_trees[e] for e in rows] if self._goal_trees else None
         nb = neighbourhoods(cfg, pos, self.goals[rows], self.obstacles[rows], trees)
         obs = observe(cfg, pos, self._qvel[rows].copy(), self.goals[rows], self.obstacles[rows],

@@ -125,21 +125,35 @@ def test_sense_range_masks_far_entities():
     assert np.all(o["robots"][0, 0, 1] == 0.0)
 
 
-def test_dense_and_kdtree_neighbourhoods_agree(monkeypatch):
+@pytest.mark.parametrize("reward", ["coverage", "shaped"])
+@pytest.mark.parametrize("half", [5.0, 3.5, 1.0])
+def test_dense_and_kdtree_neighbourhoods_agree(monkeypatch, reward, half):
     rng = np.random.default_rng(3)
-    c = cfg(n_robots=60, sense_robots=3, degree=3, sense_goals=2)
-    pos = rng.uniform(-5, 5, (2, 60, 2))
+    c = cfg(n_robots=60, sense_robots=3, degree=3, sense_goals=2, reward=reward)
+    # half-width of the robots' square: 1.0 crowds some robots against more than 3 others
+    pos = rng.uniform(-half, half, (2, 60, 2))
     goals = rng.uniform(-5, 5, (2, 60, 2))
+    goals[:, :20] = pos[:, :20] + rng.uniform(-0.1, 0.1, (2, 20, 2))  # some goals covered
     obst = np.zeros((2, 0, 2))
     dense = obs_mod.neighbourhoods(c, pos, goals, obst)
     monkeypatch.setattr(obs_mod, "DENSE_MAX", 10)
     tree = obs_mod.neighbourhoods(c, pos, goals, obst)
     np.testing.assert_array_equal(dense.robot_idx, tree.robot_idx)
     np.testing.assert_array_equal(dense.goal_idx, tree.goal_idx)
-    np.testing.assert_allclose(dense.goal_nearest_robot, tree.goal_nearest_robot)
+    covered = dense.goal_nearest_robot <= c.goal_radius
+    assert covered.sum() >= 20
+    np.testing.assert_array_equal(covered, tree.goal_nearest_robot <= c.goal_radius)
+    if reward == "shaped":  # the shaped reward needs every goal's distance
+        np.testing.assert_allclose(dense.goal_nearest_robot, tree.goal_nearest_robot)
+    else:                   # coverage needs them only within goal_radius
+        np.testing.assert_allclose(dense.goal_nearest_robot[covered],
+                                   tree.goal_nearest_robot[covered])
     for e in range(2):
         i, j = np.nonzero(dense.robot_contacts[e])
         np.testing.assert_array_equal(np.sort(i * 60 + j), tree.robot_contacts[e])
+    saturated = (dense.robot_dist[:, :, -1] < 2 * c.robot_radius).any()
+    assert saturated == (half == 1.0)  # 1.0 takes the all-pairs fallback, the others the kNN
+    assert sum(len(t) for t in tree.robot_contacts) > 0
 
 
 def test_same_seed_same_rollout_and_batch_independence():

@@ -34,7 +34,13 @@ import numpy as np
 from gpg_mujoco import reward as rw
 from gpg_mujoco.config import ConfigError, FormationSpec
 from gpg_mujoco.formations import sample_formation, validate_positions
-from gpg_mujoco.observation import DENSE_MAX, ObservationLayout, kdtree, neighbourhoods, observe
+from gpg_mujoco.observation import (
+    DENSE_MAX,
+    ObservationLayout,
+    PointIndex,
+    neighbourhoods,
+    observe,
+)
 from gpg_mujoco.quadrotor.config import QuadrotorConfig
 from gpg_mujoco.quadrotor.control import acceleration_to_commands, attitude_torque, quat_to_mat
 from gpg_mujoco.quadrotor.model import GRAVITY, compile_scene, get_preset
@@ -242,7 +248,7 @@ class QuadrotorWorld:
         self.steps[:] = 0
         self._unstable[:] = False
         if n > DENSE_MAX:
-            self._goal_trees = [kdtree(self.goals[e]) for e in range(b)]
+            self._goal_trees = [PointIndex(self.goals[e]) for e in range(b)]
         else:
             self._goal_trees = None
         mujoco.mj_forward(self.model, self.data)
