@@ -16,6 +16,8 @@ def main() -> None:
     rows = []
     for meta_path in sorted(ROOT.glob("*/metadata.json")):
         m = json.loads(meta_path.read_text())
+        if "evaluation" not in m:  # transfer policies: judged by their transfer tables
+            continue
         ev = m["evaluation"]
         n = int(m["observation_layout"]["sense_robots"]) + 1 if m["task_overrides"] else None
         n = n or int(m["task"].rsplit("_", 1)[1])
