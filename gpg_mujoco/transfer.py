@@ -73,12 +73,27 @@ def layout(formation: str, n: int, seed: int, config: WorldConfig, gap: float = 
     return goals, block
 
 
-def episode_steps(goals: np.ndarray, starts: np.ndarray, config: WorldConfig) -> int:
-    """Long enough to cross the whole layout twice at top speed (plus 10 s)."""
+CROSSINGS = 4.0  # default horizon: time to cross the whole layout this many times (+ 10 s)
+TRACE_SECONDS = 5.0  # coverage-over-time samples in each record
+
+
+def episode_steps(goals: np.ndarray, starts: np.ndarray, config: WorldConfig,
+                  crossings: float = 2.0) -> int:
+    """Long enough to cross the whole layout `crossings` times at top speed (plus 10 s).
+
+    Decentralised nearest-free-goal rules fill the goals near the start block first; the last
+    robots then cross the layout to the far goals, so they need more than the 2 crossings
+    that suffice for an assignment (measured: the 1000-robot word is 66 % covered after 2
+    and 100 % after 4). The transfer study uses CROSSINGS and keeps a coverage trace, from
+    which the table also reads the coverage at 2 crossings.
+    """
+    if not crossings > 0:
+        raise ValueError(f"crossings must be > 0, got {crossings!r}")
     lo = np.minimum(goals.min(0), starts.min(0))
     hi = np.maximum(goals.max(0), starts.max(0))
     span = float(np.linalg.norm(hi - lo))
-    return int(math.ceil((2 * span / config.max_speed + 10.0) / config.control_timestep))
+    return int(math.ceil((crossings * span / config.max_speed + 10.0)
+                         / config.control_timestep))
 
 
 _POLICIES: dict[str, tuple[torch.nn.Module, dict[str, Any]]] = {}
@@ -114,16 +129,25 @@ def transfer_cell(cell: dict[str, Any]) -> dict[str, Any]:
     policy, meta = _policy(cell["policy"]) if cell.get("policy") else (None, None)
     base = base_config(formation, n, meta)
     goals, starts = layout(formation, n, seed, base)
-    cfg = base.replace(episode_steps=episode_steps(goals, starts, base))
+    crossings = float(cell.get("crossings", 2.0))
+    cfg = base.replace(episode_steps=episode_steps(goals, starts, base, crossings))
     controller = make_controller(method, policy if method in POLICY_METHODS else None)
-    return rollout(controller, cfg, episodes=1, seed=seed, batch_size=1, method=method,
-                   task=f"transfer/{formation}", goals=goals, starts=starts)[0]
+    every = max(1, round(TRACE_SECONDS / cfg.control_timestep))
+    record = rollout(controller, cfg, episodes=1, seed=seed, batch_size=1, method=method,
+                     task=f"transfer/{formation}", goals=goals, starts=starts,
+                     trace_every=every)[0]
+    # Coverage after 2 crossings (the horizon of earlier versions of this study).
+    short = episode_steps(goals, starts, base, min(2.0, crossings)) // every
+    trace = record["coverage_trace"]
+    record["coverage_2x"] = trace[min(short, len(trace)) - 1] if trace else record["coverage"]
+    record["trace_every_s"] = every * cfg.control_timestep
+    return record
 
 
 def run_study(policy_path: str | None, formations: list[str], sizes: list[int], seeds: int,
               methods: list[str], out: Path, progress: bool = True,
-              backend: str = "inprocess", greedy_max_n: int = GREEDY_MAX_N
-              ) -> list[dict[str, Any]]:
+              backend: str = "inprocess", greedy_max_n: int = GREEDY_MAX_N,
+              crossings: float = CROSSINGS) -> list[dict[str, Any]]:
     """One sweep cell per (formation, N, method, seed) episode, kept in
     ``<out>/cells.jsonl`` as each finishes (a re-run with the same `out` resumes); `backend`
     "ray" runs them as Ray tasks. Rows, transfer.json/.md and the plot come from the records.
@@ -148,7 +172,7 @@ def run_study(policy_path: str | None, formations: list[str], sizes: list[int], 
               if not (m == "capt" and n > CAPT_MAX_N)
               and not (m == "greedy" and n > greedy_max_n)]
     cells = [{"study": "transfer", "formation": f, "n_robots": n, "method": m, "seed": seed,
-              "code": code_version(), **policy_fields}
+              "crossings": crossings, "code": code_version(), **policy_fields}
              for f, n, m in groups for seed in range(seeds)]
     out.mkdir(parents=True, exist_ok=True)
     results = iter(run_sweep(cells, transfer_cell, out / "cells.jsonl", backend=backend,
@@ -160,14 +184,15 @@ def run_study(policy_path: str | None, formations: list[str], sizes: list[int], 
             "formation": formation, "n_robots": n, "method": method, "seeds": seeds,
             "coverage": float(np.mean([r["coverage"] for r in records])),
             "coverage_min": float(np.min([r["coverage"] for r in records])),
+            "coverage_2x": float(np.mean([r["coverage_2x"] for r in records])),
             "success": float(np.mean([r["strict_success"] for r in records])),
             "time_to_95": float(np.nanmean([r["time_to_95"] for r in records]))
             if any(np.isfinite(r["time_to_95"]) for r in records) else math.nan,
             "collisions_per_robot": float(np.mean([r["collisions"] for r in records]) / n),
             "decision_ms": 1e3 * float(np.mean([r["decision_time"] for r in records])),
         })
-    (out / "transfer.json").write_text(json.dumps({"rows": rows, "policy": policy_path},
-                                                  indent=1))
+    (out / "transfer.json").write_text(json.dumps({"rows": rows, "policy": policy_path,
+                                                   "crossings": crossings}, indent=1))
     write_outputs(rows, out)
     return rows
 
@@ -179,11 +204,13 @@ def write_outputs(rows: list[dict[str, Any]], out: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    lines = ["| formation | N | method | coverage (mean / min) | success | time to 95% (s) | "
-             "collisions / robot |", "|---|---|---|---|---|---|---|"]
+    lines = ["| formation | N | method | coverage (mean / min) | coverage at 2 crossings | "
+             "success | time to 95% (s) | collisions / robot |",
+             "|---|---|---|---|---|---|---|---|"]
     for r in rows:
         lines.append(f"| {r['formation']} | {r['n_robots']} | {r['method']} | "
-                     f"{r['coverage']:.3f} / {r['coverage_min']:.3f} | {r['success']:.2f} | "
+                     f"{r['coverage']:.3f} / {r['coverage_min']:.3f} | "
+                     f"{r.get('coverage_2x', math.nan):.3f} | {r['success']:.2f} | "
                      f"{r['time_to_95']:.1f} | {r['collisions_per_robot']:.3f} |")
     (out / "transfer.md").write_text("\n".join(lines) + "\n")
     formations = list(dict.fromkeys(r["formation"] for r in rows))
@@ -227,6 +254,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "pip install .[ray])")
     p.add_argument("--greedy-max-n", type=int, default=GREEDY_MAX_N,
                    help="largest N the (O(N^2) per step) greedy heuristic is run at")
+    p.add_argument("--crossings", type=float, default=CROSSINGS,
+                   help="episode horizon: times the whole layout could be crossed at top "
+                        "speed (+ 10 s)")
     p.add_argument("--no-progress", action="store_true")
 
 
@@ -234,7 +264,8 @@ def run(args: argparse.Namespace) -> int:
     uses_policy = bool(set(args.methods) & set(POLICY_METHODS))
     run_study(args.policy if uses_policy else None, args.formations, args.sizes, args.seeds,
               args.methods, Path(args.out), progress=not args.no_progress,
-              backend="ray" if args.ray else "inprocess", greedy_max_n=args.greedy_max_n)
+              backend="ray" if args.ray else "inprocess", greedy_max_n=args.greedy_max_n,
+              crossings=args.crossings)
     print(Path(args.out, "transfer.md").read_text())
     return 0
 

@@ -146,3 +146,40 @@ def test_cli_evaluate_uses_checkpoint_task(tmp_path, capsys):
                                  "task": "disks/single_integrator_3", "task_overrides": {}})
     with pytest.raises(ValueError, match="layout mismatch"):
         cli.main(["evaluate", "--policy", str(path), "--episodes", "1"])
+
+
+def test_coverage_trace_samples_coverage_over_time():
+    cfg = small(goals={"name": "line", "spacing": 1.0}, starts={"name": "line", "spacing": 1.0})
+    plain = rollout(fixed_assignment, cfg, episodes=2, seed=0, batch_size=2)
+    traced = rollout(fixed_assignment, cfg, episodes=2, seed=0, batch_size=2, trace_every=1)
+    for p, t in zip(plain, traced, strict=True):
+        assert "coverage_trace" not in p
+        trace = t.pop("coverage_trace")
+        assert len(trace) == cfg.episode_steps
+        assert trace[-1] == t["coverage"] == 1.0        # last sample is the final step
+        first = trace.index(1.0)                         # first step with every goal covered
+        assert (first + 1) * cfg.control_timestep == pytest.approx(t["time_to_goals"])
+        t.pop("decision_time"), p.pop("decision_time")
+        t.pop("decision_time_per_episode"), p.pop("decision_time_per_episode")
+        assert t == p                                    # tracing changes nothing else
+    with pytest.raises(ValueError, match="trace_every"):
+        rollout(fixed_assignment, cfg, episodes=1, trace_every=-1)
+
+
+def test_transfer_horizon_scales_with_crossings():
+    from gpg_mujoco import transfer
+
+    base = transfer.base_config("word", 30, None)
+    goals, starts = transfer.layout("word", 30, 0, base)
+    two = transfer.episode_steps(goals, starts, base)
+    four = transfer.episode_steps(goals, starts, base, crossings=4.0)
+    extra = 10.0 / base.control_timestep
+    assert four - extra == pytest.approx(2 * (two - extra), abs=2)
+    with pytest.raises(ValueError, match="crossings"):
+        transfer.episode_steps(goals, starts, base, crossings=0.0)
+    rec = transfer.transfer_cell({"formation": "word", "n_robots": 30, "method": "local_greedy",
+                                  "seed": 0, "crossings": 4.0})
+    assert rec["steps"] == four
+    assert len(rec["coverage_trace"]) == four // round(5.0 / base.control_timestep)
+    short = transfer.episode_steps(goals, starts, base) // round(5.0 / base.control_timestep)
+    assert rec["coverage_2x"] == rec["coverage_trace"][short - 1]
