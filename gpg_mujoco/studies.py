@@ -19,7 +19,8 @@ a re-run with the same ``--out`` resumes, and ``--ray`` runs them as Ray tasks, 
   checkpoints (``--checkpoints`` glob or folder); the output says how many training runs
   back each point.
 
-GPG policies come from ``assets/policies/<setting>_<N>/policy.pt`` (``--policy`` overrides).
+GPG policies come from ``assets/policies/<name>/policy.pt`` (``--policy`` overrides): Table 1
+uses the policy trained on its own layout (TABLE1_POLICY), the other studies DEFAULT_POLICY.
 A study that needs a missing checkpoint fails with `MissingPolicyError` naming the file; no
 other method is ever substituted for GPG. Collisions are contact onsets (robot-robot plus
 robot-obstacle) counted by `evaluation.rollout`.
@@ -60,6 +61,7 @@ from gpg_mujoco.tasks import SENSING_FIELDS
 
 __all__ = [
     "DEFAULT_POLICY",
+    "TABLE1_POLICY",
     "MissingPolicyError",
     "formations_study",
     "km_study",
@@ -73,7 +75,11 @@ __all__ = [
 
 ROOT = Path(__file__).resolve().parent.parent
 POLICY_DIR = ROOT / "assets" / "policies"
-DEFAULT_POLICY = "single_integrator_10"
+# The formations (N = 10 ... 100) and planning-time (N up to 10,000) studies need a policy
+# that runs unchanged on any N: the free-goal transfer policy, trained on 10 robots.
+DEFAULT_POLICY = "transfer_free_goals"
+# Table 1's own policy: trained on the 30-robot line -> circle layout (train/table1_*.toml).
+TABLE1_POLICY = "table1_line_to_circle"
 STUDIES = ("table1", "formations", "planning", "km")
 
 
@@ -292,7 +298,7 @@ def table1_study(out: str | os.PathLike[str], *, runs: int = 20, n_robots: int =
     """
     out = Path(out)
     vo = dict(vo or {"horizon": 1.0, "radius_margin": 0.1})
-    ppath = Path(policy) if policy else policy_path()
+    ppath = Path(policy) if policy else policy_path(TABLE1_POLICY)
     base_cfg = load_task("disks/line_to_circle", n_robots=n_robots, episode_steps=episode_steps)
     uses_gpg = any(m != "capt" for m in methods)
     if uses_gpg:
@@ -767,7 +773,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="few runs / small N: checks that every study works")
     parser.add_argument("--study", nargs="+", choices=(*STUDIES, "all"), default=["all"])
     parser.add_argument("--policy", default=None,
-                        help=f"GPG checkpoint (default {policy_path()})")
+                        help=f"GPG checkpoint (default: {policy_path(TABLE1_POLICY)} for "
+                             f"table1, {policy_path()} for the others)")
     parser.add_argument("--methods", nargs="+", default=None,
                         choices=("capt", "gpg", "gpg_vo"),
                         help="methods for table1/formations/planning (default: all of "

@@ -17,6 +17,9 @@ SETTINGS = ("single_integrator", "point_mass", "obstacles")
 # a wider safety margin in the expert, longer DAgger, a stronger GPG fine-tune.
 RETUNED = {
     ("obstacles", 5): {"dagger": 150, "margin": 0.3, "pg": 40, "pg_lr": 1e-4},
+    # The 64-wide network underfits the 10-robot assignment (imitation loss 0.07-0.08 after
+    # 100 iterations); 256 wide reaches 0.02-0.03 and lifts strict success 0.64 -> 0.72.
+    ("single_integrator", 10): {"dagger": 150, "epochs": 3, "hidden": "[256, 256]"},
 }
 # 10 robots: a longer, stronger GPG stage after the first (collisions were the shortfall).
 EXTRA_GPG = {("single_integrator", 10): 60, ("point_mass", 10): 60, ("obstacles", 10): 60,
@@ -51,7 +54,7 @@ task_overrides = {{ sense_goals = {n}, sense_robots = {m}, degree = {m} }}
 batch_episodes = 32
 episode_steps = 100
 seed = 0
-policy = {{ kind = "gnn", hidden = [64, 64], taps = 3, log_std_init = -1.0 }}
+policy = {{ kind = "gnn", hidden = {hidden}, taps = 3, log_std_init = -1.0 }}
 reward = "shaped"
 collision_penalty = 5.0
 checkpoint_every = 5
@@ -62,7 +65,7 @@ iterations = 0
 eval_episodes = 100
 imitation = {{ expert = "safe_hungarian", \
 expert_kwargs = {{ tau = 0.15, robot_margin = {margin} }}, iterations = {dagger}, \
-beta_start = 1.0, beta_end = 0.0, buffer = 8, epochs = 2, lr = 1e-3 }}
+beta_start = 1.0, beta_end = 0.0, buffer = 8, epochs = {epochs}, lr = 1e-3 }}
 
 [[stages]]
 name = "gpg"
@@ -79,7 +82,7 @@ def main() -> None:
     for setting in SETTINGS:
         for n in (3, 5, 10):
             knobs = {"dagger": {3: 80, 5: 100, 10: 100}[n], "pg": {3: 30, 5: 30, 10: 20}[n],
-                     "margin": 0.2, "pg_lr": 3e-5}
+                     "margin": 0.2, "pg_lr": 3e-5, "epochs": 2, "hidden": "[64, 64]"}
             knobs.update(RETUNED.get((setting, n), {}))
             text = TEMPLATE.format(setting=setting, n=n, m=n - 1, **knobs)
             if (setting, n) in EXTRA_GPG:

@@ -8,8 +8,11 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+from gpg_mujoco.evaluation import load_task
+
 ROOT = Path("assets/policies")
 TARGETS = {3: (0.95, 0.85), 5: (0.95, 0.85), 10: (0.90, 0.75)}
+PAPER_SETTINGS = ("single_integrator", "point_mass", "obstacles")  # the targets apply to these
 
 
 def main() -> None:
@@ -19,16 +22,15 @@ def main() -> None:
         if "evaluation" not in m:  # transfer policies: judged by their transfer tables
             continue
         ev = m["evaluation"]
-        n = int(m["observation_layout"]["sense_robots"]) + 1 if m["task_overrides"] else None
-        n = n or int(m["task"].rsplit("_", 1)[1])
+        n = load_task(m["task"], **m["task_overrides"]).n_robots
         cov, strict = ev["coverage_success"]["mean"], ev["strict_success"]["mean"]
+        paper = m["name"].rsplit("_", 1)[0] in PAPER_SETTINGS
         tc, ts = TARGETS.get(n, (0.0, 0.0))
         rows.append({
             "name": m["name"], "n_robots": n, "coverage_success": cov,
             "strict_success": strict, "collisions": ev["collisions_per_episode"]["mean"],
             "training_wall_s": round(m["training_wall_s"], 1),
-            "meets_target": bool(cov >= tc and strict >= ts) if not m["name"].startswith(
-                "pure_") else None,
+            "meets_target": bool(cov >= tc and strict >= ts) if paper else None,
             "reproduce_train": m["reproduce_train"], "reproduce_eval": m["reproduce_eval"],
         })
     (ROOT / "summary.json").write_text(json.dumps(rows, indent=1))
