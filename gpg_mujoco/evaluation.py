@@ -479,7 +479,8 @@ def format_summary(s: dict[str, Any]) -> str:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--policy", default=None, help="policy checkpoint (policy.pt)")
+    parser.add_argument("--policy", default=None,
+                        help="policy checkpoint (policy.pt, or a folder holding one)")
     parser.add_argument("--task", default=None,
                         help="domain/task, e.g. disks/single_integrator_5; default: the "
                              "checkpoint's training task (with its overrides)")
@@ -502,6 +503,8 @@ def run(args: argparse.Namespace) -> int:
     overrides: dict[str, Any] = {}
     task = args.task
     if args.policy is not None:
+        if Path(args.policy).is_dir():  # a shipped policy folder holds policy.pt
+            args.policy = str(Path(args.policy) / "policy.pt")
         _, ckpt = load_policy(args.policy)
         meta = ckpt["metadata"]
         if task is None:

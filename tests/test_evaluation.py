@@ -125,7 +125,8 @@ def test_cli_evaluate_uses_checkpoint_task(tmp_path, capsys):
     cfg = load_task("disks/single_integrator_3")
     layout = ObservationLayout.from_config(cfg)
     pc = PolicyConfig(hidden=(8,), taps=2)
-    path = save_policy(tmp_path / "p.pt", build_policy(pc, layout.size, 2), pc,
+    (tmp_path / "shipped").mkdir()
+    path = save_policy(tmp_path / "shipped" / "policy.pt", build_policy(pc, layout.size, 2), pc,
                        metadata={"observation_layout": layout.to_dict(),
                                  "task": "disks/single_integrator_3", "task_overrides": {}})
     out = tmp_path / "e.json"
@@ -134,6 +135,10 @@ def test_cli_evaluate_uses_checkpoint_task(tmp_path, capsys):
     data = json.loads(out.read_text())
     assert data["summary"]["task"] == "disks/single_integrator_3"
     assert len(data["records"]) == 2
+    # A shipped policy folder works like the file inside it.
+    assert cli.main(["evaluate", "--policy", str(tmp_path / "shipped"), "--episodes", "2",
+                     "--json", str(out)]) == 0
+    assert json.loads(out.read_text())["summary"]["policy"] == str(path)
     # Another task senses what the policy was trained on (3-robot sensing on 5 robots) ...
     assert cli.main(["evaluate", "--policy", str(path), "--task", "disks/single_integrator_5",
                      "--episodes", "1", "--json", str(out)]) == 0
