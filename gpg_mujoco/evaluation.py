@@ -324,13 +324,15 @@ def make_controller(method: str, policy: torch.nn.Module | None = None,
 def rollout(controller: Controller, config: WorldConfig, episodes: int = 100, seed: int = 0,
             batch_size: int = 50, method: str = "controller", task: str | None = None,
             progress: bool = False, goals: np.ndarray | None = None,
-            starts: np.ndarray | None = None, trace_every: int = 0) -> list[dict[str, Any]]:
+            starts: np.ndarray | None = None, trace_every: int = 0,
+            coverage_at: tuple[int, ...] = ()) -> list[dict[str, Any]]:
     """Run `episodes` episodes of `config` (unshaped reward) and return one record each.
 
     Episodes are run in chunks of `batch_size` in one DiskWorld; chunk c resets from the RNG
     seeded with (seed, c), so the same seed gives every method the same start/goal layouts.
     With `trace_every` = k > 0 each record also holds "coverage_trace", the fraction of goals
-    covered after every k-th control step (coverage over time).
+    covered after every k-th control step (coverage over time), and with `coverage_at` (control
+    steps) "coverage_at", the [step, coverage] pairs at exactly those steps.
     """
     if not isinstance(trace_every, int) or trace_every < 0:
         raise ValueError(f"trace_every must be an integer >= 0 (steps), got {trace_every!r}")
@@ -354,6 +356,7 @@ def rollout(controller: Controller, config: WorldConfig, episodes: int = 100, se
         robot_coll = np.zeros(b, dtype=np.int64)
         obst_coll = np.zeros(b, dtype=np.int64)
         trace: list[np.ndarray] = []
+        at: dict[int, np.ndarray] = {}
         wall = 0.0
         calls = 0
         # Huge swarms: one episode takes minutes, so show progress per control step too.
@@ -376,6 +379,8 @@ def rollout(controller: Controller, config: WorldConfig, episodes: int = 100, se
             first_95[near] = info["step"][near] * dt
             if trace_every and calls % trace_every == 0:
                 trace.append(info["coverage"].copy())
+            if calls in coverage_at:
+                at[calls] = info["coverage"].copy()
             ending = live & res.done
             for key in ("all_covered", "coverage", "episode_collisions", "physics_unstable",
                         "step"):
@@ -412,6 +417,9 @@ def rollout(controller: Controller, config: WorldConfig, episodes: int = 100, se
             if trace_every:  # episodes of one chunk share a horizon: cut each at its end
                 steps_e = int(final["step"][e]) // trace_every
                 records[-1]["coverage_trace"] = [float(t[e]) for t in trace[:steps_e]]
+            if coverage_at:
+                records[-1]["coverage_at"] = [[k, float(v[e])] for k, v in sorted(at.items())
+                                              if k <= int(final["step"][e])]
             bar.update(1)
         chunk += 1
     bar.close()

@@ -253,19 +253,26 @@ def _contact_codes(positions: np.ndarray, r_idx: np.ndarray, r_dist: np.ndarray,
                    contact: float) -> np.ndarray:
     """Sorted codes i * N + j (i < j) of robot pairs closer than `contact`, from the kNN.
 
-    Exact: a robot whose farthest kNN entry is also in contact may touch more robots than the
-    kNN holds, and then every pair is asked of a KD-tree instead.
+    Exact, and the same test as the dense path (squared distance summed axis by axis, below
+    contact^2): a robot whose farthest kNN entry may be in contact may touch more robots than
+    the kNN holds, and then every candidate pair is asked of a KD-tree instead.
     """
     n = len(positions)
-    if r_idx.shape[1] == 0 or (r_dist[:, -1] < contact).any():
-        pairs = kdtree(positions).query_pairs(contact, output_type="ndarray")
-        d = np.linalg.norm(positions[pairs[:, 0]] - positions[pairs[:, 1]], axis=-1)
-        pairs = pairs[d < contact]  # query_pairs keeps "<=": match the dense path's "<"
-        return np.sort(pairs.min(1).astype(np.int64) * n + pairs.max(1))
-    close = r_dist < contact
-    rows = np.nonzero(close)[0]
-    cols = r_idx[close]
-    return np.unique(np.minimum(rows, cols) * n + np.maximum(rows, cols))
+    reach = contact * (1.0 + 1e-9)  # candidates: a sqrt may round a contact up to `contact`
+    if r_idx.shape[1] == 0 or (r_dist[:, -1] <= reach).any():
+        pairs = kdtree(positions).query_pairs(reach, output_type="ndarray")
+        pairs = pairs.astype(np.int64).reshape(-1, 2)
+        lo, hi = pairs.min(1), pairs.max(1)
+    else:
+        close = r_dist <= reach
+        rows, cols = np.nonzero(close)[0], r_idx[close]
+        lo, hi = np.minimum(rows, cols), np.maximum(rows, cols)
+    d2 = np.zeros(len(lo))
+    for axis in range(positions.shape[1]):  # as pairwise_sq, so the verdicts agree bit for bit
+        diff = positions[lo, axis] - positions[hi, axis]
+        d2 += diff * diff
+    keep = d2 < contact * contact
+    return np.unique(lo[keep] * n + hi[keep])
 
 
 def neighbourhoods(config: WorldConfig, positions: np.ndarray, goals: np.ndarray,

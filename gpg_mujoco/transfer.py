@@ -133,13 +133,12 @@ def transfer_cell(cell: dict[str, Any]) -> dict[str, Any]:
     cfg = base.replace(episode_steps=episode_steps(goals, starts, base, crossings))
     controller = make_controller(method, policy if method in POLICY_METHODS else None)
     every = max(1, round(TRACE_SECONDS / cfg.control_timestep))
+    # Coverage after 2 crossings: the horizon of earlier versions of this study.
+    short = episode_steps(goals, starts, base, min(2.0, crossings))
     record = rollout(controller, cfg, episodes=1, seed=seed, batch_size=1, method=method,
                      task=f"transfer/{formation}", goals=goals, starts=starts,
-                     trace_every=every)[0]
-    # Coverage after 2 crossings (the horizon of earlier versions of this study).
-    short = episode_steps(goals, starts, base, min(2.0, crossings)) // every
-    trace = record["coverage_trace"]
-    record["coverage_2x"] = trace[min(short, len(trace)) - 1] if trace else record["coverage"]
+                     trace_every=every, coverage_at=(short,))[0]
+    record["coverage_2x"] = record.pop("coverage_at")[0][1]
     record["trace_every_s"] = every * cfg.control_timestep
     return record
 

@@ -157,6 +157,7 @@ def test_coverage_trace_samples_coverage_over_time():
     cfg = small(goals={"name": "line", "spacing": 1.0}, starts={"name": "line", "spacing": 1.0})
     plain = rollout(fixed_assignment, cfg, episodes=2, seed=0, batch_size=2)
     traced = rollout(fixed_assignment, cfg, episodes=2, seed=0, batch_size=2, trace_every=1)
+    traces = [t["coverage_trace"] for t in traced]
     for p, t in zip(plain, traced, strict=True):
         assert "coverage_trace" not in p
         trace = t.pop("coverage_trace")
@@ -167,6 +168,10 @@ def test_coverage_trace_samples_coverage_over_time():
         t.pop("decision_time"), p.pop("decision_time")
         t.pop("decision_time_per_episode"), p.pop("decision_time_per_episode")
         assert t == p                                    # tracing changes nothing else
+    at = rollout(fixed_assignment, cfg, episodes=2, seed=0, batch_size=2, trace_every=1,
+                 coverage_at=(3, 17, 10_000))
+    for trace, a in zip(traces, at, strict=True):
+        assert a["coverage_at"] == [[3, trace[2]], [17, trace[16]]]  # past the end: left out
     with pytest.raises(ValueError, match="trace_every"):
         rollout(fixed_assignment, cfg, episodes=1, trace_every=-1)
 
@@ -186,5 +191,8 @@ def test_transfer_horizon_scales_with_crossings():
                                   "seed": 0, "crossings": 4.0})
     assert rec["steps"] == four
     assert len(rec["coverage_trace"]) == four // round(5.0 / base.control_timestep)
-    short = transfer.episode_steps(goals, starts, base) // round(5.0 / base.control_timestep)
-    assert rec["coverage_2x"] == rec["coverage_trace"][short - 1]
+    # coverage at 2 crossings is read at exactly that step: the 2-crossing episode's end
+    short = transfer.transfer_cell({"formation": "word", "n_robots": 30,
+                                    "method": "local_greedy", "seed": 0, "crossings": 2.0})
+    assert short["steps"] == two
+    assert rec["coverage_2x"] == short["coverage"] == short["coverage_2x"]

@@ -276,3 +276,22 @@ def test_three_d_point_masses_fly_in_a_volume():
         w.step(np.zeros((1, 4, 2)))
     with pytest.raises(ConfigError, match="2-D only"):
         cfg(dim=3, n_obstacles=1)
+
+
+def test_kdtree_contacts_use_the_dense_paths_exact_test():
+    # Two robots whose squared distance is just under (2r)^2 but whose rounded distance is
+    # exactly 2r: the dense path calls it a contact, so the KD-tree path must too.
+    n = 200
+    c = cfg(n_robots=n)
+    h = float.fromhex
+    a = [h("-0x1.1371added7bb4p+0"), h("-0x1.1dc6f37b83e80p-4")]
+    b = [h("-0x1.3df5fe76e9f00p+0"), h("-0x1.731999507fa54p-3")]
+    far = np.stack(np.meshgrid(np.arange(14.0) + 20, np.arange(15.0)), -1).reshape(-1, 2)
+    pos = np.concatenate([[a, b], far[:n - 2]])[None]
+    assert n > obs_mod.DENSE_MAX
+    nb = obs_mod.neighbourhoods(c, pos, pos + 30, np.zeros((1, 0, 2)))
+    contact = 2 * c.robot_radius - c.collision_tolerance
+    d2 = obs_mod.pairwise_sq(pos, pos)[0]
+    i, j = np.nonzero(np.triu(d2 < contact * contact, 1))
+    assert (i * n + j).tolist() == [1]
+    assert nb.robot_contacts[0].tolist() == [1]
