@@ -3,6 +3,7 @@
     nice -n 10 .venv/bin/python benchmarks/bench_quadrotor.py [--out results/bench_quadrotor.json]
                                                               [--quick] [--no-speed]
                                                               [--transfer [--policy CKPT]]
+                                                              [--safety [orca]]
 
 Speed: physics steps/s (and robot-steps/s) of one arena of N quadrotors, for both inner loops:
 "wrench" (numpy SO(3) loop -> xfrc_applied, one mj_step per physics step) and "orientation"
@@ -15,6 +16,10 @@ RMS error against random piecewise-constant 10 Hz commands.
 seeds) flown by a policy checkpoint trained on the 3-D point-mass world (--policy; loaded with
 the quadrotor observation layout, so a mismatch fails loudly) or, without --policy, by the
 assigned-goal geometric baseline (analysis.AssignedGoalController; centralised assignment).
+--safety wraps it in the separation filter, --safety orca in 3-D ORCA (RVO2-3D), e.g.
+
+    python benchmarks/bench_quadrotor.py --no-speed --transfer --safety orca --swarm 50 \
+        --seeds 20 --policy assets/policies/transfer_free_goals_3d/policy.pt
 """
 
 from __future__ import annotations
@@ -37,6 +42,7 @@ from gpg_mujoco.quadrotor.analysis import (
     step_response,
     tracking_error,
 )
+from gpg_mujoco.quadrotor.orca3d import SWARM_ORCA, ORCA3DFilter
 
 
 def speed(n: int, actuation: str, takeoff_s: float, control_steps: int) -> dict:
@@ -69,7 +75,7 @@ def speed(n: int, actuation: str, takeoff_s: float, control_steps: int) -> dict:
     return out
 
 
-def transfer(policy_path: str | None, n: int, seeds: int, safety: bool = False,
+def transfer(policy_path: str | None, n: int, seeds: int, safety: str | None = None,
              steps: int = 900, tasks: tuple[str, ...] = ("cube", "word_w")) -> dict:
     """Swarm episodes on the cube and the W; the policy senses what it was trained with."""
     from gpg_mujoco.suite.quadrotors import task_config
@@ -99,11 +105,15 @@ def transfer(policy_path: str | None, n: int, seeds: int, safety: bool = False,
             controller, method = policy_controller(policy), f"policy:{policy_path}"
         else:
             controller, method = AssignedGoalController(), "assigned_goal_baseline"
-        if safety:
+        if safety == "separation":
             controller = SeparationFilter(controller, **SWARM_SEPARATION)
             method += "+separation"
+        elif safety == "orca":
+            controller = ORCA3DFilter(controller, **SWARM_ORCA)
+            method += "+orca3d"
         runs = evaluate(controller, cfg, list(range(seeds)))
         summary = {"method": method, "n_robots": n, "episodes": len(runs),
+                   "interventions": int(getattr(controller, "interventions", 0)),
                    "mean_coverage": float(np.mean([r["coverage"] for r in runs])),
                    "min_coverage": float(np.min([r["coverage"] for r in runs])),
                    "crashed_robots_total": int(sum(r["crashed_robots"] for r in runs)),
@@ -126,8 +136,9 @@ def main() -> None:
     ap.add_argument("--policy", default=None, help="checkpoint for --transfer")
     ap.add_argument("--swarm", type=int, default=50, help="robots for --transfer")
     ap.add_argument("--seeds", type=int, default=5, help="episodes per task for --transfer")
-    ap.add_argument("--safety", action="store_true",
-                    help="wrap the controller in the decentralised SeparationFilter")
+    ap.add_argument("--safety", nargs="?", const="separation", choices=("separation", "orca"),
+                    help="wrap the controller in a decentralised safety layer: the "
+                         "SeparationFilter (bare --safety) or 3-D ORCA (orca3d.ORCA3DFilter)")
     ap.add_argument("--steps", type=int, default=900, help="control steps per episode")
     ap.add_argument("--tasks", nargs="+", default=["cube", "word_w"])
     args = ap.parse_args()

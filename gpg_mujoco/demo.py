@@ -42,8 +42,8 @@ DEMOS: tuple[tuple[str, int, int | None], ...] = (
 # shows what the transfer table measures.
 TRANSFER_LAYOUTS = {"block_to_word": "word", "line_to_circle": "circle"}
 # Quadrotor demos: (quadrotors task, robots, control steps), flown by the shipped 3-D policy
-# (trained on point masses, transferred unchanged) behind the decentralised separation
-# filter, since a quadrotor that touches another one crashes.
+# (trained on point masses, transferred unchanged) behind the decentralised 3-D ORCA layer
+# (quadrotor/orca3d.py), since a quadrotor that touches another one crashes.
 QUAD_POLICY = "transfer_free_goals_3d"
 QUAD_DEMOS: tuple[tuple[str, int, int], ...] = (("cube", 50, 900), ("word_w", 50, 900))
 
@@ -142,10 +142,10 @@ def render_quadrotor_demo(task: str, n_robots: int, steps: int, policy_dir: Path
                           out_dir: Path, *, width: int = 480, height: int = 480,
                           stride: int = 2, seed: int = 0, progress: bool = True
                           ) -> dict[str, Any]:
-    """Fly one quadrotor task with the 3-D policy (+ separation filter) into out_dir."""
+    """Fly one quadrotor task with the 3-D policy (+ 3-D ORCA safety layer) into out_dir."""
     from gpg_mujoco.evaluation import policy_controller
     from gpg_mujoco.policy import load_policy
-    from gpg_mujoco.quadrotor.analysis import SWARM_SEPARATION, SeparationFilter
+    from gpg_mujoco.quadrotor.orca3d import SWARM_ORCA, ORCA3DFilter
     from gpg_mujoco.quadrotor.render import quadrotor_video
     from gpg_mujoco.quadrotor.world import QuadrotorWorld
     from gpg_mujoco.suite.quadrotors import task_config
@@ -157,11 +157,11 @@ def render_quadrotor_demo(task: str, n_robots: int, steps: int, policy_dir: Path
                                  **sensing_of(ckpt["metadata"])}
     world = QuadrotorWorld(task_config(task, **overrides), seed=seed)
     world.reset()                                       # scripted take-off
-    controller = SeparationFilter(policy_controller(policy), **SWARM_SEPARATION)
+    controller = ORCA3DFilter(policy_controller(policy), **SWARM_ORCA)
     out_dir.mkdir(parents=True, exist_ok=True)
     info = quadrotor_video(world, controller, out_dir / f"quadrotors_{task}.mp4",
                            stride=stride, width=width, height=height, fps=15.0,
-                           title=f"quadrotors/{task}  GPG + separation ({policy_dir.name})",
+                           title=f"quadrotors/{task}  GPG + ORCA-3D ({policy_dir.name})",
                            still_path=str(out_dir / f"quadrotors_{task}.png"),
                            progress=progress)
     info["task"], info["n_robots"] = f"quadrotors/{task}", n_robots

@@ -85,6 +85,10 @@ def load_task(task: str, **overrides: Any) -> WorldConfig:
     from gpg_mujoco.tasks import task_config
 
     domain, name = parse_task(task)
+    if domain == "quadrotors":
+        raise ValueError(f"{task} is a quadrotor task, and this path drives disk worlds: load it "
+                         f"with gpg_mujoco.suite.quadrotors.task_config, evaluate a policy on it "
+                         f"with benchmarks/bench_quadrotor.py --transfer --policy CKPT")
     return task_config(domain, name, **overrides)
 
 

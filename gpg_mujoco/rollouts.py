@@ -41,6 +41,15 @@ EXPERTS = {  # name -> f(world, **expert_kwargs) -> normalised actions (B, N, di
 BACKENDS = ("inprocess", "ray")
 
 
+def make_world(config: Any, batch_size: int, seed: int) -> Any:
+    """The world of a task config: DiskWorld, or QuadrotorWorld for a QuadrotorConfig."""
+    from gpg_mujoco.quadrotor import QuadrotorConfig, QuadrotorWorld
+
+    if isinstance(config, QuadrotorConfig):
+        return QuadrotorWorld(config, batch_size=batch_size, seed=seed)
+    return DiskWorld(config, batch_size=batch_size, seed=seed)
+
+
 def collect(policy: torch.nn.Module, world: DiskWorld, seed: list[int],
             expert: str | None = None, beta: float = 0.0,
             expert_kwargs: dict[str, Any] | None = None) -> dict[str, Any]:
@@ -77,7 +86,10 @@ def collect(policy: torch.nn.Module, world: DiskWorld, seed: list[int],
             obs = res.observation
             rewards.append(res.reward)
             cov.append(res.info["coverage"])
-            coll.append(res.info["collisions"] + res.info["obstacle_collisions"])
+            if "crashes" in res.info:  # quadrotors: robots crashed this step (any cause)
+                coll.append(res.info["crashes"])
+            else:
+                coll.append(res.info["collisions"] + res.info["obstacle_collisions"])
             success = res.info["success"]
     final = np.asarray(cov[-1])
     return {
@@ -166,7 +178,7 @@ class InProcessRollouts:
 
     def __init__(self, chunks: list[Chunk], seed: int = 0) -> None:
         self.chunks = chunks
-        self.worlds = [DiskWorld(c.config, batch_size=c.episodes, seed=seed) for c in chunks]
+        self.worlds = [make_world(c.config, c.episodes, seed) for c in chunks]
 
     def collect(self, policy: torch.nn.Module, seed: list[int], expert: str | None = None,
                 beta: float = 0.0, expert_kwargs: dict[str, Any] | None = None
@@ -188,7 +200,7 @@ class _RolloutWorker:
         self.chunks = chunks
         self.n_chunks = n_chunks
         self.policy = policy
-        self.worlds = [DiskWorld(c.config, batch_size=c.episodes, seed=seed) for c in chunks]
+        self.worlds = [make_world(c.config, c.episodes, seed) for c in chunks]
 
     def collect(self, weights: dict[str, torch.Tensor], seed: list[int], expert: str | None,
                 beta: float, expert_kwargs: dict[str, Any] | None) -> list[dict[str, Any]]:

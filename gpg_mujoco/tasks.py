@@ -61,5 +61,11 @@ def sensing_of(metadata: dict[str, Any]) -> dict[str, Any]:
     if not task:
         raise ValueError("checkpoint metadata names no training task")
     domain, _, name = task.rpartition("/")
-    config = task_config(domain or "disks", name, **dict(metadata.get("task_overrides") or {}))
+    overrides = dict(metadata.get("task_overrides") or {})
+    if domain == "quadrotors":  # a policy fine-tuned on quadrotors: its embedded 3-D world
+        from gpg_mujoco.quadrotor.config import QuadrotorConfig
+
+        config = task_config(domain, name, config_type=QuadrotorConfig, **overrides).world
+    else:
+        config = task_config(domain or "disks", name, **overrides)
     return {k: getattr(config, k) for k in SENSING_FIELDS}

@@ -16,6 +16,10 @@ previous stage's weights. Within a stage:
    time-dependent average return; no learned critic). Optional PPO-style clipped epochs
    (`[stages.ppo]`) reuse each batch for several clipped-ratio updates.
 
+A stage's task may also be a `quadrotors/...` task (policy-gradient stages only: the experts
+drive DiskWorlds): the episodes are then QuadrotorWorlds, whose observations and shaped
+reward are the 3-D point-mass world's, so a 3-D policy is fine-tuned on the real dynamics.
+
 Episodes come from a rollout backend (`rollouts.py`): in-process DiskWorlds by default, Ray
 actors with `--backend ray`. A stage may mix layouts (`tasks = [...]`): its batch is split
 evenly over them, so one gradient step sees every layout (a stage per layout made the policy
@@ -46,11 +50,17 @@ import torch
 from tqdm import tqdm
 
 from gpg_mujoco.config import WorldConfig, load_toml
-from gpg_mujoco.evaluation import code_version, load_task, policy_controller, rollout, summarize
+from gpg_mujoco.evaluation import (
+    code_version,
+    load_task,
+    parse_task,
+    policy_controller,
+    rollout,
+    summarize,
+)
 from gpg_mujoco.observation import ObservationLayout
 from gpg_mujoco.policy import PolicyConfig, atomic_torch_save, build_policy, save_policy
-from gpg_mujoco.rollouts import BACKENDS, EXPERTS, make_backend, plan_chunks
-from gpg_mujoco.world import DiskWorld
+from gpg_mujoco.rollouts import BACKENDS, EXPERTS, make_backend, make_world, plan_chunks
 
 CHECKPOINT_FORMAT = "gpg-mujoco-train-state"
 
@@ -126,23 +136,54 @@ class TrainConfig:
             raise ValueError(f"unknown expert {self.imitation.expert!r}; "
                              f"choose from {sorted(EXPERTS)}")
 
-    def world_config(self, task: str | None = None) -> WorldConfig:
+    def world_config(self, task: str | None = None) -> Any:
         overrides = dict(self.task_overrides)
         overrides.update(reward=self.reward, collision_penalty=self.collision_penalty)
         if self.episode_steps is not None:
             overrides["episode_steps"] = self.episode_steps
-        return load_task(task or self.task, **overrides)
+        return load_any_task(task or self.task, **overrides)
 
-    def world_configs(self) -> list[WorldConfig]:
+    def world_configs(self) -> list[Any]:
         """The training tasks of this stage (one, or several for a mixed-layout batch)."""
         return [self.world_config(t) for t in (self.tasks or [self.task])]
 
-    def eval_config(self) -> WorldConfig:
+    def eval_config(self) -> Any:
         """The task as evaluated: overrides of the sensing kept, training horizon not."""
-        return load_task(self.task, **self.task_overrides)
+        return load_any_task(self.task, **self.task_overrides)
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
+
+
+def load_any_task(task: str, **overrides: Any) -> Any:
+    """A disks task's WorldConfig, or a quadrotors task's QuadrotorConfig (trained the same
+    way: its observations and shaped reward are the 3-D point-mass world's)."""
+    if parse_task(task)[0] == "quadrotors":
+        from gpg_mujoco.suite.quadrotors import task_config
+
+        return task_config(parse_task(task)[1], **overrides)
+    return load_task(task, **overrides)
+
+
+def sensing_config(config: Any) -> WorldConfig:
+    """The WorldConfig that fixes the observation layout (a quadrotor task embeds one)."""
+    return config if isinstance(config, WorldConfig) else config.world
+
+
+def evaluate_stage(policy: torch.nn.Module, cfg: TrainConfig, seed: int) -> dict[str, float]:
+    """End-of-stage evaluation (unshaped): coverage success, strict success, collisions."""
+    config = cfg.eval_config()
+    if isinstance(config, WorldConfig):
+        s = summarize(rollout(policy_controller(policy), config, cfg.eval_episodes,
+                              seed=seed, method="gpg", task=cfg.task))
+        return {k: s[k]["mean"] for k in ("coverage_success", "strict_success", "collisions")}
+    from gpg_mujoco.quadrotor.analysis import evaluate
+
+    runs = evaluate(policy_controller(policy), config,
+                    [seed + i for i in range(cfg.eval_episodes)])
+    return {"coverage_success": float(np.mean([r["coverage"] >= 1.0 for r in runs])),
+            "strict_success": float(np.mean([r["success"] for r in runs])),
+            "collisions": float(np.mean([r["crashed_robots"] for r in runs]))}
 
 
 def _merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
@@ -159,16 +200,17 @@ def load_spec(path_or_dict: str | os.PathLike[str] | dict[str, Any]) -> list[Tra
     """Curriculum (CurriculumSpec) = list of TrainConfig, each [[stages]] over [defaults].
 
     A stage without `imitation` does not inherit the defaults' imitation table (set it per
-    stage); the same holds for `ppo`.
+    stage); the same holds for `ppo`. A spec without [[stages]] is one stage: [defaults]
+    itself, imitation and ppo included.
     """
     raw = load_toml(path_or_dict) if not isinstance(path_or_dict, dict) else path_or_dict
     defaults = raw.get("defaults", {})
     stages = raw.get("stages") or [{}]
+    per_stage = ("imitation", "ppo") if raw.get("stages") else ()
     known = {f.name for f in dataclasses.fields(TrainConfig)}
     out = []
     for i, stage in enumerate(stages):
-        merged = _merge({k: v for k, v in defaults.items() if k not in ("imitation", "ppo")},
-                        stage)
+        merged = _merge({k: v for k, v in defaults.items() if k not in per_stage}, stage)
         unknown = sorted(set(merged) - known)
         if unknown:
             raise ValueError(f"stage {i}: unknown field(s) {unknown}; allowed {sorted(known)}")
@@ -358,16 +400,19 @@ def train(stages: list[TrainConfig], out: str | os.PathLike[str], resume: bool =
     out.mkdir(parents=True, exist_ok=True)
     ckpt_path = out / "checkpoint.pt"
     first = stages[0]
-    layout = ObservationLayout.from_config(first.world_config()).to_dict()
+    layout = ObservationLayout.from_config(sensing_config(first.world_config())).to_dict()
     for i, st in enumerate(stages):
         for wc in st.world_configs():
-            lay = ObservationLayout.from_config(wc).to_dict()
+            if st.imitation is not None and not isinstance(wc, WorldConfig):
+                raise ValueError(f"stage {i} ({st.name}): imitation needs a disks task (the "
+                                 f"experts drive DiskWorlds); quadrotor stages are GPG only")
+            lay = ObservationLayout.from_config(sensing_config(wc)).to_dict()
             if lay != layout:
                 raise ValueError(f"stage {i} ({st.name}) has observation layout {lay}, "
                                  f"stage 0 has {layout}: all stages must share one layout")
     pcfg = PolicyConfig.from_dict(first.policy)
     torch.manual_seed(first.seed)
-    world0 = DiskWorld(first.world_config(), batch_size=1, seed=first.seed)
+    world0 = make_world(first.world_config(), batch_size=1, seed=first.seed)
     obs_dim = world0.reset()["features"].shape[-1]
     policy = build_policy(pcfg, obs_dim, stages[0].world_config().dim)
     pos = {"stage": 0, "phase": 0, "iteration": 0, "global_iter": 0}
@@ -486,11 +531,9 @@ def train(stages: list[TrainConfig], out: str | os.PathLike[str], resume: bool =
         if stopped:
             break
         if cfg.eval_episodes:
-            s = summarize(rollout(policy_controller(policy), cfg.eval_config(),
-                                  cfg.eval_episodes, seed=10_000 + s_idx, method="gpg",
-                                  task=cfg.task))
-            print(f"[{cfg.name}] eval: coverage {s['coverage_success']['mean']:.3f} strict "
-                  f"{s['strict_success']['mean']:.3f} collisions {s['collisions']['mean']:.3f}")
+            s = evaluate_stage(policy, cfg, seed=10_000 + s_idx)
+            print(f"[{cfg.name}] eval: coverage {s['coverage_success']:.3f} strict "
+                  f"{s['strict_success']:.3f} collisions {s['collisions']:.3f}")
     logger.close()
     wall = wall_before + time.perf_counter() - t_start
     last = stages[-1]

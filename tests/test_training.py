@@ -134,3 +134,24 @@ def test_trains_three_d_point_masses(tmp_path):
     feats = torch.zeros(1, 5, ckpt["obs_dim"])
     graph = torch.arange(5).repeat(3, 1).T[None]
     assert policy.act(feats, graph, deterministic=True).shape == (1, 5, 3)
+
+
+def test_fine_tunes_on_quadrotors(tmp_path):
+    """Option (b) of the quadrotor issue: GPG stages run on QuadrotorWorlds, the layout is the
+    embedded 3-D world's, crashes are the logged collisions, and the policy acts in 3-D."""
+    over = {"n_robots": 3, "sense_robots": 2, "sense_goals": 2, "degree": 2}
+    spec = tiny_spec(task="quadrotors/random_10", tasks=["quadrotors/random_10",
+                                                         "quadrotors/cube"],
+                     task_overrides=over, batch_episodes=2, episode_steps=4, iterations=1)
+    path = train(load_spec(spec), tmp_path, progress=False)
+    policy, ckpt = load_policy(path)
+    assert ckpt["action_dim"] == 3 and ckpt["metadata"]["task"] == "quadrotors/random_10"
+    rows = (tmp_path / "log.csv").read_text().splitlines()
+    assert len(rows) == 2 and math.isfinite(float(rows[1].split(",")[5]))   # return
+    from gpg_mujoco.tasks import sensing_of
+
+    assert sensing_of(ckpt["metadata"])["sense_goals"] == 2
+    bad = tiny_spec(task="quadrotors/random_10", task_overrides=over,
+                    imitation={"expert": "safe_hungarian", "iterations": 1})
+    with pytest.raises(ValueError, match="imitation needs a disks task"):
+        train(load_spec(bad), tmp_path / "bad", progress=False)

@@ -102,6 +102,19 @@ class QuadrotorConfig:
     def crash_tilt(self) -> float:
         return math.radians(self.crash_tilt_deg)
 
+    # The fields a training loop reads off any task config (a WorldConfig has them too).
+    @property
+    def n_robots(self) -> int:
+        return self.world.n_robots
+
+    @property
+    def episode_steps(self) -> int:
+        return self.world.episode_steps
+
+    @property
+    def dim(self) -> int:
+        return 3
+
     def replace(self, **changes: Any) -> QuadrotorConfig:
         """Copy with changes; WorldConfig fields may be given directly too."""
         own = {f.name for f in dataclasses.fields(self)}
