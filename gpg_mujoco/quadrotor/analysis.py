@@ -193,19 +193,12 @@ def evaluate(controller: Any, config: QuadrotorConfig, seeds: list[int] | tuple[
 SWARM_SEPARATION = {"margin": 0.6, "push": 0.0, "lookahead": 0.3}
 
 
-class SeparationFilter:
-    """Decentralised safety layer around any controller (the paper's GPG+VO role).
+class SafetyLayer:
+    """Base of the quadrotor safety layers: wraps a controller, forwards its `targets` (the
+    assigned-goal baseline's memory, reset per episode by `evaluate`) and counts interventions."""
 
-    Each robot predicts its velocity `lookahead` seconds ahead under the commanded action,
-    removes the component closing on any robot nearer than 2 r + margin (plus a small
-    push apart), and turns the corrected velocity back into an acceleration action. Uses only
-    neighbours' relative positions and velocities; `interventions` counts modified actions.
-    """
-
-    def __init__(self, controller: Any, margin: float = 0.6, push: float = 0.3,
-                 lookahead: float = 0.3) -> None:
-        self.controller, self.margin, self.push = controller, margin, push
-        self.lookahead = lookahead
+    def __init__(self, controller: Any) -> None:
+        self.controller = controller
         self.interventions = 0
 
     @property
@@ -217,14 +210,44 @@ class SeparationFilter:
         if hasattr(self.controller, "targets"):
             self.controller.targets = value
 
-    def __call__(self, obs: dict[str, np.ndarray], world: QuadrotorWorld) -> np.ndarray:
+    def predicted_velocity(self, obs: dict[str, np.ndarray], world: QuadrotorWorld,
+                           lookahead: float) -> np.ndarray:
+        """The velocity the wrapped controller's action reaches in `lookahead` s (B, N, 3),
+        under the point-mass model the actions are written in (drag included)."""
         u = np.asarray(self.controller(obs, world), dtype=float)
+        u = u / np.maximum(np.linalg.norm(u, axis=2, keepdims=True), 1.0)
+        wc = world.world_config
+        vel = world.velocities
+        return vel + (u * wc.max_accel - wc.drag / wc.robot_mass * vel) * lookahead
+
+    @staticmethod
+    def action_for(velocity: np.ndarray, world: QuadrotorWorld, lookahead: float
+                   ) -> np.ndarray:
+        """The normalised acceleration action that reaches `velocity` in `lookahead` s."""
+        wc = world.world_config
+        vel = world.velocities
+        acc = (velocity - vel) / lookahead + wc.drag / wc.robot_mass * vel
+        return acc / wc.max_accel
+
+
+class SeparationFilter(SafetyLayer):
+    """Decentralised safety layer around any controller (the paper's GPG+VO role).
+
+    Each robot predicts its velocity `lookahead` seconds ahead under the commanded action,
+    removes the component closing on any robot nearer than 2 r + margin (plus a small
+    push apart), and turns the corrected velocity back into an acceleration action. Uses only
+    neighbours' relative positions and velocities; `interventions` counts modified actions.
+    """
+
+    def __init__(self, controller: Any, margin: float = 0.6, push: float = 0.3,
+                 lookahead: float = 0.3) -> None:
+        super().__init__(controller)
+        self.margin, self.push, self.lookahead = margin, push, lookahead
+
+    def __call__(self, obs: dict[str, np.ndarray], world: QuadrotorWorld) -> np.ndarray:
         wc = world.world_config
         pos, vel = world.positions, world.velocities
-        u = u / np.maximum(np.linalg.norm(u, axis=2, keepdims=True), 1.0)
-        drag = wc.drag / wc.robot_mass
-        acc = u * wc.max_accel - drag * vel
-        v_next = vel + acc * self.lookahead
+        v_next = self.predicted_velocity(obs, world, self.lookahead)
         rel = pos[:, :, None] - pos[:, None]                    # i - j
         dd = np.linalg.norm(rel, axis=3, keepdims=True)
         eye = np.eye(world.n, dtype=bool)[None, :, :, None]
@@ -235,9 +258,7 @@ class SeparationFilter:
         corr = (w * (closing + self.push * w) * nrm).sum(axis=2)
         touched = np.linalg.norm(corr, axis=2) > 1e-9
         self.interventions += int(touched.sum())
-        v_safe = v_next + corr
-        acc_safe = (v_safe - vel) / self.lookahead
-        return (acc_safe + drag * vel) / wc.max_accel
+        return self.action_for(v_next + corr, world, self.lookahead)
 
 
 def paired_point_mass_comparison(controller: Any, config: QuadrotorConfig,

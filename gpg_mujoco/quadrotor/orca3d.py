@@ -22,6 +22,8 @@ from typing import Any
 
 import numpy as np
 
+from gpg_mujoco.quadrotor.analysis import SafetyLayer
+
 __all__ = ["ORCA3DFilter", "SWARM_ORCA"]
 
 # The settings the demo and the quadrotor transfer benchmark fly with (measured in #6).
@@ -47,7 +49,7 @@ def _rvo23d() -> Any:
     return rvo23d
 
 
-class ORCA3DFilter:
+class ORCA3DFilter(SafetyLayer):
     """Wrap a quadrotor controller `(obs, world) -> actions (B, N, 3)` with 3-D ORCA.
 
     time_horizon:  seconds ahead within which robot-robot collisions are avoided (tau).
@@ -73,21 +75,11 @@ class ORCA3DFilter:
             raise ValueError(f"max_neighbors must be >= 1, got {max_neighbors!r}")
         if max_speed is not None and not (np.isfinite(max_speed) and max_speed > 0):
             raise ValueError(f"max_speed must be > 0 or None, got {max_speed!r}")
+        super().__init__(controller)
         self._rvo = _rvo23d()
-        self.controller = controller
         self.time_horizon, self.radius_margin = float(time_horizon), float(radius_margin)
         self.lookahead, self.neighbor_dist = float(lookahead), float(neighbor_dist)
         self.max_neighbors, self.max_speed = int(max_neighbors), max_speed
-        self.interventions = 0
-
-    @property
-    def targets(self) -> Any:
-        return getattr(self.controller, "targets", None)
-
-    @targets.setter
-    def targets(self, value: Any) -> None:
-        if hasattr(self.controller, "targets"):
-            self.controller.targets = value
 
     def safe_velocities(self, positions: np.ndarray, velocities: np.ndarray,
                         preferred: np.ndarray, radius: float, timestep: float,
@@ -111,12 +103,9 @@ class ORCA3DFilter:
         return out
 
     def __call__(self, obs: dict[str, np.ndarray], world: Any) -> np.ndarray:
-        u = np.asarray(self.controller(obs, world), dtype=float)
         wc = world.world_config
         pos, vel = world.positions, world.velocities
-        u = u / np.maximum(np.linalg.norm(u, axis=2, keepdims=True), 1.0)
-        drag = wc.drag / wc.robot_mass
-        preferred = vel + (u * wc.max_accel - drag * vel) * self.lookahead
+        preferred = self.predicted_velocity(obs, world, self.lookahead)
         v_max = self.max_speed or wc.max_speed
         safe = self.safe_velocities(pos, vel, preferred, wc.robot_radius,
                                     world.control_timestep, v_max)
@@ -125,5 +114,4 @@ class ORCA3DFilter:
         capped = preferred * np.minimum(1.0, v_max / np.maximum(speed, 1e-12))
         changed = np.linalg.norm(safe - capped, axis=2) > 1e-5
         self.interventions += int(changed.sum())
-        acc = (safe - vel) / self.lookahead + drag * vel
-        return acc / wc.max_accel
+        return self.action_for(safe, world, self.lookahead)
