@@ -112,7 +112,9 @@ def _policy_sensing(ckpt: dict[str, Any]) -> dict[str, Any]:
     meta = ckpt.get("metadata") or {}
     task = meta.get("task")
     if task:
-        trained = load_task(task, **dict(meta.get("task_overrides") or {}))
+        from gpg_mujoco.training import load_any_task, sensing_config  # quadrotor-trained too
+
+        trained = sensing_config(load_any_task(task, **dict(meta.get("task_overrides") or {})))
         return {k: getattr(trained, k) for k in SENSING_FIELDS} | {"dynamics": trained.dynamics}
     layout = meta.get("observation_layout") or {}
     return {k: layout[k] for k in ("sense_robots", "sense_goals", "sense_obstacles")

@@ -23,10 +23,14 @@ def closest_approach(p: np.ndarray, v: np.ndarray, horizon: float) -> float:
     return float(np.linalg.norm(dp + t * dv))
 
 
-def fake_world(pos: np.ndarray, vel: np.ndarray) -> SimpleNamespace:
-    wc = QuadrotorConfig.from_dict({"n_robots": 3}).world
-    return SimpleNamespace(world_config=wc, positions=pos[None], velocities=vel[None],
-                           control_timestep=wc.control_timestep, n=len(pos))
+def fake_world(pos: np.ndarray, vel: np.ndarray, crashed: tuple[int, ...] = ()
+               ) -> SimpleNamespace:
+    cfg = QuadrotorConfig.from_dict({"n_robots": 3})
+    mask = np.zeros((1, len(pos)), dtype=bool)
+    mask[0, list(crashed)] = True
+    return SimpleNamespace(config=cfg, world_config=cfg.world, positions=pos[None],
+                           velocities=vel[None], control_timestep=cfg.world.control_timestep,
+                           n=len(pos), crashed_mask=mask)
 
 
 def test_head_on_pair_turns_aside_and_clears():
@@ -81,3 +85,22 @@ def test_bad_parameters_are_named():
         ORCA3DFilter(lambda o, w: None, radius_margin=-0.1)
     with pytest.raises(ValueError, match="max_neighbors"):
         ORCA3DFilter(lambda o, w: None, max_neighbors=0)
+
+
+def test_crashed_robot_is_avoided_in_full():
+    """A crashed (pinned) robot takes no half of the avoidance: the flyer must clear it alone."""
+    pos = np.array([[0.0, 0.0, 2.0], [0.8, 0.0, 2.0]])
+    vel = np.array([[0.8, 0.0, 0.0], [0.0, 0.0, 0.0]])
+
+    def both_fly_at_each_other(obs, world):
+        return np.array([[[1.0, 0.0, 0.0], [-1.0, 0.0, 0.0]]])
+
+    world = fake_world(pos, vel, crashed=(1,))
+    wc = world.world_config
+    orca = ORCA3DFilter(both_fly_at_each_other)
+    action = orca(None, world)[0]
+    v = vel + (action * wc.max_accel - wc.drag / wc.robot_mass * vel) * 0.15
+    assert orca.interventions == 1                       # the flyer only, not the crashed one
+    assert np.allclose(v[1], 0.0, atol=1e-9)             # the crashed robot is held still
+    static = np.array([v[0], np.zeros(3)])
+    assert closest_approach(pos, static, 1.0) >= 2 * R   # the flyer alone clears it

@@ -137,12 +137,14 @@ def test_trains_three_d_point_masses(tmp_path):
 
 
 def test_fine_tunes_on_quadrotors(tmp_path):
-    """Option (b) of the quadrotor issue: GPG stages run on QuadrotorWorlds, the layout is the
-    embedded 3-D world's, crashes are the logged collisions, and the policy acts in 3-D."""
-    over = {"n_robots": 3, "sense_robots": 2, "sense_goals": 2, "degree": 2}
+    """Option (b) of the quadrotor issue: GPG stages run on QuadrotorWorlds (and are evaluated
+    on them), the layout is the embedded 3-D world's, and the policy acts in 3-D."""
+    over = {"n_robots": 3, "sense_robots": 2, "sense_goals": 2, "degree": 2,
+            "episode_steps": 4}
     spec = tiny_spec(task="quadrotors/random_10", tasks=["quadrotors/random_10",
                                                          "quadrotors/cube"],
-                     task_overrides=over, batch_episodes=2, episode_steps=4, iterations=1)
+                     task_overrides=over, batch_episodes=2, episode_steps=4, iterations=1,
+                     eval_episodes=1)
     path = train(load_spec(spec), tmp_path, progress=False)
     policy, ckpt = load_policy(path)
     assert ckpt["action_dim"] == 3 and ckpt["metadata"]["task"] == "quadrotors/random_10"
@@ -155,3 +157,27 @@ def test_fine_tunes_on_quadrotors(tmp_path):
                     imitation={"expert": "safe_hungarian", "iterations": 1})
     with pytest.raises(ValueError, match="imitation needs a disks task"):
         train(load_spec(bad), tmp_path / "bad", progress=False)
+
+
+def test_quadrotor_crashes_are_logged_as_collisions():
+    """Training statistics count crashed quadrotors where disk worlds count contact onsets."""
+    from gpg_mujoco.policy import PolicyConfig, build_policy
+    from gpg_mujoco.rollouts import collect, make_world
+    from gpg_mujoco.training import load_any_task
+
+    cfg = load_any_task("quadrotors/random_10", n_robots=3, sense_robots=2, sense_goals=2,
+                        degree=2, episode_steps=3)
+    world = make_world(cfg, batch_size=1, seed=0)
+    obs_dim = world.reset()["features"].shape[-1]
+    policy = build_policy(PolicyConfig.from_dict({"kind": "gnn", "hidden": [8], "taps": 2}),
+                          obs_dim, 3)
+    real_step = world.step
+
+    def step_keeping_the_crash(actions):
+        res = real_step(actions)
+        res.info["crashes"] = res.info["crashes"] + 1   # report one new crash every step
+        return res
+
+    world.step = step_keeping_the_crash
+    batch = collect(policy, world, [0])
+    assert batch["collisions"] == 3.0            # 3 steps x 1 crash, one episode

@@ -210,23 +210,31 @@ class SafetyLayer:
         if hasattr(self.controller, "targets"):
             self.controller.targets = value
 
+    @staticmethod
+    def _drag(world: QuadrotorWorld) -> float:
+        """The drag term of the world's action -> acceleration map (0 without point_mass_drag)."""
+        wc = world.world_config
+        return wc.drag / wc.robot_mass if world.config.point_mass_drag else 0.0
+
     def predicted_velocity(self, obs: dict[str, np.ndarray], world: QuadrotorWorld,
                            lookahead: float) -> np.ndarray:
         """The velocity the wrapped controller's action reaches in `lookahead` s (B, N, 3),
-        under the point-mass model the actions are written in (drag included)."""
+        under the world's own action -> acceleration map (`acceleration_command`).
+
+        Uses the true current state, not the delayed observation: the safety layer stands for
+        onboard proximity sensing, which the latency option does not model."""
         u = np.asarray(self.controller(obs, world), dtype=float)
         u = u / np.maximum(np.linalg.norm(u, axis=2, keepdims=True), 1.0)
-        wc = world.world_config
         vel = world.velocities
-        return vel + (u * wc.max_accel - wc.drag / wc.robot_mass * vel) * lookahead
+        return vel + (u * world.world_config.max_accel - self._drag(world) * vel) * lookahead
 
-    @staticmethod
-    def action_for(velocity: np.ndarray, world: QuadrotorWorld, lookahead: float
+    def action_for(self, velocity: np.ndarray, world: QuadrotorWorld, lookahead: float
                    ) -> np.ndarray:
-        """The normalised acceleration action that reaches `velocity` in `lookahead` s."""
+        """The normalised acceleration action that reaches `velocity` in `lookahead` s. It
+        may exceed norm 1; the world then scales it down, so the velocity is reached later."""
         wc = world.world_config
         vel = world.velocities
-        acc = (velocity - vel) / lookahead + wc.drag / wc.robot_mass * vel
+        acc = (velocity - vel) / lookahead + self._drag(world) * vel
         return acc / wc.max_accel
 
 

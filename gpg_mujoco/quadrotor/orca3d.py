@@ -12,8 +12,9 @@ at a robot seated ahead stops dead. That is what jammed the "W", whose strokes a
 seated robots 0.5 m apart. ORCA's closest safe velocity lies on the cone's surface: it slides
 round the seated robot, in 3-D (in front of or behind the letter's plane).
 
-Inputs per robot: its neighbours' relative positions and velocities, as a camera or a radio
-would give; RVO2's own k-d tree picks the `max_neighbors` nearest within `neighbor_dist`.
+Inputs per robot: its neighbours' relative positions and velocities, as onboard proximity
+sensing would give (the true current state: observation latency is not applied here); RVO2's
+own k-d tree picks the `max_neighbors` nearest within `neighbor_dist`.
 """
 
 from __future__ import annotations
@@ -59,7 +60,9 @@ class ORCA3DFilter(SafetyLayer):
     neighbor_dist, max_neighbors: which robots each robot avoids (RVO2's parameters).
     max_speed:     the speed sphere (default: the world's max_speed); the command is the
                    one reaching RVO2's velocity, so preferred speeds above it are capped.
-    `interventions` counts robot-steps whose action was changed.
+    `interventions` counts flying robot-steps whose velocity was changed beyond the speed cap.
+    Crashed robots (`world.crashed_mask`) are pinned: they are given zero velocity, and a
+    flying robot near one brakes fully (ORCA would leave half of the avoidance to it).
     """
 
     def __init__(self, controller: Any, time_horizon: float = 1.0, radius_margin: float = 0.05,
@@ -106,12 +109,41 @@ class ORCA3DFilter(SafetyLayer):
         wc = world.world_config
         pos, vel = world.positions, world.velocities
         preferred = self.predicted_velocity(obs, world, self.lookahead)
+        # A crashed robot is pinned where it stopped: it is a static sphere to the others.
+        frozen = np.asarray(world.crashed_mask, dtype=bool)
+        preferred[frozen] = 0.0
+        vel = np.where(frozen[..., None], 0.0, vel)
         v_max = self.max_speed or wc.max_speed
         safe = self.safe_velocities(pos, vel, preferred, wc.robot_radius,
                                     world.control_timestep, v_max)
+        if frozen.any():
+            safe = self._brake_for_frozen(pos, safe, frozen, wc.robot_radius)
         # RVO2 also caps the speed at v_max; only a change beyond that cap is an intervention
         speed = np.linalg.norm(preferred, axis=2, keepdims=True)
         capped = preferred * np.minimum(1.0, v_max / np.maximum(speed, 1e-12))
-        changed = np.linalg.norm(safe - capped, axis=2) > 1e-5
+        changed = (np.linalg.norm(safe - capped, axis=2) > 1e-5) & ~frozen
         self.interventions += int(changed.sum())
         return self.action_for(safe, world, self.lookahead)
+
+    def _brake_for_frozen(self, pos: np.ndarray, safe: np.ndarray, frozen: np.ndarray,
+                          radius: float) -> np.ndarray:
+        """Remove the closing speed on any crashed robot within reach (batch loop: crashes are
+        rare behind ORCA, none in the 40 benchmark episodes).
+
+        ORCA leaves each robot half of every avoidance, trusting the other robot to do the
+        other half; a crashed robot cannot, so near one the flying robot brakes fully (the
+        separation rule), on top of the sideways half that ORCA already gave it.
+        """
+        out = safe.copy()
+        # within what it could close in ORCA's time horizon (conservative: it may queue)
+        reach = (2 * (radius + self.radius_margin)
+                 + np.linalg.norm(safe, axis=2) * self.time_horizon)
+        for b, i in zip(*np.nonzero(~frozen), strict=True):
+            others = np.flatnonzero(frozen[b])
+            rel = pos[b, i] - pos[b, others]                       # from the frozen robot
+            dist = np.linalg.norm(rel, axis=1)
+            near = dist < reach[b, i]
+            for n in rel[near] / np.maximum(dist[near], 1e-9)[:, None]:
+                out[b, i] += max(0.0, -float(out[b, i] @ n)) * n
+        out[frozen] = 0.0
+        return out
