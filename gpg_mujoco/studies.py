@@ -57,7 +57,7 @@ from gpg_mujoco.evaluation import (
 )
 from gpg_mujoco.safety import VOSafetyLayer
 from gpg_mujoco.sweep import run_sweep
-from gpg_mujoco.tasks import SENSING_FIELDS
+from gpg_mujoco.tasks import sensing_of, trained_world
 
 __all__ = [
     "DEFAULT_POLICY",
@@ -112,10 +112,7 @@ def _policy_sensing(ckpt: dict[str, Any]) -> dict[str, Any]:
     meta = ckpt.get("metadata") or {}
     task = meta.get("task")
     if task:
-        from gpg_mujoco.training import load_any_task, sensing_config  # quadrotor-trained too
-
-        trained = sensing_config(load_any_task(task, **dict(meta.get("task_overrides") or {})))
-        return {k: getattr(trained, k) for k in SENSING_FIELDS} | {"dynamics": trained.dynamics}
+        return sensing_of(meta) | {"dynamics": trained_world(meta).dynamics}
     layout = meta.get("observation_layout") or {}
     return {k: layout[k] for k in ("sense_robots", "sense_goals", "sense_obstacles")
             if k in layout}

@@ -50,6 +50,29 @@ SENSING_FIELDS = ("sense_robots", "sense_goals", "sense_obstacles", "degree", "s
                   "sense_clip", "sense_free_goals")
 
 
+def any_task_config(task: str, **overrides: Any) -> Any:
+    """The config of "domain/name": a WorldConfig (disks) or a QuadrotorConfig (quadrotors)."""
+    domain, _, name = task.rpartition("/")
+    if domain == "quadrotors":
+        from gpg_mujoco.quadrotor.config import QuadrotorConfig
+
+        return task_config(domain, name, config_type=QuadrotorConfig, **overrides)
+    return task_config(domain or "disks", name, **overrides)
+
+
+def sensing_world(config: Any) -> WorldConfig:
+    """The WorldConfig that fixes what a robot observes (a QuadrotorConfig embeds one)."""
+    return config if isinstance(config, WorldConfig) else config.world
+
+
+def trained_world(metadata: dict[str, Any]) -> WorldConfig:
+    """The (sensing) WorldConfig of a checkpoint's training task, overrides applied."""
+    task = metadata.get("task")
+    if not task:
+        raise ValueError("checkpoint metadata names no training task")
+    return sensing_world(any_task_config(task, **dict(metadata.get("task_overrides") or {})))
+
+
 def sensing_of(metadata: dict[str, Any]) -> dict[str, Any]:
     """The sensing a policy was trained with, from its checkpoint metadata.
 
@@ -57,15 +80,5 @@ def sensing_of(metadata: dict[str, Any]) -> dict[str, Any]:
     to must sense the same M robots / goals / obstacles with the same graph degree: these are
     the WorldConfig overrides that make it so (the training task's own values included).
     """
-    task = metadata.get("task")
-    if not task:
-        raise ValueError("checkpoint metadata names no training task")
-    domain, _, name = task.rpartition("/")
-    overrides = dict(metadata.get("task_overrides") or {})
-    if domain == "quadrotors":  # a policy fine-tuned on quadrotors: its embedded 3-D world
-        from gpg_mujoco.quadrotor.config import QuadrotorConfig
-
-        config = task_config(domain, name, config_type=QuadrotorConfig, **overrides).world
-    else:
-        config = task_config(domain or "disks", name, **overrides)
+    config = trained_world(metadata)
     return {k: getattr(config, k) for k in SENSING_FIELDS}

@@ -52,7 +52,6 @@ from tqdm import tqdm
 from gpg_mujoco.config import WorldConfig, load_toml
 from gpg_mujoco.evaluation import (
     code_version,
-    load_task,
     parse_task,
     policy_controller,
     rollout,
@@ -61,6 +60,7 @@ from gpg_mujoco.evaluation import (
 from gpg_mujoco.observation import ObservationLayout
 from gpg_mujoco.policy import PolicyConfig, atomic_torch_save, build_policy, save_policy
 from gpg_mujoco.rollouts import BACKENDS, EXPERTS, make_backend, make_world, plan_chunks
+from gpg_mujoco.tasks import any_task_config, sensing_world
 
 CHECKPOINT_FORMAT = "gpg-mujoco-train-state"
 
@@ -158,16 +158,8 @@ class TrainConfig:
 def load_any_task(task: str, **overrides: Any) -> Any:
     """A disks task's WorldConfig, or a quadrotors task's QuadrotorConfig (trained the same
     way: its observations and shaped reward are the 3-D point-mass world's)."""
-    if parse_task(task)[0] == "quadrotors":
-        from gpg_mujoco.suite.quadrotors import task_config
-
-        return task_config(parse_task(task)[1], **overrides)
-    return load_task(task, **overrides)
-
-
-def sensing_config(config: Any) -> WorldConfig:
-    """The WorldConfig that fixes the observation layout (a quadrotor task embeds one)."""
-    return config if isinstance(config, WorldConfig) else config.world
+    parse_task(task)  # the clear error for a name without a domain
+    return any_task_config(task, **overrides)
 
 
 def evaluate_stage(policy: torch.nn.Module, cfg: TrainConfig, seed: int) -> dict[str, float]:
@@ -400,13 +392,13 @@ def train(stages: list[TrainConfig], out: str | os.PathLike[str], resume: bool =
     out.mkdir(parents=True, exist_ok=True)
     ckpt_path = out / "checkpoint.pt"
     first = stages[0]
-    layout = ObservationLayout.from_config(sensing_config(first.world_config())).to_dict()
+    layout = ObservationLayout.from_config(sensing_world(first.world_config())).to_dict()
     for i, st in enumerate(stages):
         for wc in st.world_configs():
             if st.imitation is not None and not isinstance(wc, WorldConfig):
                 raise ValueError(f"stage {i} ({st.name}): imitation needs a disks task (the "
                                  f"experts drive DiskWorlds); quadrotor stages are GPG only")
-            lay = ObservationLayout.from_config(sensing_config(wc)).to_dict()
+            lay = ObservationLayout.from_config(sensing_world(wc)).to_dict()
             if lay != layout:
                 raise ValueError(f"stage {i} ({st.name}) has observation layout {lay}, "
                                  f"stage 0 has {layout}: all stages must share one layout")

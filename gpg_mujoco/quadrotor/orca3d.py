@@ -19,6 +19,7 @@ own k-d tree picks the `max_neighbors` nearest within `neighbor_dist`.
 
 from __future__ import annotations
 
+import functools
 from typing import Any
 
 import numpy as np
@@ -35,10 +36,14 @@ SWARM_ORCA: dict[str, float] = {"time_horizon": 1.0, "radius_margin": 0.05, "loo
 _JITTER = 1e-3  # m (RVO2 computes in float32: a smaller offset is lost)
 
 
+@functools.lru_cache(maxsize=8)
 def _directions(n: int) -> np.ndarray:
-    """n fixed pseudo-random unit vectors (the same for every call: same seed, same rollout)."""
+    """n fixed pseudo-random unit vectors (the same for every call: same seed, same rollout).
+    Cached: the per-step path only reads them."""
     d = np.random.default_rng(0x0C0A).normal(size=(n, 3))
-    return d / np.linalg.norm(d, axis=1, keepdims=True)
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    d.flags.writeable = False
+    return d
 
 
 def _rvo23d() -> Any:
