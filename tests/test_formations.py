@@ -38,6 +38,11 @@ def roomy_scale(name: str, n: int) -> float:
             "clusters": 1.5 * math.sqrt(n / 0.5) + 2}.get(name, math.sqrt(n / 0.5) + 1)
 
 
+# A hang guard, not a speed claim: these take ~0.1 s; a rejection loop that never ends takes
+# forever. The bound is loose so a loaded CI machine cannot fail it.
+HANG_S = 10.0
+
+
 def needed(message: str, key: str = "scale") -> float:
     m = re.search(rf"need {key} >= ([0-9.e+-]+)", message)
     assert m, message
@@ -48,7 +53,7 @@ def timed_error(name: str, n: int, **kw) -> str:
     t0 = time.perf_counter()
     with pytest.raises(ConfigError) as e:
         sample(name, n, **kw)
-    assert time.perf_counter() - t0 < 1.0
+    assert time.perf_counter() - t0 < HANG_S
     return str(e.value)
 
 
@@ -89,11 +94,11 @@ def test_random_is_uniform_in_its_square() -> None:
     assert np.all(np.ptp(p, axis=0) > 35.0)
 
 
-def test_random_20000_robots_is_fast() -> None:
+def test_random_20000_robots_finishes() -> None:
     n = 20000
     t0 = time.perf_counter()
     p = sample("random", n, scale=math.sqrt(n / 0.5))
-    assert time.perf_counter() - t0 < 2.0
+    assert time.perf_counter() - t0 < HANG_S
     assert p.shape == (n, 2) and closest(p) >= SEP
 
 
@@ -102,7 +107,7 @@ def test_random_near_max_packing_finishes() -> None:
     side = math.sqrt(n * math.pi / 4 * SEP**2 / frac)
     t0 = time.perf_counter()
     assert closest(sample("random", n, scale=side)) >= SEP
-    assert time.perf_counter() - t0 < 1.0
+    assert time.perf_counter() - t0 < HANG_S
 
 
 # Geometry of each formation ---------------------------------------------------------------

@@ -103,7 +103,9 @@ def test_planning_times(tmp_path: Path) -> None:
     data = studies.planning_study(tmp_path / "out", ns=(10, 200), policy=ckpt, repeats=1,
                                   progress=False)
     for row in data["rows"]:
-        assert row["capt_scipy"] > 0 and row["gpg_decision"] >= row["gpg_forward"] > 0
+        # Positive, finite timings only: which is faster is a benchmark's claim, not a test's.
+        for key in ("capt_scipy", "gpg_decision", "gpg_forward"):
+            assert math.isfinite(row[key]) and row[key] > 0, key
     assert "| 200 |" in (tmp_path / "out" / "planning_time.md").read_text()
     assert (tmp_path / "out" / "planning_time.png").exists()
 
