@@ -73,6 +73,12 @@ class PolicyConfig:
     taps:         K, filter taps per graph-filter layer (K=1 means no communication).
     activation:   pointwise nonlinearity between layers.
     log_std_init: initial value of the state-independent Gaussian log standard deviation.
+    squash:       bound the mean action inside the unit ball (radial tanh, direction kept).
+                  The worlds saturate an action's norm at 1, so an unbounded mean can drift
+                  far outside it, where the executed action, and so the return, no longer
+                  depends on its size or on the sampling noise: policy gradient from scratch
+                  stalls there. Off for the imitation-trained policies (their experts' labels
+                  lie on the unit sphere, which a radial tanh only reaches at infinity).
     """
 
     kind: str = "gnn"
@@ -80,6 +86,7 @@ class PolicyConfig:
     taps: int = 3
     activation: str = "tanh"
     log_std_init: float = -0.5
+    squash: bool = False
 
     def __post_init__(self) -> None:
         if self.kind not in KINDS:
@@ -101,6 +108,8 @@ class PolicyConfig:
                 f"PolicyConfig.activation must be one of {tuple(ACTIVATIONS)}, "
                 f"got {self.activation!r}"
             )
+        if not isinstance(self.squash, bool):
+            raise ValueError(f"PolicyConfig.squash must be true or false, got {self.squash!r}")
         lo, hi = LOG_STD_RANGE
         if (
             isinstance(self.log_std_init, bool)
@@ -222,13 +231,22 @@ class GraphFilter(nn.Module):
 # --------------------------------------------------------------------------------------------
 
 
+def radial_tanh(x: torch.Tensor) -> torch.Tensor:
+    """x * tanh(|x|) / |x| over the last dim: norm below 1, direction kept, ~x near 0."""
+    r = x.norm(dim=-1, keepdim=True)
+    scale = torch.where(r > 1e-4, torch.tanh(r) / r.clamp_min(1e-4), 1 - r * r / 3)
+    return x * scale
+
+
 class _GaussianPolicy(nn.Module):
     """Shared Gaussian head: mean from the subclass, learned state-independent log_std."""
 
     kind: str = ""
 
-    def __init__(self, obs_dim: int, action_dim: int, log_std_init: float) -> None:
+    def __init__(self, obs_dim: int, action_dim: int, log_std_init: float,
+                 squash: bool = False) -> None:
         super().__init__()
+        self.squash = bool(squash)
         if obs_dim < 1 or action_dim < 1:
             raise ValueError(
                 f"obs_dim and action_dim must be >= 1, got obs_dim={obs_dim}, "
@@ -293,6 +311,8 @@ class _GaussianPolicy(nn.Module):
         """Mean action [B, N, a] (or [N, a] for 2-D inputs)."""
         f, nb, squeeze = self._check(features, neighbours, need_graph=self.kind == "gnn")
         mean = self._mean(f, nb)
+        if self.squash:
+            mean = radial_tanh(mean)
         return mean.squeeze(0) if squeeze else mean
 
     def distribution(
@@ -365,8 +385,9 @@ class GraphPolicy(_GaussianPolicy):
         taps: int = 3,
         activation: str = "tanh",
         log_std_init: float = -0.5,
+        squash: bool = False,
     ) -> None:
-        super().__init__(obs_dim, action_dim, log_std_init)
+        super().__init__(obs_dim, action_dim, log_std_init, squash)
         if activation not in ACTIVATIONS:
             raise ValueError(f"activation must be one of {tuple(ACTIVATIONS)}, got {activation!r}")
         widths = [self.obs_dim, *[int(h) for h in hidden], self.action_dim]
@@ -413,8 +434,9 @@ class MLPPolicy(_GaussianPolicy):
         taps: int = 1,
         activation: str = "tanh",
         log_std_init: float = -0.5,
+        squash: bool = False,
     ) -> None:
-        super().__init__(obs_dim, action_dim, log_std_init)
+        super().__init__(obs_dim, action_dim, log_std_init, squash)
         if activation not in ACTIVATIONS:
             raise ValueError(f"activation must be one of {tuple(ACTIVATIONS)}, got {activation!r}")
         widths = [self.obs_dim, *[int(h) for h in hidden], self.action_dim]
@@ -444,6 +466,7 @@ def build_policy(config: PolicyConfig, obs_dim: int, action_dim: int) -> nn.Modu
         taps=config.taps,
         activation=config.activation,
         log_std_init=config.log_std_init,
+        squash=config.squash,
     )
 
 

@@ -46,6 +46,20 @@ def onsets(now: np.ndarray | list[np.ndarray], before: np.ndarray | list[np.ndar
                      for a, p in zip(now, before, strict=True)], dtype=np.int64)
 
 
+def hold_reward(goals: np.ndarray, positions: np.ndarray, reward: str, goal_radius: float
+                ) -> np.ndarray:
+    """The reward (B,) the current state earns per step if every robot holds still.
+
+    Collision-free by construction (nothing moves, nothing new touches): minus the mean goal
+    distance for the shaped reward, the covered-goal count for eq. (2). A function of the
+    state alone, so training may subtract its discounted sum as a policy-gradient baseline.
+    """
+    nearest = nearest_robot_distance(goals, positions)
+    if reward == "shaped":
+        return -nearest.mean(axis=1)
+    return (nearest <= goal_radius).sum(axis=1).astype(np.float64)
+
+
 def shaped_reward(nearest: np.ndarray, collisions: np.ndarray, collision_penalty: float
                   ) -> np.ndarray:
     """Dense training reward (B,): -mean_g min_n ||g - r_n|| - penalty * collision onsets.

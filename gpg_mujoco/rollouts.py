@@ -20,6 +20,7 @@ from typing import Any, Protocol
 import numpy as np
 import torch
 
+from gpg_mujoco import reward as rw
 from gpg_mujoco.config import WorldConfig
 from gpg_mujoco.evaluation import (
     capt_replan_expert,
@@ -65,8 +66,9 @@ def collect(policy: torch.nn.Module, world: DiskWorld, seed: list[int],
     steps = world.config.episode_steps
     b = world.batch_size
     use_expert = torch.rand(b, generator=gen).numpy() < beta
-    feats, graphs, acts, labels, rewards = [], [], [], [], []
+    feats, graphs, acts, labels, rewards, holds = [], [], [], [], [], []
     cov, coll, success = [], [], None
+    wc = getattr(world, "world_config", world.config)  # quadrotors: the embedded 3-D world
     with torch.no_grad():
         for _ in range(steps):
             f = torch.from_numpy(obs["features"])
@@ -81,6 +83,7 @@ def collect(policy: torch.nn.Module, world: DiskWorld, seed: list[int],
             a = a.astype(np.float64)
             feats.append(f)
             graphs.append(g)
+            holds.append(rw.hold_reward(world.goals, world.positions, wc.reward, wc.goal_radius))
             acts.append(torch.from_numpy(a.astype(np.float32)))
             res = world.step(a)
             obs = res.observation
@@ -97,6 +100,7 @@ def collect(policy: torch.nn.Module, world: DiskWorld, seed: list[int],
         "actions": torch.stack(acts),
         "labels": torch.stack(labels) if labels else None,
         "rewards": np.stack(rewards),
+        "hold_rewards": np.stack(holds),  # (T, B) reward of holding still at each state
         "final_coverage": float(np.mean(final)),
         "coverage_success": float(np.mean(final >= 1.0)),
         "strict_success": float(np.mean(success)),
@@ -116,7 +120,8 @@ def merge(batches: list[dict[str, Any]]) -> dict[str, Any]:
     }
     out["labels"] = (None if batches[0]["labels"] is None
                      else torch.cat([bt["labels"] for bt in batches], dim=1))
-    out["rewards"] = np.concatenate([bt["rewards"] for bt in batches], axis=1)
+    for k in ("rewards", "hold_rewards"):
+        out[k] = np.concatenate([bt[k] for bt in batches], axis=1)
     for k in ("final_coverage", "coverage_success", "strict_success", "collisions"):
         out[k] = float(np.dot(w, [bt[k] for bt in batches]) / w.sum())
     out["episodes"] = int(w.sum())

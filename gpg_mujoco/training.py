@@ -13,7 +13,9 @@ previous stage's weights. Within a stage:
    joint log-prob = SUM of per-robot log-probs, discounted reward-to-go (gamma 0.95), baseline,
    advantage normalisation, Adam, gradient-norm clipping. Baseline "time": b_t = mean over the
    batch of the reward-to-go at step t (every episode starts at the same t, so this is a
-   time-dependent average return; no learned critic). Optional PPO-style clipped epochs
+   time-dependent average return; no learned critic). Baseline "hold" first subtracts the
+   discounted return of holding the current state still (`hold_value`), a state baseline
+   that needs no critic. Optional PPO-style clipped epochs
    (`[stages.ppo]`) reuse each batch for several clipped-ratio updates.
 
 A stage's task may also be a `quadrotors/...` task (policy-gradient stages only: the experts
@@ -63,6 +65,7 @@ from gpg_mujoco.rollouts import BACKENDS, EXPERTS, make_backend, make_world, pla
 from gpg_mujoco.tasks import any_task_config, sensing_world
 
 CHECKPOINT_FORMAT = "gpg-mujoco-train-state"
+BASELINES = ("time", "hold", "none")  # see `advantages`
 
 
 # ------------------------------------------------------------------------------------------
@@ -116,7 +119,7 @@ class TrainConfig:
     entropy_coef: float = 0.0
     reward: str = "shaped"             # "shaped" (dense) or "coverage" (eq. 2)
     collision_penalty: float = 1.0
-    baseline: str = "time"             # "time" (batch mean per step) or "none"
+    baseline: str = "time"             # "time" (batch mean per step), "hold" or "none"
     log_std: float | None = None       # reset log_std to this at the start of the stage
     imitation: ImitationConfig | None = None
     ppo: PPOConfig | None = None
@@ -130,8 +133,8 @@ class TrainConfig:
             self.ppo = PPOConfig(**self.ppo)
         if self.reward not in ("shaped", "coverage"):
             raise ValueError(f"reward must be 'shaped' or 'coverage', got {self.reward!r}")
-        if self.baseline not in ("time", "none"):
-            raise ValueError(f"baseline must be 'time' or 'none', got {self.baseline!r}")
+        if self.baseline not in BASELINES:
+            raise ValueError(f"baseline must be one of {BASELINES}, got {self.baseline!r}")
         if self.imitation is not None and self.imitation.expert not in EXPERTS:
             raise ValueError(f"unknown expert {self.imitation.expert!r}; "
                              f"choose from {sorted(EXPERTS)}")
@@ -191,18 +194,22 @@ def _merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
 def load_spec(path_or_dict: str | os.PathLike[str] | dict[str, Any]) -> list[TrainConfig]:
     """Curriculum (CurriculumSpec) = list of TrainConfig, each [[stages]] over [defaults].
 
-    A stage without `imitation` does not inherit the defaults' imitation table (set it per
-    stage); the same holds for `ppo`. A spec without [[stages]] is one stage: [defaults]
-    itself, imitation and ppo included.
+    `imitation` and `ppo` belong to the stages that use them (an imitation stage is rarely
+    followed by another), so with [[stages]] they are an error in [defaults] rather than
+    silently dropped. A spec without [[stages]] is one stage: [defaults] itself.
     """
     raw = load_toml(path_or_dict) if not isinstance(path_or_dict, dict) else path_or_dict
     defaults = raw.get("defaults", {})
     stages = raw.get("stages") or [{}]
     per_stage = ("imitation", "ppo") if raw.get("stages") else ()
+    misplaced = [k for k in per_stage if k in defaults]
+    if misplaced:
+        raise ValueError(f"{misplaced} in [defaults] of a spec with [[stages]]: put them in the "
+                         f"stages that use them ([stages.imitation] / [stages.ppo])")
     known = {f.name for f in dataclasses.fields(TrainConfig)}
     out = []
     for i, stage in enumerate(stages):
-        merged = _merge({k: v for k, v in defaults.items() if k not in per_stage}, stage)
+        merged = _merge(defaults, stage)
         unknown = sorted(set(merged) - known)
         if unknown:
             raise ValueError(f"stage {i}: unknown field(s) {unknown}; allowed {sorted(known)}")
@@ -227,9 +234,34 @@ def reward_to_go(rewards: np.ndarray | torch.Tensor, gamma: float) -> torch.Tens
     return out
 
 
-def advantages(returns: torch.Tensor, baseline: str) -> torch.Tensor:
-    """Advantages (T, B): returns minus the time-dependent batch mean, then normalised."""
-    adv = returns - returns.mean(dim=1, keepdim=True) if baseline == "time" else returns
+def hold_value(hold_rewards: np.ndarray | torch.Tensor, gamma: float) -> torch.Tensor:
+    """V_hold(s_t) (T, B): the discounted return to the horizon of holding state s_t still.
+
+    hold_rewards[t] is the reward s_t earns per step with every robot at rest, so
+    V_hold = hold_rewards[t] * sum_{k < T-t} gamma^k. It depends on the state and the time
+    only, never on the action taken there, so subtracting it leaves the gradient unbiased.
+    """
+    h = torch.as_tensor(hold_rewards, dtype=torch.float64)
+    left = torch.arange(h.shape[0], 0, -1, dtype=torch.float64)  # steps to the horizon
+    horizon = (1 - gamma ** left) / (1 - gamma) if gamma < 1 else left
+    return h * horizon[:, None]
+
+
+def advantages(returns: torch.Tensor, baseline: str,
+               hold: torch.Tensor | None = None) -> torch.Tensor:
+    """Advantages (T, B), normalised over the batch.
+
+    "time": returns minus their batch mean at each step (the paper's). "hold": returns minus
+    `hold` (`hold_value`, the value of staying put), then the batch mean per step. Episodes
+    with near goals earn far more than episodes with far ones whatever the robots do; the
+    time baseline leaves that spread in every advantage, the hold baseline takes it out, so
+    what is left is what the actions gained over standing still.
+    """
+    if baseline == "hold":
+        if hold is None:
+            raise ValueError("baseline 'hold' needs the batch's hold values")
+        returns = returns - hold
+    adv = returns - returns.mean(dim=1, keepdim=True) if baseline != "none" else returns
     return (adv - adv.mean()) / (adv.std() + 1e-8)
 
 
@@ -253,7 +285,8 @@ def pg_update(policy: torch.nn.Module, optimizer: torch.optim.Optimizer, batch: 
               cfg: TrainConfig, n_robots: int) -> dict[str, float]:
     """One REINFORCE (or PPO-clipped) update from a batch; returns loss statistics."""
     returns = reward_to_go(batch["rewards"], cfg.gamma)
-    adv = advantages(returns, cfg.baseline).float()
+    hold = hold_value(batch["hold_rewards"], cfg.gamma) if cfg.baseline == "hold" else None
+    adv = advantages(returns, cfg.baseline, hold).float()
     b = adv.shape[1]
     stats: dict[str, float] = {}
     if cfg.ppo is None:

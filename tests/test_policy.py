@@ -105,10 +105,11 @@ def test_graph_filter_matches_dense_polynomial(fin: int, fout: int, taps: int) -
 # ------------------------------------------------------------------------------ equivariance
 
 
+@pytest.mark.parametrize("squash", [False, True])
 @pytest.mark.parametrize("kind", ["gnn", "mlp"])
-def test_permutation_equivariance(kind: str) -> None:
+def test_permutation_equivariance(kind: str, squash: bool) -> None:
     """Relabelling robots relabels the actions (Proposition 2)."""
-    policy = make(kind)
+    policy = make(kind, squash=squash)
     g = torch.Generator().manual_seed(3)
     n = 12
     feats = torch.randn(n, OBS, generator=g)
@@ -135,6 +136,26 @@ def test_permutation_equivariance(kind: str) -> None:
         expected.append(out[e][perm])
     out_p = policy(torch.stack(fp), torch.stack(np_))
     torch.testing.assert_close(out_p, torch.stack(expected), atol=1e-5, rtol=0)
+
+
+def test_squashed_mean_stays_in_the_unit_ball_and_keeps_direction() -> None:
+    from gpg_mujoco.policy import radial_tanh
+
+    x = torch.tensor([[0.0, 0.0], [1e-6, 0.0], [0.3, -0.4], [30.0, 40.0]], dtype=torch.float64)
+    y = radial_tanh(x)
+    r = x.norm(dim=-1)
+    torch.testing.assert_close(y.norm(dim=-1), torch.tanh(r), atol=1e-12, rtol=0)
+    assert torch.isfinite(y).all() and (y.norm(dim=-1) <= 1).all()
+    torch.testing.assert_close(y[2] / y[2].norm(), x[2] / r[2])  # direction kept
+    x.requires_grad_(True)
+    radial_tanh(x).sum().backward()
+    assert torch.isfinite(x.grad).all()  # no NaN gradient at the origin
+    policy = make("gnn", squash=True)
+    with torch.no_grad():
+        policy.layers[-1].linear.bias.fill_(50.0)  # a mean far outside the unit ball
+    g = torch.Generator().manual_seed(1)
+    out = policy(torch.randn(7, OBS, generator=g), knn_index(7, 2, g))
+    assert (out.norm(dim=-1) < 1 + 1e-6).all()
 
 
 # ------------------------------------------------------------------------------ locality
@@ -267,8 +288,9 @@ LAYOUT = {"sense_robots": 2, "sense_goals": 3, "fields": ("vel", "robots", "goal
 def test_save_load_round_trip(tmp_path, kind: str) -> None:
     import numpy as np
 
-    policy = make(kind, activation="relu", log_std_init=-1.0)
-    cfg = PolicyConfig(kind=kind, hidden=(16, 16), taps=3, activation="relu", log_std_init=-1.0)
+    policy = make(kind, activation="relu", log_std_init=-1.0, squash=True)
+    cfg = PolicyConfig(kind=kind, hidden=(16, 16), taps=3, activation="relu", log_std_init=-1.0,
+                       squash=True)
     with torch.no_grad():
         policy.log_std.add_(0.3)
     path = tmp_path / "sub" / "policy.pt"

@@ -9,8 +9,12 @@ import pytest
 import torch
 
 from gpg_mujoco.policy import load_policy
+from gpg_mujoco.reward import hold_reward
+from gpg_mujoco.rollouts import collect
 from gpg_mujoco.training import (
+    TrainConfig,
     advantages,
+    hold_value,
     load_spec,
     load_state,
     reward_to_go,
@@ -54,12 +58,64 @@ def test_advantage_time_baseline_is_normalised():
     assert torch.allclose(adv, expected, atol=1e-6)
 
 
+def test_hold_reward_is_the_rest_state_reward():
+    goals = np.array([[[0.0, 0.0], [2.0, 0.0]]])
+    robots = np.array([[[0.0, 0.1], [2.0, 1.0]]])  # one on its goal, one 1 m off
+    assert hold_reward(goals, robots, "shaped", 0.15).tolist() == pytest.approx([-0.55])
+    assert hold_reward(goals, robots, "coverage", 0.15).tolist() == [1.0]
+
+
+def test_hold_value_hand_example():
+    h = np.array([[-1.0], [-1.0], [-2.0]])  # T = 3 steps, one episode
+    v = hold_value(h, 0.5)[:, 0].tolist()
+    assert v == pytest.approx([-1.75, -1.5, -2.0])  # sums of 1, 0.5, 0.25 / 1, 0.5 / 1
+
+
+def test_hold_baseline_removes_what_standing_still_earns():
+    # Two episodes whose returns differ only by what their start states earn at rest: the
+    # time baseline sees a spread, the hold baseline sees none.
+    hold = torch.tensor([[-4.0, -1.0], [-3.0, -0.5]], dtype=torch.float64)
+    gain = torch.tensor([[0.5, 0.5], [0.2, 0.2]], dtype=torch.float64)
+    returns = hold + gain
+    assert advantages(returns, "time").abs().max() > 0.5
+    assert torch.allclose(advantages(returns, "hold", hold), torch.zeros(2, 2, dtype=hold.dtype))
+    with pytest.raises(ValueError, match="hold"):
+        advantages(returns, "hold")
+    with pytest.raises(ValueError, match="baseline must be one of"):
+        TrainConfig(baseline="critic")
+
+
+def test_collect_records_the_hold_reward_of_each_observed_state():
+    from gpg_mujoco.policy import PolicyConfig, build_policy
+    from gpg_mujoco.world import DiskWorld
+
+    cfg = TrainConfig(**tiny_spec()["defaults"])
+    world = DiskWorld(cfg.world_config(), batch_size=2, seed=0)
+    world.rng = np.random.default_rng([5])
+    obs = world.reset()  # the state collect starts from with the same seed
+    start = hold_reward(world.goals, world.positions, "shaped", world.config.goal_radius)
+    policy = build_policy(PolicyConfig(kind="gnn", hidden=(8,), taps=2),
+                          obs_dim=obs["features"].shape[-1], action_dim=2)
+    batch = collect(policy, world, [5])
+    hold, rewards = batch["hold_rewards"], batch["rewards"]
+    assert hold.shape == rewards.shape == (8, 2)
+    np.testing.assert_allclose(hold[0], start)
+    # the state after step t is the one observed at t + 1: its rest reward is that step's
+    # shaped reward without the collision penalty
+    assert (hold[1:] >= rewards[:-1] - 1e-12).all()
+    no_penalty = np.isclose(hold[1:], rewards[:-1])
+    assert no_penalty.mean() > 0.5
+
+
 def test_spec_stages_override_defaults():
     spec = tiny_spec()
     spec["stages"] = [{"name": "a", "imitation": {"iterations": 1}}, {"name": "b", "lr": 0.1}]
     stages = load_spec(spec)
     assert [s.name for s in stages] == ["a", "b"]
     assert stages[0].imitation.iterations == 1 and stages[1].imitation is None
+    spec["defaults"]["ppo"] = {"epochs": 2}  # would silently apply to no stage
+    with pytest.raises(ValueError, match=r"\['ppo'\] in \[defaults\]"):
+        load_spec(spec)
     assert stages[1].lr == 0.1 and stages[0].lr == 1e-2
     with pytest.raises(ValueError, match="unknown field"):
         load_spec({"defaults": {"learning_rate": 1}})
