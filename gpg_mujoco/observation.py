@@ -145,19 +145,21 @@ class PointIndex:
               ) -> tuple[np.ndarray, np.ndarray]:
         """(indices (Q,k) int64, distances (Q,k)) of the k nearest points, nearest first."""
         q = len(queries)
-        idx = np.zeros((q, k), dtype=np.int64)
-        dist = np.full((q, k), np.inf)
         kk = min(k, len(self))
         if kk == 0 or q == 0:
-            return idx, dist
+            return np.zeros((q, k), dtype=np.int64), np.full((q, k), np.inf)
         # pykdtree prunes with a strict "<"; nudge the bound so "<= bound" is kept exactly.
         ub = None if bound is None else float(np.nextafter(bound, np.inf))
         d, i = self._tree.query(np.ascontiguousarray(queries, dtype=np.float64), k=kk,
                                 distance_upper_bound=ub)
         d, i = d.reshape(q, kk), i.reshape(q, kk).astype(np.int64)
-        found = np.isfinite(d)
-        dist[:, :kk] = d
-        idx[:, :kk] = np.where(found, i, 0)
+        if bound is not None:  # slots beyond the bound: pykdtree's index is P there
+            i[~np.isfinite(d)] = 0
+        if kk == k:  # the usual case: no padding, the query's own arrays are the answer
+            return i, d
+        idx = np.zeros((q, k), dtype=np.int64)
+        dist = np.full((q, k), np.inf)
+        idx[:, :kk], dist[:, :kk] = i, d
         return idx, dist
 
     def knn_excluding_self(self, k: int) -> tuple[np.ndarray, np.ndarray]:
@@ -360,7 +362,7 @@ def observe(config: WorldConfig, positions: np.ndarray, velocities: np.ndarray,
                             nb.robot_idx[:, :, :config.degree]], axis=2)
     features = np.concatenate(
         [velocities, rob.reshape(b, n, -1), rob_mask, goal.reshape(b, n, -1), goal_mask,
-         obst.reshape(b, n, -1), obst_mask], axis=2).astype(np.float32)
+         obst.reshape(b, n, -1), obst_mask], axis=2, dtype=np.float32)
     return {"velocity": velocities, "robots": rob, "robots_mask": rob_mask, "goals": goal,
             "goals_mask": goal_mask, "obstacles": obst, "obstacles_mask": obst_mask,
             "graph": graph, "features": features}

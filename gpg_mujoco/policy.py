@@ -162,20 +162,25 @@ def flat_neighbour_index(neighbours: torch.Tensor, n_robots: int) -> torch.Tenso
     return (neighbours.long() + offsets.view(b, 1, 1)).reshape(b * n_robots, -1)
 
 
+def graph_sum(x: torch.Tensor, flat_index: torch.Tensor) -> torch.Tensor:
+    """A x for flattened robots x [B*N, F]: the sum of x over each robot's D index entries.
+
+    A sum over fixed-size bags (1-D index + offsets): at 2-3x the speed of torch's 2-D bags.
+    """
+    rows, d = flat_index.shape
+    offsets = torch.arange(0, rows * d, d, device=flat_index.device)
+    return F.embedding_bag(flat_index.reshape(-1), x, offsets, mode="sum")
+
+
 def graph_shift(x: torch.Tensor, flat_index: torch.Tensor) -> torch.Tensor:
-    """S x for flattened robots x [B*N, F]: the mean of x over each robot's D index entries.
+    """S x = A x / D: the mean of x over each robot's D index entries.
 
     S is the row-normalised adjacency of the neighbour index (self loop included, repeated
     entries counted with multiplicity). Averaging rather than summing keeps S x on the same
     scale as x whatever the degree, so trained filter weights transfer across team sizes and
     sensing degrees, and the spectral radius of S is 1, so S^k x never blows up.
-
-    Computed as a sum over fixed-size bags (1-D index + offsets) divided by D: the same
-    numbers as torch's 2-D "mean" bags, bit for bit, at 2-3x the speed on CPU.
     """
-    rows, d = flat_index.shape
-    offsets = torch.arange(0, rows * d, d, device=flat_index.device)
-    return F.embedding_bag(flat_index.reshape(-1), x, offsets, mode="sum") / d
+    return graph_sum(x, flat_index).div_(flat_index.shape[1])  # in place: no second buffer
 
 
 class GraphFilter(nn.Module):
@@ -186,7 +191,11 @@ class GraphFilter(nn.Module):
     materialising the concatenation (about 1.5x faster on CPU at N=10^4). When the output is
     narrower than the input (e.g. the action layer) the same filter is evaluated in Horner
     form Z = X H_0 + S(X H_1 + S(X H_2 + ...)), which gathers the narrow features instead of
-    the wide ones. Both forms are the same linear map, computed with K-1 gathers.
+    the wide ones. Both forms are the same linear map, computed with K-1 gathers. When D is
+    a power of two the wide form sums (A^k X) and folds S^k = A^k / D^k into the matmul's
+    scale, saving a pass over the wide features per tap: scaling by a power of two is exact,
+    so the numbers are bit for bit those of dividing first. Other D divide first, so every
+    checkpoint's actions stay exactly what they were when it was evaluated.
     """
 
     def __init__(self, in_features: int, out_features: int, taps: int) -> None:
@@ -204,12 +213,15 @@ class GraphFilter(nn.Module):
             return self.linear(x)
         if self.out_features < self.in_features:
             return self._forward_horner(x, flat_index)
-        fin, w = self.in_features, self.linear.weight
+        fin, w, d = self.in_features, self.linear.weight, flat_index.shape[1]
+        fold = (d & (d - 1)) == 0
         z = F.linear(x, w[:, :fin], self.linear.bias)
         shifted = x
         for tap in range(1, self.taps):
-            shifted = graph_shift(shifted, flat_index)  # S^tap X
-            z = z.addmm(shifted, w[:, tap * fin:(tap + 1) * fin].t())
+            # fold: A^tap X (exactly D^tap S^tap X); else S^tap X
+            shifted = (graph_sum if fold else graph_shift)(shifted, flat_index)
+            z = z.addmm(shifted, w[:, tap * fin:(tap + 1) * fin].t(),
+                        alpha=float(d) ** -tap if fold else 1.0)
         return z
 
     def _forward_horner(self, x: torch.Tensor, flat_index: torch.Tensor) -> torch.Tensor:
@@ -323,12 +335,14 @@ class _GaussianPolicy(nn.Module):
         return torch.distributions.Normal(mean, self.log_std.exp().expand_as(mean))
 
     def log_prob(
-        self, features: torch.Tensor, neighbours: torch.Tensor | None, actions: torch.Tensor
+        self, features: torch.Tensor, neighbours: torch.Tensor | None, actions: torch.Tensor,
+        per_robot: bool = False,
     ) -> torch.Tensor:
         """Joint log-probability [B] (scalar for 2-D inputs) of the team's actions.
 
         The joint policy is the product of the robots' policies, so its log is the sum over
         robots and action dimensions; summing logs avoids the underflow of the product.
+        `per_robot` keeps the robots apart: [B, N], each robot's log-probability.
         """
         mean = self.forward(features, neighbours)
         if actions.shape != mean.shape:
@@ -339,7 +353,7 @@ class _GaussianPolicy(nn.Module):
         log_std = self.log_std
         z = (actions - mean) * torch.exp(-log_std)
         lp = -0.5 * z.pow(2) - log_std - 0.5 * math.log(2.0 * math.pi)
-        return lp.sum(dim=(-2, -1))
+        return lp.sum(dim=-1) if per_robot else lp.sum(dim=(-2, -1))
 
     def act(
         self,

@@ -46,6 +46,42 @@ def onsets(now: np.ndarray | list[np.ndarray], before: np.ndarray | list[np.ndar
                      for a, p in zip(now, before, strict=True)], dtype=np.int64)
 
 
+def robot_onsets(now: np.ndarray | list[np.ndarray], before: np.ndarray | list[np.ndarray],
+                 n_robots: int) -> np.ndarray:
+    """Robot-robot contact onsets per robot (B, N): each new contact counts for both robots."""
+    if isinstance(now, np.ndarray):
+        new = now & ~before                              # (B, N, N) upper triangular
+        return new.sum(axis=2) + new.sum(axis=1)
+    out = np.zeros((len(now), n_robots), dtype=np.int64)
+    for e, (a, p) in enumerate(zip(now, before, strict=True)):
+        codes = a[~np.isin(a, p, assume_unique=True)]
+        out[e] = (np.bincount(codes // n_robots, minlength=n_robots)
+                  + np.bincount(codes % n_robots, minlength=n_robots))
+    return out
+
+
+def difference_reward(goals: np.ndarray, positions: np.ndarray) -> np.ndarray:
+    """Each robot's share (B, N) of the shaped reward's distance term: D_i = r - r_{-i}.
+
+    r_{-i} is the reward with robot i removed, so D_i = (1/G) * sum over the goals whose
+    nearest robot is i of (second-nearest distance - nearest distance) >= 0. Robot i moves
+    D_i exactly as much as it moves the team's reward (r_{-i} does not depend on robot i),
+    but D_i does not move with the robots i cannot affect, which is the point (Wolpert and
+    Tumer's difference rewards). Needs N >= 2.
+    """
+    b, n = positions.shape[:2]
+    if n < 2:
+        raise ValueError(f"difference rewards need n_robots >= 2, got {n}")
+    diff = goals[:, :, None, :] - positions[:, None, :, :]
+    d = np.sqrt(np.einsum("bgnd,bgnd->bgn", diff, diff))      # (B, G, N)
+    two = np.partition(d, 1, axis=2)[..., :2]
+    nearest = d.argmin(axis=2)                                # (B, G)
+    gain = (two[..., 1] - two[..., 0]) / goals.shape[1]
+    out = np.zeros((b, n))
+    np.add.at(out, (np.arange(b)[:, None], nearest), gain)
+    return out
+
+
 def hold_reward(goals: np.ndarray, positions: np.ndarray, reward: str, goal_radius: float
                 ) -> np.ndarray:
     """The reward (B,) the current state earns per step if every robot holds still.

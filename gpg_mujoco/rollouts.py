@@ -28,6 +28,7 @@ from gpg_mujoco.evaluation import (
     hungarian_controller,
     local_greedy_controller,
 )
+from gpg_mujoco.observation import DENSE_MAX
 from gpg_mujoco.world import DiskWorld
 
 EXPERTS = {  # name -> f(world, **expert_kwargs) -> normalised actions (B, N, dim)
@@ -69,6 +70,12 @@ def collect(policy: torch.nn.Module, world: DiskWorld, seed: list[int],
     feats, graphs, acts, labels, rewards, holds = [], [], [], [], [], []
     cov, coll, success = [], [], None
     wc = getattr(world, "world_config", world.config)  # quadrotors: the embedded 3-D world
+    # Per-robot credit (difference rewards, dense: training-sized teams) for disk worlds
+    # with the shaped reward.
+    per_robot = (isinstance(world, DiskWorld) and wc.reward == "shaped"
+                 and 2 <= world.config.n_robots <= DENSE_MAX)
+    shares = [rw.difference_reward(world.goals, world.positions)] if per_robot else []
+    robot_rewards = []
     with torch.no_grad():
         for _ in range(steps):
             f = torch.from_numpy(obs["features"])
@@ -93,6 +100,10 @@ def collect(policy: torch.nn.Module, world: DiskWorld, seed: list[int],
                 coll.append(res.info["crashes"])
             else:
                 coll.append(res.info["collisions"] + res.info["obstacle_collisions"])
+            if per_robot:  # D_i of the new state, minus each robot's own collision onsets
+                shares.append(rw.difference_reward(world.goals, world.positions))
+                robot_rewards.append(shares[-1] - wc.collision_penalty
+                                     * res.info["collisions_per_robot"])
             success = res.info["success"]
     final = np.asarray(cov[-1])
     return {
@@ -101,6 +112,9 @@ def collect(policy: torch.nn.Module, world: DiskWorld, seed: list[int],
         "labels": torch.stack(labels) if labels else None,
         "rewards": np.stack(rewards),
         "hold_rewards": np.stack(holds),  # (T, B) reward of holding still at each state
+        # (T, B, N) per-robot difference rewards and the hold reward of each robot's share
+        "robot_rewards": np.stack(robot_rewards) if per_robot else None,
+        "robot_hold_rewards": np.stack(shares[:-1]) if per_robot else None,
         "final_coverage": float(np.mean(final)),
         "coverage_success": float(np.mean(final >= 1.0)),
         "strict_success": float(np.mean(success)),
@@ -120,8 +134,10 @@ def merge(batches: list[dict[str, Any]]) -> dict[str, Any]:
     }
     out["labels"] = (None if batches[0]["labels"] is None
                      else torch.cat([bt["labels"] for bt in batches], dim=1))
-    for k in ("rewards", "hold_rewards"):
-        out[k] = np.concatenate([bt[k] for bt in batches], axis=1)
+    for k in ("rewards", "hold_rewards", "robot_rewards", "robot_hold_rewards"):
+        parts = [bt[k] for bt in batches]
+        same = all(p is not None and p.shape[2:] == parts[0].shape[2:] for p in parts)
+        out[k] = np.concatenate(parts, axis=1) if same else None  # per robot: one N only
     for k in ("final_coverage", "coverage_success", "strict_success", "collisions"):
         out[k] = float(np.dot(w, [bt[k] for bt in batches]) / w.sum())
     out["episodes"] = int(w.sum())

@@ -66,6 +66,7 @@ from gpg_mujoco.tasks import any_task_config, sensing_world
 
 CHECKPOINT_FORMAT = "gpg-mujoco-train-state"
 BASELINES = ("time", "hold", "none")  # see `advantages`
+CREDITS = ("team", "difference")      # see `pg_update`
 
 
 # ------------------------------------------------------------------------------------------
@@ -120,6 +121,7 @@ class TrainConfig:
     reward: str = "shaped"             # "shaped" (dense) or "coverage" (eq. 2)
     collision_penalty: float = 1.0
     baseline: str = "time"             # "time" (batch mean per step), "hold" or "none"
+    credit: str = "team"               # "team" (the paper's) or "difference" (per robot)
     log_std: float | None = None       # reset log_std to this at the start of the stage
     imitation: ImitationConfig | None = None
     ppo: PPOConfig | None = None
@@ -135,6 +137,11 @@ class TrainConfig:
             raise ValueError(f"reward must be 'shaped' or 'coverage', got {self.reward!r}")
         if self.baseline not in BASELINES:
             raise ValueError(f"baseline must be one of {BASELINES}, got {self.baseline!r}")
+        if self.credit not in CREDITS:
+            raise ValueError(f"credit must be one of {CREDITS}, got {self.credit!r}")
+        if self.credit == "difference" and self.reward != "shaped":
+            raise ValueError("credit 'difference' splits the shaped reward; set reward = "
+                             "'shaped'")
         if self.imitation is not None and self.imitation.expert not in EXPERTS:
             raise ValueError(f"unknown expert {self.imitation.expert!r}; "
                              f"choose from {sorted(EXPERTS)}")
@@ -235,7 +242,7 @@ def reward_to_go(rewards: np.ndarray | torch.Tensor, gamma: float) -> torch.Tens
 
 
 def hold_value(hold_rewards: np.ndarray | torch.Tensor, gamma: float) -> torch.Tensor:
-    """V_hold(s_t) (T, B): the discounted return to the horizon of holding state s_t still.
+    """V_hold(s_t) (T, B, ...): the discounted return to the horizon of holding s_t still.
 
     hold_rewards[t] is the reward s_t earns per step with every robot at rest, so
     V_hold = hold_rewards[t] * sum_{k < T-t} gamma^k. It depends on the state and the time
@@ -244,12 +251,12 @@ def hold_value(hold_rewards: np.ndarray | torch.Tensor, gamma: float) -> torch.T
     h = torch.as_tensor(hold_rewards, dtype=torch.float64)
     left = torch.arange(h.shape[0], 0, -1, dtype=torch.float64)  # steps to the horizon
     horizon = (1 - gamma ** left) / (1 - gamma) if gamma < 1 else left
-    return h * horizon[:, None]
+    return h * horizon.view(-1, *([1] * (h.dim() - 1)))
 
 
 def advantages(returns: torch.Tensor, baseline: str,
                hold: torch.Tensor | None = None) -> torch.Tensor:
-    """Advantages (T, B), normalised over the batch.
+    """Advantages (T, B) (or (T, B, N) per robot), normalised over the batch.
 
     "time": returns minus their batch mean at each step (the paper's). "hold": returns minus
     `hold` (`hold_value`, the value of staying put), then the batch mean per step. Episodes
@@ -270,45 +277,62 @@ def seeds_for(cfg: TrainConfig, stage: int, phase: int, iteration: int) -> list[
 
 
 def log_prob_tb(policy: torch.nn.Module, batch: dict[str, Any],
-                index: torch.Tensor | None = None) -> torch.Tensor:
-    """Joint (summed over robots) log-prob, shape (T, B') for episodes `index`."""
+                index: torch.Tensor | None = None, per_robot: bool = False) -> torch.Tensor:
+    """Joint (summed over robots) log-prob, shape (T, B') for episodes `index`; with
+    `per_robot`, each robot's, (T, B', N)."""
     f, g, a = batch["features"], batch["graph"], batch["actions"]
     if index is not None:
         f, g, a = f[:, index], g[:, index], a[:, index]
     t, b = f.shape[:2]
     lp = policy.log_prob(f.reshape(t * b, *f.shape[2:]), g.reshape(t * b, *g.shape[2:]),
-                         a.reshape(t * b, *a.shape[2:]))
-    return lp.view(t, b)
+                         a.reshape(t * b, *a.shape[2:]), per_robot=per_robot)
+    return lp.view(t, b, -1) if per_robot else lp.view(t, b)
 
 
 def pg_update(policy: torch.nn.Module, optimizer: torch.optim.Optimizer, batch: dict[str, Any],
               cfg: TrainConfig, n_robots: int) -> dict[str, float]:
-    """One REINFORCE (or PPO-clipped) update from a batch; returns loss statistics."""
-    returns = reward_to_go(batch["rewards"], cfg.gamma)
-    hold = hold_value(batch["hold_rewards"], cfg.gamma) if cfg.baseline == "hold" else None
+    """One REINFORCE (or PPO-clipped) update from a batch; returns loss statistics.
+
+    credit "team" (the paper's): every robot's log-probability is weighted by the team's
+    advantage. "difference": robot i's by the advantage of its own difference reward
+    (`reward.difference_reward` minus its own collision onsets), so a robot is no longer
+    credited with what the other robots did; the loss sums over robots as the team's does.
+    """
+    per_robot = cfg.credit == "difference"
+    key = "robot_rewards" if per_robot else "rewards"
+    if batch.get(key) is None:
+        raise ValueError("credit 'difference' needs per-robot rewards: a disks task with "
+                         ">= 2 robots and one team size per stage")
+    returns = reward_to_go(batch[key], cfg.gamma)
+    hold = (hold_value(batch["robot_hold_rewards" if per_robot else "hold_rewards"], cfg.gamma)
+            if cfg.baseline == "hold" else None)
     adv = advantages(returns, cfg.baseline, hold).float()
     b = adv.shape[1]
     stats: dict[str, float] = {}
+
+    def weighted(x: torch.Tensor) -> torch.Tensor:  # robots summed, steps/episodes averaged
+        return x.sum(dim=-1).mean() if per_robot else x.mean()
+
     if cfg.ppo is None:
-        lp = log_prob_tb(policy, batch)
+        lp = log_prob_tb(policy, batch, per_robot=per_robot)
         entropy = policy.entropy(n_robots)
-        loss = -(lp * adv).mean() - cfg.entropy_coef * entropy
+        loss = -weighted(lp * adv) - cfg.entropy_coef * entropy
         optimizer.zero_grad()
         loss.backward()
         grad = torch.nn.utils.clip_grad_norm_(policy.parameters(), cfg.max_grad_norm)
         optimizer.step()
         return {"loss": float(loss.detach()), "grad_norm": float(grad)}
     with torch.no_grad():
-        old_lp = log_prob_tb(policy, batch)
+        old_lp = log_prob_tb(policy, batch, per_robot=per_robot)
     gen = torch.Generator().manual_seed(int(cfg.seed))
     for _ in range(cfg.ppo.epochs):
         perm = torch.randperm(b, generator=gen)
         for idx in perm.chunk(cfg.ppo.minibatches):
-            lp = log_prob_tb(policy, batch, idx)
+            lp = log_prob_tb(policy, batch, idx, per_robot=per_robot)
             ratio = torch.exp(lp - old_lp[:, idx])
             a = adv[:, idx]
             surr = torch.min(ratio * a, ratio.clamp(1 - cfg.ppo.clip, 1 + cfg.ppo.clip) * a)
-            loss = -surr.mean() - cfg.entropy_coef * policy.entropy(n_robots)
+            loss = -weighted(surr) - cfg.entropy_coef * policy.entropy(n_robots)
             optimizer.zero_grad()
             loss.backward()
             grad = torch.nn.utils.clip_grad_norm_(policy.parameters(), cfg.max_grad_norm)

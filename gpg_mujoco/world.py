@@ -240,6 +240,8 @@ class DiskWorld:
         nb = neighbourhoods(cfg, pos, self.goals, self.obstacles, self._goal_trees or None)
         collisions = rw.onsets(nb.robot_contacts, self._robot_contacts)
         obstacle_collisions = rw.onsets(nb.obstacle_contacts, self._obstacle_contacts)
+        per_robot = (rw.robot_onsets(nb.robot_contacts, self._robot_contacts, cfg.n_robots)
+                     + (nb.obstacle_contacts & ~self._obstacle_contacts).sum(axis=2))
         self._robot_contacts, self._obstacle_contacts = nb.robot_contacts, nb.obstacle_contacts
         self.episode_collisions += collisions + obstacle_collisions
 
@@ -258,6 +260,7 @@ class DiskWorld:
             "all_covered": all_covered,
             "collisions": collisions,
             "obstacle_collisions": obstacle_collisions,
+            "collisions_per_robot": per_robot,  # (B, N) onsets each robot took part in
             "episode_collisions": self.episode_collisions.copy(),
             "success": all_covered & (self.episode_collisions == 0),
             "physics_unstable": self._unstable.copy(),

@@ -80,11 +80,12 @@ def test_config_round_trip_and_validation() -> None:
 # ------------------------------------------------------------------------------ graph filter
 
 
+@pytest.mark.parametrize("deg", [2, 3])  # D = 3 divides first, D = 4 folds 1/D^k into the matmul
 @pytest.mark.parametrize("fin,fout,taps", [(5, 7, 3), (7, 2, 3), (4, 4, 1), (6, 3, 4)])
-def test_graph_filter_matches_dense_polynomial(fin: int, fout: int, taps: int) -> None:
+def test_graph_filter_matches_dense_polynomial(fin: int, fout: int, taps: int, deg: int) -> None:
     """Both evaluation forms equal Z = sum_k S^k X H_k + b with dense S."""
     g = torch.Generator().manual_seed(1)
-    b, n, deg = 2, 9, 3
+    b, n = 2, 9
     torch.manual_seed(2)
     filt = GraphFilter(fin, fout, taps).double()
     x = torch.randn(b, n, fin, generator=g, dtype=torch.float64)
@@ -100,6 +101,24 @@ def test_graph_filter_matches_dense_polynomial(fin: int, fout: int, taps: int) -
             ref += sk @ x[e] @ w[:, k * fin:(k + 1) * fin].T
             sk = s @ sk
         torch.testing.assert_close(out[e].detach(), ref, atol=1e-10, rtol=1e-10)
+
+
+def test_folded_scale_is_bit_identical_to_dividing_first() -> None:
+    """With D a power of two, summing and scaling the matmul gives exactly S^k X H_k."""
+    from gpg_mujoco.policy import graph_shift
+
+    g = torch.Generator().manual_seed(4)
+    n, fin, fout = 500, 16, 32
+    filt = GraphFilter(fin, fout, 3)
+    x = torch.randn(n, fin, generator=g)
+    index = knn_index(n, 3, g)  # D = 4
+    w = filt.linear.weight.detach()
+    with torch.no_grad():
+        ref = torch.nn.functional.linear(x, w[:, :fin], filt.linear.bias)
+        s1 = graph_shift(x, index)
+        ref = ref.addmm(s1, w[:, fin:2 * fin].t())
+        ref = ref.addmm(graph_shift(s1, index), w[:, 2 * fin:].t())
+        assert torch.equal(filt(x, index), ref)
 
 
 # ------------------------------------------------------------------------------ equivariance

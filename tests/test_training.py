@@ -131,6 +131,21 @@ def test_determinism_two_iterations(tmp_path):
     assert not all(torch.equal(wa[k], weights(other)[k]) for k in wa)
 
 
+@pytest.mark.parametrize("ppo", [None, {"epochs": 1, "minibatches": 2}])
+def test_difference_credit_trains_and_differs_from_team_credit(tmp_path, ppo):
+    team = weights(train(load_spec(tiny_spec(baseline="hold", ppo=ppo)), tmp_path / "t",
+                         progress=False))
+    path = train(load_spec(tiny_spec(baseline="hold", credit="difference", ppo=ppo)),
+                 tmp_path / "d", progress=False)
+    diff = weights(path)
+    assert all(torch.isfinite(v).all() for v in diff.values())
+    assert not all(torch.equal(team[k], diff[k]) for k in team)  # same episodes, other credit
+    with pytest.raises(ValueError, match="difference"):
+        TrainConfig(credit="difference", reward="coverage")
+    with pytest.raises(ValueError, match="credit must be one of"):
+        TrainConfig(credit="shared")
+
+
 def test_kill_resume_equivalence(tmp_path):
     spec = tiny_spec(iterations=1)
     spec["stages"] = [{"name": "im", "imitation": {"iterations": 1, "epochs": 1}},

@@ -52,18 +52,54 @@ def test_shaped_reward_definition():
     assert res.info["coverage_reward"][0] == 2.0  # eq. (2) is still reported
 
 
+def test_difference_reward_hand_example_and_alignment():
+    goals = np.array([[[0.0, 0.0], [4.0, 0.0]]])
+    robots = np.array([[[0.0, 1.0], [0.0, 3.0], [4.0, 0.5]]])
+    d = rw.difference_reward(goals, robots)[0]
+    # goal 0: robot 0 at 1, runner-up robot 1 at 3; goal 1: robot 2 at 0.5, runner-up robot 0
+    assert d.tolist() == pytest.approx([(3 - 1) / 2, 0.0, (np.sqrt(17) - 0.5) / 2])
+    # robot i moves its share exactly as much as the team's reward (r_{-i} ignores robot i)
+    team = lambda p: -rw.nearest_robot_distance(goals, p).mean()  # noqa: E731
+    moved = robots.copy()
+    moved[0, 0] += (0.1, -0.2)
+    assert (rw.difference_reward(goals, moved)[0, 0] - d[0]) == pytest.approx(
+        team(moved) - team(robots))
+    with pytest.raises(ValueError, match="n_robots >= 2"):
+        rw.difference_reward(goals, robots[:, :1])
+
+
+def test_collisions_per_robot_sum_to_twice_the_onsets(monkeypatch):
+    rng = np.random.default_rng(0)
+    c = cfg(n_robots=40, sense_robots=3, degree=3)
+    before, now = rng.uniform(-1, 1, (2, 2, 40, 2))
+    obst = np.zeros((2, 0, 2))
+    goals = rng.uniform(-5, 5, (2, 40, 2))
+    counts = []
+    for dense_max in (128, 10):  # the dense arrays and the KD-tree's pair codes
+        monkeypatch.setattr(obs_mod, "DENSE_MAX", dense_max)
+        a = obs_mod.neighbourhoods(c, before, goals, obst).robot_contacts
+        b = obs_mod.neighbourhoods(c, now, goals, obst).robot_contacts
+        per = rw.robot_onsets(b, a, 40)
+        np.testing.assert_array_equal(per.sum(axis=1), 2 * rw.onsets(b, a))
+        counts.append(per)
+    assert counts[0].sum() > 0
+    np.testing.assert_array_equal(counts[0], counts[1])
+
+
 def test_collision_onsets_counted_once_per_contact():
     goals = np.array([[5.0, 0.0], [-5.0, 0.0], [0.0, 5.0]])
     starts = np.array([[-0.5, 0.0], [0.5, 0.0], [0.0, -3.0]])
     w = DiskWorld(cfg(), goals=goals, starts=starts)
     w.reset()
     push = np.array([[[1.0, 0.0], [-1.0, 0.0], [0.0, 0.0]]])
-    total = 0
+    total, per_robot = 0, np.zeros((1, 3), dtype=int)
     for _ in range(30):  # pushing into each other: one onset, then sustained contact
         res = w.step(push)
         total += int(res.info["collisions"][0])
+        per_robot += res.info["collisions_per_robot"]
     assert total == 1
     assert res.info["episode_collisions"][0] == 1
+    assert per_robot.tolist() == [[1, 1, 0]]  # the onset counts for both robots in it
     pos = w.positions[0]
     assert np.linalg.norm(pos[0] - pos[1]) > 0.15  # MuJoCo contact keeps the disks apart
     for _ in range(10):  # separate, then meet again: a second onset

@@ -33,7 +33,8 @@ def describe(stage) -> str:
     if stage.iterations:
         parts.append(f"GPG policy gradient {stage.iterations} it x {stage.batch_episodes} "
                      f"episodes, lr {stage.lr}, {stage.reward} reward, collision penalty "
-                     f"{stage.collision_penalty}")
+                     f"{stage.collision_penalty}, {stage.baseline} baseline, {stage.credit} "
+                     f"credit" + (", PPO" if stage.ppo else ""))
     return f"{stage.name}: " + " + ".join(parts)
 
 
