@@ -1,4 +1,4 @@
-"""Training-curve figure: GPG vs VPG (pure recipe, 5 robots) and the shipped recipe, per setting.
+"""Training-curve figure: GPG vs VPG (pure recipes, 5 robots) and the shipped recipe, per setting.
 
     python train/plot_curves.py   # reads results/training/*/log.csv
 """
@@ -21,7 +21,7 @@ def read(run: Path) -> dict[str, list[float]]:
     cols: dict[str, list[float]] = {}
     with open(run / "log.csv") as fh:
         for row in csv.DictReader(fh):
-            for k in ("wall_s", "coverage_success", "strict_success", "return",
+            for k in ("global_iter", "wall_s", "coverage_success", "strict_success", "return",
                       "final_coverage"):
                 cols.setdefault(k, []).append(float(row[k]))
             cols.setdefault("phase", []).append(row["phase"])
@@ -41,21 +41,19 @@ def smooth(x: list[float], k: int = 10) -> list[float]:
 def main() -> None:
     settings = ["single_integrator", "point_mass", "obstacles"]
     fig, axes = plt.subplots(2, 3, figsize=(15, 8))
-    for j, setting in enumerate(settings):  # top row: the paper's pure recipe, GPG vs VPG
+    for j, setting in enumerate(settings):  # top row: the pure recipes, GPG vs VPG
         ax = axes[0, j]
         for alg, colour in (("gpg", "tab:blue"), ("vpg", "tab:orange")):
-            run = RUNS / f"pure_{alg}_{setting}_5"
-            if not (run / "log.csv").exists():
-                continue
-            c = read(run)
-            t = [w / 60 for w in c["wall_s"]]
-            ax.plot(t, smooth(c["final_coverage"]), color=colour,
-                    label=f"{alg.upper()} goals covered at the end (fraction)")
-            ax.plot(t, smooth(c["coverage_success"]), "--", color=colour,
-                    label=f"{alg.upper()} coverage success")
-        ax.set(title=f"{setting}_5: GPG vs VPG from scratch (paper sensing)",
-               xlabel="wall minutes", ylabel="training batch (stochastic policy)",
-               ylim=(-0.02, 1.02))
+            for variant, style, what in (("", ":", "paper recipe"),
+                                         ("free_", "-", "free goals + squash + hold")):
+                run = RUNS / f"pure_{alg}_{variant}{setting}_5"
+                if not (run / "log.csv").exists():
+                    continue
+                c = read(run)
+                ax.plot(c["global_iter"], smooth(c["coverage_success"]), style, color=colour,
+                        label=f"{alg.upper()}, {what}")
+        ax.set(title=f"{setting}_5: GPG vs VPG from scratch", xlabel="iteration (64 episodes)",
+               ylabel="training-batch coverage success (stochastic)", ylim=(-0.02, 1.02))
         ax.legend(fontsize=7)
     for j, setting in enumerate(settings):
         ax = axes[1, j]

@@ -13,6 +13,7 @@ from gpg_mujoco.evaluation import load_task
 ROOT = Path("assets/policies")
 TARGETS = {3: (0.95, 0.85), 5: (0.95, 0.85), 10: (0.90, 0.75)}
 PAPER_SETTINGS = ("single_integrator", "point_mass", "obstacles")  # the targets apply to these
+PURE_TARGET = 0.90  # pure recipes (from scratch, no expert): coverage success, 5 robots
 
 
 def main() -> None:
@@ -26,11 +27,14 @@ def main() -> None:
         cov, strict = ev["coverage_success"]["mean"], ev["strict_success"]["mean"]
         paper = m["name"].rsplit("_", 1)[0] in PAPER_SETTINGS
         tc, ts = TARGETS.get(n, (0.0, 0.0))
+        meets = bool(cov >= tc and strict >= ts) if paper else None
+        if m["name"].startswith("pure_") and n == 5:
+            meets = bool(cov >= PURE_TARGET)
         rows.append({
             "name": m["name"], "n_robots": n, "coverage_success": cov,
             "strict_success": strict, "collisions": ev["collisions_per_episode"]["mean"],
             "training_wall_s": round(m["training_wall_s"], 1),
-            "meets_target": bool(cov >= tc and strict >= ts) if paper else None,
+            "meets_target": meets,
             "reproduce_train": m["reproduce_train"], "reproduce_eval": m["reproduce_eval"],
         })
     (ROOT / "summary.json").write_text(json.dumps(rows, indent=1))
