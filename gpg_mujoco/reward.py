@@ -66,8 +66,10 @@ def difference_reward(goals: np.ndarray, positions: np.ndarray) -> np.ndarray:
     r_{-i} is the reward with robot i removed, so D_i = (1/G) * sum over the goals whose
     nearest robot is i of (second-nearest distance - nearest distance) >= 0. Robot i moves
     D_i exactly as much as it moves the team's reward (r_{-i} does not depend on robot i),
-    but D_i does not move with the robots i cannot affect, which is the point (Wolpert and
-    Tumer's difference rewards). Needs N >= 2.
+    while D_i ignores every goal robot i is not nearest to, so most of the other robots'
+    moves no longer reach robot i's credit (Wolpert and Tumer's difference rewards). It
+    still depends on the runner-up of robot i's goals, and weighting each robot by its own
+    D_i drops the cross-robot terms of the team gradient: faster, not unbiased. Needs N >= 2.
     """
     b, n = positions.shape[:2]
     if n < 2:
@@ -88,7 +90,9 @@ def hold_reward(goals: np.ndarray, positions: np.ndarray, reward: str, goal_radi
 
     Collision-free by construction (nothing moves, nothing new touches): minus the mean goal
     distance for the shaped reward, the covered-goal count for eq. (2). A function of the
-    state alone, so training may subtract its discounted sum as a policy-gradient baseline.
+    state alone, so training may subtract its discounted sum as a policy-gradient baseline
+    (for quadrotors only an approximation of their reward, which drops crashed robots and
+    caps distances: still unbiased, as any function of the state is).
     """
     nearest = nearest_robot_distance(goals, positions)
     if reward == "shaped":

@@ -43,6 +43,12 @@ EXPERTS = {  # name -> f(world, **expert_kwargs) -> normalised actions (B, N, di
 BACKENDS = ("inprocess", "ray")
 
 
+def supports_robot_credit(config: Any) -> bool:
+    """Per-robot difference rewards: disk worlds, shaped reward, 2..DENSE_MAX robots."""
+    return (isinstance(config, WorldConfig) and config.reward == "shaped"
+            and 2 <= config.n_robots <= DENSE_MAX)
+
+
 def make_world(config: Any, batch_size: int, seed: int) -> Any:
     """The world of a task config: DiskWorld, or QuadrotorWorld for a QuadrotorConfig."""
     from gpg_mujoco.quadrotor import QuadrotorConfig, QuadrotorWorld
@@ -52,15 +58,26 @@ def make_world(config: Any, batch_size: int, seed: int) -> Any:
     return DiskWorld(config, batch_size=batch_size, seed=seed)
 
 
+EXTRAS = ("hold", "robot")  # optional per-step records: see `collect`
+
+
 def collect(policy: torch.nn.Module, world: DiskWorld, seed: list[int],
             expert: str | None = None, beta: float = 0.0,
-            expert_kwargs: dict[str, Any] | None = None) -> dict[str, Any]:
+            expert_kwargs: dict[str, Any] | None = None,
+            extras: tuple[str, ...] = ()) -> dict[str, Any]:
     """Roll out one batch of episodes (all reset together) and return stacked tensors.
 
     Policy-gradient collection (expert=None): actions sampled from the policy.
     DAgger collection: per episode, execute the expert (prob. beta) or the policy mean; the
     expert's action is recorded as the label at every step.
+    `extras` adds records only some estimators need (they cost a proximity pass per step):
+    "hold" the reward each observed state earns at rest (`hold_rewards`, T x B), "robot" the
+    per-robot difference rewards and their rest values (`robot_rewards`,
+    `robot_hold_rewards`, T x B x N; disk worlds with the shaped reward, 2-128 robots).
     """
+    unknown = sorted(set(extras) - set(EXTRAS))
+    if unknown:
+        raise ValueError(f"unknown extras {unknown}; choose from {list(EXTRAS)}")
     world.rng = np.random.default_rng(seed)
     gen = torch.Generator().manual_seed(int(np.random.SeedSequence(seed).generate_state(1)[0]))
     obs = world.reset()
@@ -72,8 +89,8 @@ def collect(policy: torch.nn.Module, world: DiskWorld, seed: list[int],
     wc = getattr(world, "world_config", world.config)  # quadrotors: the embedded 3-D world
     # Per-robot credit (difference rewards, dense: training-sized teams) for disk worlds
     # with the shaped reward.
-    per_robot = (isinstance(world, DiskWorld) and wc.reward == "shaped"
-                 and 2 <= world.config.n_robots <= DENSE_MAX)
+    per_robot = ("robot" in extras and isinstance(world, DiskWorld)
+                 and supports_robot_credit(world.config))
     shares = [rw.difference_reward(world.goals, world.positions)] if per_robot else []
     robot_rewards = []
     with torch.no_grad():
@@ -90,7 +107,9 @@ def collect(policy: torch.nn.Module, world: DiskWorld, seed: list[int],
             a = a.astype(np.float64)
             feats.append(f)
             graphs.append(g)
-            holds.append(rw.hold_reward(world.goals, world.positions, wc.reward, wc.goal_radius))
+            if "hold" in extras:
+                holds.append(rw.hold_reward(world.goals, world.positions, wc.reward,
+                                            wc.goal_radius))
             acts.append(torch.from_numpy(a.astype(np.float32)))
             res = world.step(a)
             obs = res.observation
@@ -111,7 +130,7 @@ def collect(policy: torch.nn.Module, world: DiskWorld, seed: list[int],
         "actions": torch.stack(acts),
         "labels": torch.stack(labels) if labels else None,
         "rewards": np.stack(rewards),
-        "hold_rewards": np.stack(holds),  # (T, B) reward of holding still at each state
+        "hold_rewards": np.stack(holds) if holds else None,  # (T, B) rest reward per state
         # (T, B, N) per-robot difference rewards and the hold reward of each robot's share
         "robot_rewards": np.stack(robot_rewards) if per_robot else None,
         "robot_hold_rewards": np.stack(shares[:-1]) if per_robot else None,
@@ -197,15 +216,18 @@ class RolloutBackend(Protocol):
 class InProcessRollouts:
     """Every chunk is a DiskWorld in this process (the default backend)."""
 
-    def __init__(self, chunks: list[Chunk], seed: int = 0) -> None:
+    def __init__(self, chunks: list[Chunk], seed: int = 0, extras: tuple[str, ...] = ()
+                 ) -> None:
         self.chunks = chunks
+        self.extras = tuple(extras)
         self.worlds = [make_world(c.config, c.episodes, seed) for c in chunks]
 
     def collect(self, policy: torch.nn.Module, seed: list[int], expert: str | None = None,
                 beta: float = 0.0, expert_kwargs: dict[str, Any] | None = None
                 ) -> dict[str, Any]:
         n = len(self.chunks)
-        return merge([collect(policy, w, chunk_seed(seed, c, n), expert, beta, expert_kwargs)
+        return merge([collect(policy, w, chunk_seed(seed, c, n), expert, beta, expert_kwargs,
+                              self.extras)
                       for c, w in zip(self.chunks, self.worlds, strict=True)])
 
     def close(self) -> None:
@@ -216,10 +238,11 @@ class _RolloutWorker:
     """A Ray actor: owns the worlds of its chunks and a private copy of the policy."""
 
     def __init__(self, chunks: list[Chunk], policy: torch.nn.Module, n_chunks: int,
-                 seed: int) -> None:
+                 seed: int, extras: tuple[str, ...] = ()) -> None:
         torch.set_num_threads(1)
         self.chunks = chunks
         self.n_chunks = n_chunks
+        self.extras = tuple(extras)
         self.policy = policy
         self.worlds = [make_world(c.config, c.episodes, seed) for c in chunks]
 
@@ -227,7 +250,8 @@ class _RolloutWorker:
                 beta: float, expert_kwargs: dict[str, Any] | None) -> list[dict[str, Any]]:
         self.policy.load_state_dict(weights)
         return [collect(self.policy, w, chunk_seed(seed, c, self.n_chunks), expert, beta,
-                        expert_kwargs) for c, w in zip(self.chunks, self.worlds, strict=True)]
+                        expert_kwargs, self.extras)
+                for c, w in zip(self.chunks, self.worlds, strict=True)]
 
 
 class RayRollouts:
@@ -237,7 +261,7 @@ class RayRollouts:
     """
 
     def __init__(self, chunks: list[Chunk], policy: torch.nn.Module, actors: int = 2,
-                 seed: int = 0) -> None:
+                 seed: int = 0, extras: tuple[str, ...] = ()) -> None:
         try:
             import ray
         except ImportError as exc:  # pragma: no cover - depends on the extra
@@ -252,7 +276,8 @@ class RayRollouts:
         actors = min(actors, len(chunks))
         worker = ray.remote(num_cpus=1)(_RolloutWorker)
         self.shares = [chunks[a::actors] for a in range(actors)]
-        self.actors = [worker.remote(share, copy.deepcopy(policy), len(chunks), seed)
+        self.actors = [worker.remote(share, copy.deepcopy(policy), len(chunks), seed,
+                                     tuple(extras))
                        for share in self.shares]
 
     def collect(self, policy: torch.nn.Module, seed: list[int], expert: str | None = None,
@@ -273,9 +298,10 @@ class RayRollouts:
 
 
 def make_backend(name: str, chunks: list[Chunk], policy: torch.nn.Module, seed: int = 0,
-                 actors: int = 2) -> RolloutBackend:
+                 actors: int = 2, extras: tuple[str, ...] = ()) -> RolloutBackend:
+    """The backend `name`; `extras` are the optional records each batch carries (`collect`)."""
     if name == "inprocess":
-        return InProcessRollouts(chunks, seed=seed)
+        return InProcessRollouts(chunks, seed=seed, extras=extras)
     if name == "ray":
-        return RayRollouts(chunks, policy, actors=actors, seed=seed)
+        return RayRollouts(chunks, policy, actors=actors, seed=seed, extras=extras)
     raise ValueError(f"unknown rollout backend {name!r}; choose from {list(BACKENDS)}")

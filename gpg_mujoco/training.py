@@ -59,9 +59,16 @@ from gpg_mujoco.evaluation import (
     rollout,
     summarize,
 )
-from gpg_mujoco.observation import ObservationLayout
+from gpg_mujoco.observation import DENSE_MAX, ObservationLayout
 from gpg_mujoco.policy import PolicyConfig, atomic_torch_save, build_policy, save_policy
-from gpg_mujoco.rollouts import BACKENDS, EXPERTS, make_backend, make_world, plan_chunks
+from gpg_mujoco.rollouts import (
+    BACKENDS,
+    EXPERTS,
+    make_backend,
+    make_world,
+    plan_chunks,
+    supports_robot_credit,
+)
 from gpg_mujoco.tasks import any_task_config, sensing_world
 
 CHECKPOINT_FORMAT = "gpg-mujoco-train-state"
@@ -301,8 +308,12 @@ def pg_update(policy: torch.nn.Module, optimizer: torch.optim.Optimizer, batch: 
     per_robot = cfg.credit == "difference"
     key = "robot_rewards" if per_robot else "rewards"
     if batch.get(key) is None:
-        raise ValueError("credit 'difference' needs per-robot rewards: a disks task with "
-                         ">= 2 robots and one team size per stage")
+        raise ValueError("credit 'difference' needs per-robot rewards: one team size per "
+                         "stage, and the batch collected with extras=('robot',)")
+    if cfg.baseline == "hold" and batch.get(
+            "robot_hold_rewards" if per_robot else "hold_rewards") is None:
+        raise ValueError("baseline 'hold' needs the batch collected with extras=('hold',) "
+                         "(or ('robot',) with difference credit)")
     returns = reward_to_go(batch[key], cfg.gamma)
     hold = (hold_value(batch["robot_hold_rewards" if per_robot else "hold_rewards"], cfg.gamma)
             if cfg.baseline == "hold" else None)
@@ -455,6 +466,9 @@ def train(stages: list[TrainConfig], out: str | os.PathLike[str], resume: bool =
             if st.imitation is not None and not isinstance(wc, WorldConfig):
                 raise ValueError(f"stage {i} ({st.name}): imitation needs a disks task (the "
                                  f"experts drive DiskWorlds); quadrotor stages are GPG only")
+            if st.credit == "difference" and not supports_robot_credit(wc):
+                raise ValueError(f"stage {i} ({st.name}): credit 'difference' needs a disks "
+                                 f"task with the shaped reward and 2..{DENSE_MAX} robots")
             lay = ObservationLayout.from_config(sensing_world(wc)).to_dict()
             if lay != layout:
                 raise ValueError(f"stage {i} ({st.name}) has observation layout {lay}, "
@@ -478,7 +492,11 @@ def train(stages: list[TrainConfig], out: str | os.PathLike[str], resume: bool =
         buffer = list(state.get("dagger_buffer") or [])
     elif init_policy is not None:
         from gpg_mujoco.policy import load_policy
-        loaded, _ = load_policy(init_policy, expected_layout=layout)
+        loaded, init_ckpt = load_policy(init_policy, expected_layout=layout)
+        init_squash = bool(init_ckpt["policy_config"].get("squash", False))
+        if init_squash != pcfg.squash:  # same weights, another function: refuse
+            raise ValueError(f"--init {init_policy} has policy.squash = {init_squash} but the "
+                             f"spec says {pcfg.squash}; set policy.squash to match")
         policy.load_state_dict(loaded.state_dict())
     logger = Logger(out, resume=resume)
     spec = [s.to_dict() for s in stages]
@@ -499,7 +517,11 @@ def train(stages: list[TrainConfig], out: str | os.PathLike[str], resume: bool =
     for s_idx in range(pos["stage"], len(stages)):
         cfg = stages[s_idx]
         chunks = plan_chunks(cfg.world_configs(), cfg.batch_episodes, cfg.rollout_chunks)
-        rollouts = make_backend(backend, chunks, policy, seed=cfg.seed, actors=actors)
+        # Records only the stage's estimator needs (per-robot ones carry their own rest values).
+        extras = (("robot",) if cfg.credit == "difference"
+                  else ("hold",) if cfg.baseline == "hold" else ())
+        rollouts = make_backend(backend, chunks, policy, seed=cfg.seed, actors=actors,
+                                extras=extras)
         n = chunks[0].config.n_robots
         steps = chunks[0].config.episode_steps
         phases = []

@@ -9,7 +9,7 @@ import pytest
 import torch
 
 from gpg_mujoco.policy import load_policy
-from gpg_mujoco.reward import hold_reward
+from gpg_mujoco.reward import difference_reward, hold_reward
 from gpg_mujoco.rollouts import collect
 from gpg_mujoco.training import (
     TrainConfig,
@@ -96,15 +96,23 @@ def test_collect_records_the_hold_reward_of_each_observed_state():
     start = hold_reward(world.goals, world.positions, "shaped", world.config.goal_radius)
     policy = build_policy(PolicyConfig(kind="gnn", hidden=(8,), taps=2),
                           obs_dim=obs["features"].shape[-1], action_dim=2)
-    batch = collect(policy, world, [5])
-    hold, rewards = batch["hold_rewards"], batch["rewards"]
-    assert hold.shape == rewards.shape == (8, 2)
-    np.testing.assert_allclose(hold[0], start)
+    start_shares = difference_reward(world.goals, world.positions)
+    batch = collect(policy, world, [5], extras=("hold", "robot"))
     # the state after step t is the one observed at t + 1: its rest reward is that step's
-    # shaped reward without the collision penalty
-    assert (hold[1:] >= rewards[:-1] - 1e-12).all()
-    no_penalty = np.isclose(hold[1:], rewards[:-1])
-    assert no_penalty.mean() > 0.5
+    # shaped reward without the collision penalty, for the team and for each robot
+    for hold, rewards, first in ((batch["hold_rewards"], batch["rewards"], start),
+                                 (batch["robot_hold_rewards"], batch["robot_rewards"],
+                                  start_shares)):
+        assert hold.shape == rewards.shape and hold.shape[:2] == (8, 2)
+        np.testing.assert_allclose(hold[0], first)
+        assert (hold[1:] >= rewards[:-1] - 1e-12).all()
+        assert np.isclose(hold[1:], rewards[:-1]).mean() > 0.5
+    assert batch["robot_rewards"].shape == (8, 2, 3)
+    plain = collect(policy, world, [5])  # nothing extra unless asked for
+    assert plain["hold_rewards"] is None and plain["robot_rewards"] is None
+    np.testing.assert_array_equal(plain["rewards"], batch["rewards"])
+    with pytest.raises(ValueError, match="unknown extras"):
+        collect(policy, world, [5], extras=("critic",))
 
 
 def test_spec_stages_override_defaults():
@@ -144,6 +152,20 @@ def test_difference_credit_trains_and_differs_from_team_credit(tmp_path, ppo):
         TrainConfig(credit="difference", reward="coverage")
     with pytest.raises(ValueError, match="credit must be one of"):
         TrainConfig(credit="shared")
+    # an unsupported stage fails before any rollout, naming the limits
+    bad = tiny_spec(credit="difference", task_overrides={"n_robots": 1, "sense_robots": 0,
+                                                         "sense_goals": 1,
+                                                         "degree": 0})
+    with pytest.raises(ValueError, match="2..128 robots"):
+        train(load_spec(bad), tmp_path / "bad", progress=False)
+
+
+def test_init_policy_must_match_the_specs_squash(tmp_path):
+    path = train(load_spec(tiny_spec(iterations=1)), tmp_path / "a", progress=False)
+    spec = tiny_spec(iterations=1)
+    spec["defaults"]["policy"] = {**spec["defaults"]["policy"], "squash": True}
+    with pytest.raises(ValueError, match="squash"):
+        train(load_spec(spec), tmp_path / "b", progress=False, init_policy=str(path))
 
 
 def test_kill_resume_equivalence(tmp_path):
