@@ -205,7 +205,7 @@ class Neighbourhoods:
     """Every proximity query one control step needs, computed once from positions.
 
     Robot contacts are a dense upper-triangular bool array (B,N,N) for small episodes and, for
-    large ones, per-episode sorted pair codes i * N + j (i < j); `reward.onsets` takes either.
+    large ones, per-episode sorted pair codes i * N + j (i < j); `reward.robot_onsets` takes either.
     """
 
     robot_idx: np.ndarray       # (B,N,k) nearest other robots, k = max(sense_robots, degree)

@@ -33,22 +33,14 @@ def coverage_reward(goals: np.ndarray, positions: np.ndarray, goal_radius: float
     return (nearest_robot_distance(goals, positions) <= goal_radius).sum(axis=1)
 
 
-def onsets(now: np.ndarray | list[np.ndarray], before: np.ndarray | list[np.ndarray]
-           ) -> np.ndarray:
-    """Contacts in `now` that were not in `before`, counted per episode (B,).
-
-    Takes the representations of `observation.Neighbourhoods`: bool arrays (B, ...) or
-    per-episode sorted code arrays.
-    """
-    if isinstance(now, np.ndarray):
-        return (now & ~before).reshape(len(now), -1).sum(axis=1)
-    return np.array([np.count_nonzero(~np.isin(a, p, assume_unique=True)) if len(a) else 0
-                     for a, p in zip(now, before, strict=True)], dtype=np.int64)
-
-
 def robot_onsets(now: np.ndarray | list[np.ndarray], before: np.ndarray | list[np.ndarray],
                  n_robots: int) -> np.ndarray:
-    """Robot-robot contact onsets per robot (B, N): each new contact counts for both robots."""
+    """Robot-robot contact onsets per robot (B, N): each new contact counts for both robots.
+
+    Takes the representations of `observation.Neighbourhoods`: upper-triangular bool arrays
+    (B, N, N) or per-episode sorted pair codes i * N + j. Half the row sum is the episode's
+    onset count.
+    """
     if isinstance(now, np.ndarray):
         new = now & ~before                              # (B, N, N) upper triangular
         return new.sum(axis=2) + new.sum(axis=1)

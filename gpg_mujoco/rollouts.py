@@ -29,6 +29,7 @@ from gpg_mujoco.evaluation import (
     local_greedy_controller,
 )
 from gpg_mujoco.observation import DENSE_MAX
+from gpg_mujoco.tasks import sensing_world
 from gpg_mujoco.world import DiskWorld
 
 EXPERTS = {  # name -> f(world, **expert_kwargs) -> normalised actions (B, N, dim)
@@ -86,11 +87,10 @@ def collect(policy: torch.nn.Module, world: DiskWorld, seed: list[int],
     use_expert = torch.rand(b, generator=gen).numpy() < beta
     feats, graphs, acts, labels, rewards, holds = [], [], [], [], [], []
     cov, coll, success = [], [], None
-    wc = getattr(world, "world_config", world.config)  # quadrotors: the embedded 3-D world
+    wc = sensing_world(world.config)  # quadrotors: the embedded 3-D world
     # Per-robot credit (difference rewards, dense: training-sized teams) for disk worlds
     # with the shaped reward.
-    per_robot = ("robot" in extras and isinstance(world, DiskWorld)
-                 and supports_robot_credit(world.config))
+    per_robot = "robot" in extras and supports_robot_credit(world.config)
     shares = [rw.difference_reward(world.goals, world.positions)] if per_robot else []
     robot_rewards = []
     with torch.no_grad():

@@ -238,10 +238,11 @@ class DiskWorld:
         self._last_pos = pos
 
         nb = neighbourhoods(cfg, pos, self.goals, self.obstacles, self._goal_trees or None)
-        collisions = rw.onsets(nb.robot_contacts, self._robot_contacts)
-        obstacle_collisions = rw.onsets(nb.obstacle_contacts, self._obstacle_contacts)
-        per_robot = (rw.robot_onsets(nb.robot_contacts, self._robot_contacts, cfg.n_robots)
-                     + (nb.obstacle_contacts & ~self._obstacle_contacts).sum(axis=2))
+        robot_part = rw.robot_onsets(nb.robot_contacts, self._robot_contacts, cfg.n_robots)
+        new_obstacle = nb.obstacle_contacts & ~self._obstacle_contacts      # (B, N, K)
+        collisions = robot_part.sum(axis=1) // 2        # each onset counted for both robots
+        obstacle_collisions = new_obstacle.sum(axis=(1, 2))
+        per_robot = robot_part + new_obstacle.sum(axis=2)
         self._robot_contacts, self._obstacle_contacts = nb.robot_contacts, nb.obstacle_contacts
         self.episode_collisions += collisions + obstacle_collisions
 

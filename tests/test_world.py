@@ -80,7 +80,11 @@ def test_collisions_per_robot_sum_to_twice_the_onsets(monkeypatch):
         a = obs_mod.neighbourhoods(c, before, goals, obst).robot_contacts
         b = obs_mod.neighbourhoods(c, now, goals, obst).robot_contacts
         per = rw.robot_onsets(b, a, 40)
-        np.testing.assert_array_equal(per.sum(axis=1), 2 * rw.onsets(b, a))
+        if isinstance(b, np.ndarray):
+            onsets = (b & ~a).reshape(2, -1).sum(axis=1)
+        else:
+            onsets = np.array([len(np.setdiff1d(n, p)) for n, p in zip(b, a, strict=True)])
+        np.testing.assert_array_equal(per.sum(axis=1), 2 * onsets)
         counts.append(per)
     assert counts[0].sum() > 0
     np.testing.assert_array_equal(counts[0], counts[1])
