@@ -42,7 +42,7 @@ from gpg_mujoco.policy import load_policy  # noqa: E402
 from gpg_mujoco.tasks import sensing_of  # noqa: E402
 from gpg_mujoco.world import DiskWorld  # noqa: E402
 
-DEFAULT_POLICY = "assets/policies/transfer_free_goals/policy.pt"
+DEFAULT_POLICY = "assets/policies/transfer_free_goals_crowd/policy.pt"
 TARGETS_MS = {1000: 5.0, 10000: 60.0}
 
 

@@ -2,8 +2,10 @@
 
 `gpg-mujoco demo` (no arguments) picks the shipped policy by this rule:
 
-1. `assets/policies/transfer_free_goals` (trained with 10 robots that see the nearest
-   unoccupied goals, the policy that transfers to large swarms), if it holds a `policy.pt`;
+1. the first of PREFERRED_POLICIES that holds a `policy.pt`:
+   `assets/policies/transfer_free_goals_crowd` (the transfer policy fine-tuned in 30-robot
+   crowds, which bumps 10-100x less in large swarms), then `transfer_free_goals` (trained
+   with 10 robots that see the nearest unoccupied goals);
 2. otherwise the `assets/policies/single_integrator_*` directory holding a `policy.pt` that was
    trained with the most robots (the number after the last underscore);
 3. otherwise it exits with status 2 and names the missing directory. It never falls back to
@@ -29,7 +31,7 @@ import numpy as np
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
 POLICIES_DIR = REPO_ROOT / "assets" / "policies"
-PREFERRED_POLICY = "transfer_free_goals"
+PREFERRED_POLICIES = ("transfer_free_goals_crowd", "transfer_free_goals")
 POLICY_FAMILY = "single_integrator"
 
 # (task, robots, control steps) rendered by default; block_to_word is the headline demo.
@@ -59,9 +61,10 @@ def _trained_n(path: Path) -> int:
 
 def find_policy(policies_dir: Path = POLICIES_DIR) -> Path:
     """The shipped policy directory the demo uses (see the module docstring for the rule)."""
-    preferred = policies_dir / PREFERRED_POLICY
-    if (preferred / "policy.pt").is_file():
-        return preferred
+    for name in PREFERRED_POLICIES:
+        if (policies_dir / name / "policy.pt").is_file():
+            return policies_dir / name
+    preferred = policies_dir / PREFERRED_POLICIES[0]
     candidates = sorted((p for p in policies_dir.glob(f"{POLICY_FAMILY}_*")
                          if (p / "policy.pt").is_file()),
                         key=lambda p: (_trained_n(p), p.name), reverse=True)
@@ -170,8 +173,9 @@ def render_quadrotor_demo(task: str, n_robots: int, steps: int, policy_dir: Path
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--policy-dir", default=None,
-                        help=f"policy directory with policy.pt (default: {PREFERRED_POLICY} "
-                             f"under {POLICIES_DIR}, else the largest {POLICY_FAMILY}_*)")
+                        help=f"policy directory with policy.pt (default: the first of "
+                             f"{', '.join(PREFERRED_POLICIES)} under {POLICIES_DIR}, else "
+                             f"the largest {POLICY_FAMILY}_*)")
     parser.add_argument("--out-dir", default="videos", help="where to write (default videos/)")
     parser.add_argument("--tasks", nargs="+", default=None, metavar="TASK",
                         help=f"demo tasks (default: {' '.join(t for t, _, _ in DEMOS)})")

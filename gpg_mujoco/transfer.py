@@ -7,7 +7,7 @@ CAPT where its assignment is affordable), and every method is judged by `evaluat
 Each episode is a sweep cell (`gpg_mujoco.sweep`): kept in ``<out>/cells.jsonl`` as it
 finishes, resumed on a re-run, run as Ray tasks with ``--ray``.
 
-    python -m gpg_mujoco.transfer --policy assets/policies/transfer_free_goals \
+    python -m gpg_mujoco.transfer --policy assets/policies/transfer_free_goals_crowd \
         --out results/transfer
 """
 
@@ -44,6 +44,8 @@ CAPT_MAX_N = 1000   # the squared-distance assignment stays under a second up to
 # The greedy heuristic re-solves an O(N^2) matching every control step: ~0.45 s a step at
 # N = 1000, i.e. over an hour for one circle episode, so by default it stops at 300.
 GREEDY_MAX_N = 300
+# The shipped transfer policy, fine-tuned in 30-robot crowds (train/transfer_free_goals_crowd.toml)
+DEFAULT_POLICY = "assets/policies/transfer_free_goals_crowd"
 POLICY_METHODS = ("gpg", "gpg_vo")  # methods driven by the policy (gpg_vo: + VO safety backup)
 
 
@@ -238,7 +240,7 @@ def write_outputs(rows: list[dict[str, Any]], out: Path) -> None:
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--policy", default="assets/policies/transfer_free_goals")
+    p.add_argument("--policy", default=DEFAULT_POLICY)
     p.add_argument("--formations", nargs="+", default=list(FORMATIONS),
                    choices=list(FORMATIONS))
     p.add_argument("--sizes", nargs="+", type=int, default=list(SIZES))

@@ -1,6 +1,7 @@
 """Ship a transfer policy: copy a run's policy.pt and recipe, record the measured transfer rows.
 
     python train/ship_transfer.py RUN_DIR SPEC --name NAME TRANSFER_JSON... [--note TEXT]
+        [--init POLICY]   (the warm start RUN_DIR was trained from, for the reproduce line)
 
 RUN_DIR holds the policy.pt written by `gpg-mujoco train SPEC --out RUN_DIR`; each
 TRANSFER_JSON is a `transfer.json` of `gpg-mujoco transfer` (its rows are copied verbatim).
@@ -32,6 +33,7 @@ def main() -> None:
     ap.add_argument("--name", required=True)
     ap.add_argument("--note", default="")
     ap.add_argument("--reproduce-eval", nargs="*", default=[])
+    ap.add_argument("--init", default=None, help="the --init policy the run was trained from")
     args = ap.parse_args()
     run, spec = Path(args.run), Path(args.spec)
     ship = Path("assets/policies") / args.name
@@ -52,7 +54,8 @@ def main() -> None:
         "note": args.note,
         "transfer": {"rows": rows, "collision_convention":
                      "contact onsets, robot-robot, per robot over the episode"},
-        "reproduce_train": f"gpg-mujoco train {spec.as_posix()} --out {run.as_posix()}",
+        "reproduce_train": f"gpg-mujoco train {spec.as_posix()} --out {run.as_posix()}"
+                           + (f" --init {args.init}" if args.init else ""),
         "reproduce_eval": args.reproduce_eval,
     }
     (ship / "metadata.json").write_text(json.dumps(out, indent=1))
