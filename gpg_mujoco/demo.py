@@ -40,8 +40,8 @@ DEMOS: tuple[tuple[str, int, int | None], ...] = (
     ("line_to_circle", 30, None),
 )
 # Demo tasks drawn with the transfer study's layout (gpg_mujoco.transfer.layout): the start
-# block 2 m below the formation and an episode long enough to cross it twice, so the video
-# shows what the transfer table measures.
+# block 2 m below the formation and the study's horizon (transfer.CROSSINGS layout crossings;
+# the video stops soon after the last goal is covered), so it shows what the table measures.
 TRANSFER_LAYOUTS = {"block_to_word": "word", "line_to_circle": "circle"}
 # Quadrotor demos: (quadrotors task, robots, control steps), flown by the shipped 3-D policy
 # (trained on point masses, transferred unchanged) behind the decentralised 3-D ORCA layer
@@ -114,7 +114,8 @@ def render_demo(task: str, n_robots: int, policy_dir: Path, out_dir: Path, *,
     if task in TRANSFER_LAYOUTS:
         goals, starts = transfer.layout(TRANSFER_LAYOUTS[task], n_robots, seed, config)
         layout = {"goals": goals, "starts": starts}
-        config = config.replace(episode_steps=transfer.episode_steps(goals, starts, config))
+        config = config.replace(episode_steps=transfer.episode_steps(
+            goals, starts, config, crossings=transfer.CROSSINGS))
     world = DiskWorld(config, batch_size=1, seed=seed, **layout)
     world.reset()
     controller = policy_controller(policy_dir, world)
