@@ -22,11 +22,11 @@ RETUNED = {
     # 100 iterations); 256 wide reaches 0.02-0.03 and lifts strict success 0.64 -> 0.72.
     ("single_integrator", 10): {"dagger": 150, "epochs": 3, "hidden": "[256, 256]"},
 }
-# A second, longer GPG stage after the first (obstacles_5; single_integrator_10 with full
-# sensing). The 10-robot settings with free goals stop after the first: a second one lowered
-# every free-goal student (stage evaluations, coverage / strict: single integrator 1.00/0.70
-# -> 0.93/0.61, point mass 0.99/0.57 -> 0.96/0.54, obstacles 1.00/0.44 -> 0.94/0.41).
-EXTRA_GPG = {("single_integrator", 10): 60, ("obstacles", 5): 40}
+# A second, longer GPG stage after the first (obstacles_5 only). The 10-robot settings, with
+# free goals, stop after the first: a second one lowered every 10-robot student (stage
+# evaluations, coverage / strict: single integrator 1.00/0.70 -> 0.93/0.61, point mass
+# 0.99/0.57 -> 0.96/0.54, obstacles 1.00/0.44 -> 0.94/0.41).
+EXTRA_GPG = {("obstacles", 5): 40}
 # Strict stage: a low-noise GPG fine-tune with a 4x collision penalty (obstacles_5 missed the
 # strict target by 3 points; the same stage made the 10-robot settings worse, so it is not
 # applied to them).
@@ -34,9 +34,9 @@ STRICT = {("obstacles", 5): 150}
 # Goals another robot occupies are hidden from the rest (sense_free_goals). With 10 robots and
 # full sensing the student leaves a goal uncovered in 11-31 % of episodes (two robots settle
 # on one goal); hiding occupied goals (and stopping after the first GPG stage) lifts coverage
-# success 0.82 -> 0.96 (point mass) and 0.69 -> 0.99 (obstacles); strict success 0.56 -> 0.53
-# and 0.40 -> 0.39 (seed 2026).
-FREE_GOALS = {("point_mass", 10), ("obstacles", 10)}
+# success 0.89 -> 0.99 (single integrator), 0.82 -> 0.96 (point mass) and 0.69 -> 0.99
+# (obstacles); strict success 0.72 -> 0.72, 0.56 -> 0.53 and 0.40 -> 0.39 (seed 2026).
+FREE_GOALS = {("single_integrator", 10), ("point_mass", 10), ("obstacles", 10)}
 # An appended GPG stage; `extra` holds lines only some stages set.
 GPG_STAGE = """
 [[stages]]
