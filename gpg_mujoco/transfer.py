@@ -27,6 +27,7 @@ from gpg_mujoco.evaluation import code_version, make_controller, rollout
 from gpg_mujoco.formations import sample_formation
 from gpg_mujoco.observation import ObservationLayout
 from gpg_mujoco.policy import load_policy
+from gpg_mujoco.studies import DEFAULT_POLICY as DEFAULT_POLICY_NAME
 from gpg_mujoco.studies import file_digest
 from gpg_mujoco.sweep import run_sweep
 from gpg_mujoco.tasks import sensing_of, task_config
@@ -44,8 +45,8 @@ CAPT_MAX_N = 1000   # the squared-distance assignment stays under a second up to
 # The greedy heuristic re-solves an O(N^2) matching every control step: ~0.45 s a step at
 # N = 1000, i.e. over an hour for one circle episode, so by default it stops at 300.
 GREEDY_MAX_N = 300
-# The shipped transfer policy, fine-tuned in 30-robot crowds (train/transfer_free_goals_crowd.toml)
-DEFAULT_POLICY = "assets/policies/transfer_free_goals_crowd"
+# The studies' shipped transfer policy (fine-tuned in 30-robot crowds), as a repo-relative path.
+DEFAULT_POLICY = f"assets/policies/{DEFAULT_POLICY_NAME}"
 POLICY_METHODS = ("gpg", "gpg_vo")  # methods driven by the policy (gpg_vo: + VO safety backup)
 
 
