@@ -62,6 +62,21 @@ def make_world(config: Any, batch_size: int, seed: int) -> Any:
 EXTRAS = ("hold", "robot")  # optional per-step records: see `collect`
 
 
+def clearance(obs: dict[str, np.ndarray], config: WorldConfig) -> np.ndarray:
+    """Each robot's gap (B, N) to the nearest sensed robot or obstacle surface (inf: none).
+
+    Taken from the observation itself (relative vectors, nearest first), so it is what the
+    robot could see; it marks the near-contact states where the expert's safety term acts.
+    """
+    gaps = [np.full(obs["velocity"].shape[:2], np.inf)]
+    for block, reach in (("robots", 2 * config.robot_radius),
+                         ("obstacles", config.robot_radius + config.obstacle_radius)):
+        if obs[block].shape[2]:
+            d = np.linalg.norm(obs[block], axis=-1) - reach
+            gaps.append(np.where(obs[block + "_mask"] > 0, d, np.inf).min(axis=2))
+    return np.minimum.reduce(gaps)
+
+
 def collect(policy: torch.nn.Module, world: DiskWorld, seed: list[int],
             expert: str | None = None, beta: float = 0.0,
             expert_kwargs: dict[str, Any] | None = None,
@@ -85,7 +100,7 @@ def collect(policy: torch.nn.Module, world: DiskWorld, seed: list[int],
     steps = world.config.episode_steps
     b = world.batch_size
     use_expert = torch.rand(b, generator=gen).numpy() < beta
-    feats, graphs, acts, labels, rewards, holds = [], [], [], [], [], []
+    feats, graphs, acts, labels, gaps, rewards, holds = [], [], [], [], [], [], []
     cov, coll, success = [], [], None
     wc = sensing_world(world.config)  # quadrotors: the embedded 3-D world
     # Per-robot credit (difference rewards, dense: training-sized teams) for disk worlds
@@ -104,6 +119,7 @@ def collect(policy: torch.nn.Module, world: DiskWorld, seed: list[int],
                 mean = policy.act(f, g, deterministic=True).numpy()
                 a = np.where(use_expert[:, None, None], label, mean)
                 labels.append(torch.from_numpy(label.astype(np.float32)))
+                gaps.append(torch.from_numpy(clearance(obs, world.config).astype(np.float32)))
             a = a.astype(np.float64)
             feats.append(f)
             graphs.append(g)
@@ -129,6 +145,7 @@ def collect(policy: torch.nn.Module, world: DiskWorld, seed: list[int],
         "features": torch.stack(feats), "graph": torch.stack(graphs),
         "actions": torch.stack(acts),
         "labels": torch.stack(labels) if labels else None,
+        "clearance": torch.stack(gaps) if gaps else None,  # (T, B, N), DAgger only
         "rewards": np.stack(rewards),
         "hold_rewards": np.stack(holds) if holds else None,  # (T, B) rest reward per state
         # (T, B, N) per-robot difference rewards and the hold reward of each robot's share
@@ -151,8 +168,9 @@ def merge(batches: list[dict[str, Any]]) -> dict[str, Any]:
         k: torch.cat([bt[k] for bt in batches], dim=1)
         for k in ("features", "graph", "actions")
     }
-    out["labels"] = (None if batches[0]["labels"] is None
-                     else torch.cat([bt["labels"] for bt in batches], dim=1))
+    for k in ("labels", "clearance"):
+        out[k] = (None if batches[0][k] is None
+                  else torch.cat([bt[k] for bt in batches], dim=1))
     for k in ("rewards", "hold_rewards", "robot_rewards", "robot_hold_rewards"):
         parts = [bt[k] for bt in batches]
         same = all(p is not None and p.shape[2:] == parts[0].shape[2:] for p in parts)

@@ -41,6 +41,7 @@ import copy
 import csv
 import dataclasses
 import json
+import math
 import os
 import time
 from dataclasses import dataclass, field
@@ -94,6 +95,20 @@ class ImitationConfig:
     minibatch: int = 4096        # robot-steps per gradient step
     lr: float = 1e-3
     buffer: int = 1              # DAgger aggregation: train on the last `buffer` iterations
+    # Near-contact weighting: robot-steps whose gap to the nearest sensed robot or obstacle
+    # surface is below `near_gap` (m) weigh `near_weight` times the others in the loss. Those
+    # states, where the expert's safety term acts, are rare in the data but are where a
+    # student collides. 1.0 is the plain mean squared error.
+    near_weight: float = 1.0
+    near_gap: float = 0.2
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.near_weight) and self.near_weight >= 1.0):
+            raise ValueError(f"imitation.near_weight must be a finite number >= 1, "
+                             f"got {self.near_weight!r}")
+        if not (math.isfinite(self.near_gap) and self.near_gap >= 0.0):
+            raise ValueError(f"imitation.near_gap must be a finite number >= 0 (metres), "
+                             f"got {self.near_gap!r}")
 
 
 @dataclass
@@ -354,12 +369,19 @@ def pg_update(policy: torch.nn.Module, optimizer: torch.optim.Optimizer, batch: 
 
 def imitation_update(policy: torch.nn.Module, optimizer: torch.optim.Optimizer,
                      batch: dict[str, Any], im: ImitationConfig, seed: list[int]) -> float:
-    """Regress the policy mean on the expert labels (MSE), `epochs` passes of minibatches."""
+    """Regress the policy mean on the expert labels (MSE), `epochs` passes of minibatches.
+
+    With `im.near_weight` > 1 the squared errors of near-contact robot-steps weigh more
+    (a weighted mean, so the loss stays on the plain MSE's scale)."""
     f, g, y = batch["features"], batch["graph"], batch["labels"]
     t, b = f.shape[:2]
     f = f.reshape(t * b, *f.shape[2:])
     g = g.reshape(t * b, *g.shape[2:])
     y = y.reshape(t * b, *y.shape[2:])
+    w = None
+    if im.near_weight != 1.0:
+        gap = batch["clearance"].reshape(t * b, -1)
+        w = torch.where(gap < im.near_gap, im.near_weight, 1.0)
     n_robots = f.shape[1]
     per = max(1, im.minibatch // n_robots)  # samples (team-steps) per minibatch
     gen = torch.Generator().manual_seed(int(np.random.SeedSequence(seed).generate_state(1)[0]))
@@ -367,7 +389,8 @@ def imitation_update(policy: torch.nn.Module, optimizer: torch.optim.Optimizer,
     for _ in range(im.epochs):
         for idx in torch.randperm(t * b, generator=gen).split(per):
             mean = policy(f[idx], g[idx])
-            loss = (mean - y[idx]).pow(2).sum(-1).mean()
+            err = (mean - y[idx]).pow(2).sum(-1)
+            loss = err.mean() if w is None else (err * w[idx]).sum() / w[idx].sum()
             optimizer.zero_grad()
             loss.backward()
             torch.nn.utils.clip_grad_norm_(policy.parameters(), 1.0)
@@ -558,7 +581,8 @@ def train(stages: list[TrainConfig], out: str | os.PathLike[str], resume: bool =
                     beta = im.beta_start + (im.beta_end - im.beta_start) * frac
                     batch = rollouts.collect(policy, seed, expert=im.expert, beta=beta,
                                              expert_kwargs=im.expert_kwargs)
-                    buffer.append({k: batch[k] for k in ("features", "graph", "labels")})
+                    buffer.append({k: batch[k] for k in ("features", "graph", "labels",
+                                                         "clearance")})
                     del buffer[:-im.buffer]
                     data = {k: torch.cat([d[k] for d in buffer], dim=1) for k in buffer[0]}
                     loss = imitation_update(policy, optimizer, data, im, seed)

@@ -10,11 +10,13 @@ import torch
 
 from gpg_mujoco.policy import load_policy
 from gpg_mujoco.reward import difference_reward, hold_reward
-from gpg_mujoco.rollouts import collect
+from gpg_mujoco.rollouts import clearance, collect
 from gpg_mujoco.training import (
+    ImitationConfig,
     TrainConfig,
     advantages,
     hold_value,
+    imitation_update,
     load_spec,
     load_state,
     reward_to_go,
@@ -113,6 +115,53 @@ def test_collect_records_the_hold_reward_of_each_observed_state():
     np.testing.assert_array_equal(plain["rewards"], batch["rewards"])
     with pytest.raises(ValueError, match="unknown extras"):
         collect(policy, world, [5], extras=("critic",))
+
+
+def test_clearance_is_the_gap_to_the_nearest_robot_or_obstacle_surface():
+    from gpg_mujoco.evaluation import load_task
+    from gpg_mujoco.world import DiskWorld
+
+    cfg = load_task("disks/obstacles_5", sense_robots=4)
+    world = DiskWorld(cfg, batch_size=3, seed=1)
+    gap = clearance(world.reset(), cfg)
+    p, o = world.positions, world.obstacles
+    rr = np.linalg.norm(p[:, :, None] - p[:, None], axis=-1) + np.diag(np.full(5, np.inf))
+    ro = np.linalg.norm(p[:, :, None] - o[:, None], axis=-1)
+    want = np.minimum(rr.min(2) - 2 * cfg.robot_radius,
+                      ro.min(2) - cfg.robot_radius - cfg.obstacle_radius)
+    np.testing.assert_allclose(gap, want, atol=1e-12)
+    # a robot that senses nothing has no gap to anything
+    blind = load_task("disks/single_integrator_3", sense_robots=0)
+    assert np.isinf(clearance(DiskWorld(blind, seed=0).reset(), blind)).all()
+
+
+def test_near_contact_weighting_changes_only_the_near_samples_weight():
+    from gpg_mujoco.policy import PolicyConfig, build_policy
+
+    gen = torch.Generator().manual_seed(0)
+    t, b, n, d = 4, 2, 3, 5
+    batch = {"features": torch.randn(t, b, n, d, generator=gen),
+             "graph": torch.arange(n).repeat(t, b, 1)[..., None].expand(t, b, n, 2).clone(),
+             "labels": torch.randn(t, b, n, 2, generator=gen),
+             "clearance": torch.rand(t, b, n, generator=gen)}
+
+    def step(im, clearance=None):
+        torch.manual_seed(0)
+        policy = build_policy(PolicyConfig(hidden=(8,), taps=2), obs_dim=d, action_dim=2)
+        data = dict(batch) if clearance is None else {**batch, "clearance": clearance}
+        imitation_update(policy, torch.optim.SGD(policy.parameters(), lr=0.1), data, im, [1])
+        return torch.cat([q.detach().flatten() for q in policy.parameters()])
+
+    im = dict(epochs=1, minibatch=10**6)
+    plain = step(ImitationConfig(**im))
+    assert torch.equal(step(ImitationConfig(**im, near_weight=1.0)), plain)
+    # nobody near contact: the weighted mean is the plain mean
+    far = torch.full((t, b, n), 5.0)
+    torch.testing.assert_close(step(ImitationConfig(**im, near_weight=10.0), far), plain)
+    assert not torch.allclose(step(ImitationConfig(**im, near_weight=10.0)), plain)
+    for bad in ({"near_weight": 0.5}, {"near_weight": math.nan}, {"near_gap": -0.1}):
+        with pytest.raises(ValueError, match="imitation.near_"):
+            ImitationConfig(**bad)
 
 
 def test_spec_stages_override_defaults():
