@@ -37,6 +37,13 @@ STRICT = {("obstacles", 5): 150}
 # success 0.89 -> 0.99 (single integrator), 0.82 -> 0.96 (point mass) and 0.69 -> 0.99
 # (obstacles); strict success 0.72 -> 0.72, 0.56 -> 0.53 and 0.40 -> 0.39 (seed 2026).
 FREE_GOALS = {("single_integrator", 10), ("point_mass", 10), ("obstacles", 10)}
+# DAgger loss weighted towards near-contact states: robot-steps within 0.2 m (surface gap) of
+# another robot or an obstacle weigh 10x (imitation.near_weight / near_gap). Those states, where
+# the expert's safety term acts, are rare in the data and are where the 10-robot students
+# collided. Stage evaluations after the first GPG stage, coverage / strict, plain -> weighted:
+# point mass 0.99/0.57 -> 0.94/0.69, obstacles 1.00/0.44 -> 0.99/0.64. Weight 30 was worse
+# for the point mass (0.88/0.65), and a 0.3 m gap worse for obstacles (0.99/0.57).
+NEAR = {("single_integrator", 10), ("point_mass", 10), ("obstacles", 10)}
 # An appended GPG stage; `extra` holds lines only some stages set.
 GPG_STAGE = """
 [[stages]]
@@ -65,7 +72,7 @@ iterations = 0
 eval_episodes = 100
 imitation = {{ expert = "safe_hungarian", \
 expert_kwargs = {{ tau = 0.15, robot_margin = {margin} }}, iterations = {dagger}, \
-beta_start = 1.0, beta_end = 0.0, buffer = 8, epochs = {epochs}, lr = 1e-3 }}
+beta_start = 1.0, beta_end = 0.0, buffer = 8, epochs = {epochs}, lr = 1e-3{near} }}
 
 [[stages]]
 name = "gpg"
@@ -85,7 +92,9 @@ def main() -> None:
                      "margin": 0.2, "pg_lr": 3e-5, "epochs": 2, "hidden": "[64, 64]"}
             knobs.update(RETUNED.get((setting, n), {}))
             free = ", sense_free_goals = true" if (setting, n) in FREE_GOALS else ""
-            text = TEMPLATE.format(setting=setting, n=n, m=n - 1, free=free, **knobs)
+            near = ", near_weight = 10.0, near_gap = 0.2" if (setting, n) in NEAR else ""
+            text = TEMPLATE.format(setting=setting, n=n, m=n - 1, free=free, near=near,
+                                   **knobs)
             if (setting, n) in EXTRA_GPG:
                 text += GPG_STAGE.format(name="gpg2", iterations=EXTRA_GPG[setting, n],
                                          log_std=-2.0, extra="", eval_episodes=100)
