@@ -21,6 +21,10 @@ RETUNED = {
     # The 64-wide network underfits the 10-robot assignment (imitation loss 0.07-0.08 after
     # 100 iterations); 256 wide reaches 0.02-0.03 and lifts strict success 0.64 -> 0.72.
     ("single_integrator", 10): {"dagger": 150, "epochs": 3, "hidden": "[256, 256]"},
+    # With near-contact weighting (NEAR), 128 wide and 150 DAgger iterations x 3 epochs lift
+    # the point mass's stage evaluation 0.94/0.69 -> 0.98/0.71 (coverage / strict); 40 GPG
+    # iterations instead of 20 gave 0.98/0.69.
+    ("point_mass", 10): {"dagger": 150, "epochs": 3, "hidden": "[128, 128]"},
 }
 # A second, longer GPG stage after the first (obstacles_5 only). The 10-robot settings, with
 # free goals, stop after the first: a second one lowered every 10-robot student (stage
