@@ -23,7 +23,8 @@ RETUNED = {
     ("single_integrator", 10): {"dagger": 150, "epochs": 3, "hidden": "[256, 256]"},
     # With near-contact weighting (NEAR), 128 wide and 150 DAgger iterations x 3 epochs lift
     # the point mass's stage evaluation 0.94/0.69 -> 0.98/0.71 (coverage / strict); 40 GPG
-    # iterations instead of 20 gave 0.98/0.69.
+    # iterations instead of 20 gave 0.98/0.69, 200 DAgger iterations x 2 epochs 0.98/0.70
+    # (0.98/0.76 before its GPG stage). 128 wide did not help obstacles (0.94/0.57).
     ("point_mass", 10): {"dagger": 150, "epochs": 3, "hidden": "[128, 128]"},
 }
 # A second, longer GPG stage after the first (obstacles_5 only). The 10-robot settings, with
