@@ -59,7 +59,7 @@ def make_world(config: Any, batch_size: int, seed: int) -> Any:
     return DiskWorld(config, batch_size=batch_size, seed=seed)
 
 
-EXTRAS = ("hold", "robot")  # optional per-step records: see `collect`
+EXTRAS = ("hold", "robot", "clearance")  # optional per-step records: see `collect`
 
 
 def clearance(obs: dict[str, np.ndarray], config: WorldConfig) -> np.ndarray:
@@ -89,7 +89,9 @@ def collect(policy: torch.nn.Module, world: DiskWorld, seed: list[int],
     `extras` adds records only some estimators need (they cost a proximity pass per step):
     "hold" the reward each observed state earns at rest (`hold_rewards`, T x B), "robot" the
     per-robot difference rewards and their rest values (`robot_rewards`,
-    `robot_hold_rewards`, T x B x N; disk worlds with the shaped reward, 2-128 robots).
+    `robot_hold_rewards`, T x B x N; disk worlds with the shaped reward, 2-128 robots),
+    "clearance" each robot's gap to the nearest sensed surface (`clearance`, T x B x N; DAgger
+    collection only, for the near-contact weighted loss).
     """
     unknown = sorted(set(extras) - set(EXTRAS))
     if unknown:
@@ -119,7 +121,9 @@ def collect(policy: torch.nn.Module, world: DiskWorld, seed: list[int],
                 mean = policy.act(f, g, deterministic=True).numpy()
                 a = np.where(use_expert[:, None, None], label, mean)
                 labels.append(torch.from_numpy(label.astype(np.float32)))
-                gaps.append(torch.from_numpy(clearance(obs, world.config).astype(np.float32)))
+                if "clearance" in extras:
+                    gaps.append(torch.from_numpy(clearance(obs, world.config)
+                                                 .astype(np.float32)))
             a = a.astype(np.float64)
             feats.append(f)
             graphs.append(g)
@@ -145,7 +149,7 @@ def collect(policy: torch.nn.Module, world: DiskWorld, seed: list[int],
         "features": torch.stack(feats), "graph": torch.stack(graphs),
         "actions": torch.stack(acts),
         "labels": torch.stack(labels) if labels else None,
-        "clearance": torch.stack(gaps) if gaps else None,  # (T, B, N), DAgger only
+        "clearance": torch.stack(gaps) if gaps else None,  # (T, B, N)
         "rewards": np.stack(rewards),
         "hold_rewards": np.stack(holds) if holds else None,  # (T, B) rest reward per state
         # (T, B, N) per-robot difference rewards and the hold reward of each robot's share

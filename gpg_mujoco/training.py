@@ -543,6 +543,8 @@ def train(stages: list[TrainConfig], out: str | os.PathLike[str], resume: bool =
         # Records only the stage's estimator needs (per-robot ones carry their own rest values).
         extras = (("robot",) if cfg.credit == "difference"
                   else ("hold",) if cfg.baseline == "hold" else ())
+        if cfg.imitation is not None and cfg.imitation.near_weight != 1.0:
+            extras += ("clearance",)  # for the near-contact weighted DAgger loss
         rollouts = make_backend(backend, chunks, policy, seed=cfg.seed, actors=actors,
                                 extras=extras)
         n = chunks[0].config.n_robots
@@ -582,7 +584,7 @@ def train(stages: list[TrainConfig], out: str | os.PathLike[str], resume: bool =
                     batch = rollouts.collect(policy, seed, expert=im.expert, beta=beta,
                                              expert_kwargs=im.expert_kwargs)
                     buffer.append({k: batch[k] for k in ("features", "graph", "labels",
-                                                         "clearance")})
+                                                         "clearance") if batch[k] is not None})
                     del buffer[:-im.buffer]
                     data = {k: torch.cat([d[k] for d in buffer], dim=1) for k in buffer[0]}
                     loss = imitation_update(policy, optimizer, data, im, seed)

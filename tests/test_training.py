@@ -130,6 +130,18 @@ def test_clearance_is_the_gap_to_the_nearest_robot_or_obstacle_surface():
     want = np.minimum(rr.min(2) - 2 * cfg.robot_radius,
                       ro.min(2) - cfg.robot_radius - cfg.obstacle_radius)
     np.testing.assert_allclose(gap, want, atol=1e-12)
+    # DAgger batches carry it per robot-step when asked for, and only then
+    from gpg_mujoco.observation import ObservationLayout
+    from gpg_mujoco.policy import PolicyConfig, build_policy
+    policy = build_policy(PolicyConfig(hidden=(8,), taps=2),
+                          obs_dim=ObservationLayout.from_config(cfg).size, action_dim=2)
+    small = DiskWorld(cfg.replace(episode_steps=3), batch_size=2, seed=1)
+    batch = collect(policy, small, [4], expert="safe_hungarian", extras=("clearance",))
+    assert batch["clearance"].shape == (3, 2, 5)
+    small.rng = np.random.default_rng([4])  # the state collect starts from with that seed
+    np.testing.assert_allclose(batch["clearance"][0].numpy(),
+                               clearance(small.reset(), cfg).astype(np.float32))
+    assert collect(policy, small, [4], expert="safe_hungarian")["clearance"] is None
     # a robot that senses nothing has no gap to anything
     blind = load_task("disks/single_integrator_3", sense_robots=0)
     assert np.isinf(clearance(DiskWorld(blind, seed=0).reset(), blind)).all()
@@ -186,6 +198,16 @@ def test_determinism_two_iterations(tmp_path):
     assert all(torch.equal(wa[k], wb[k]) for k in wa)
     other = train(load_spec(tiny_spec(seed=4)), tmp_path / "c", progress=False)
     assert not all(torch.equal(wa[k], weights(other)[k]) for k in wa)
+
+
+def test_near_contact_weighted_dagger_trains_end_to_end(tmp_path):
+    def run(name, **near):
+        im = {"expert": "safe_hungarian", "iterations": 2, "epochs": 1, **near}
+        spec = tiny_spec(task="disks/single_integrator_5", iterations=0, imitation=im)
+        return weights(train(load_spec(spec), tmp_path / name, progress=False))
+
+    plain, near = run("plain"), run("near", near_weight=10.0, near_gap=0.3)
+    assert not all(torch.equal(plain[k], near[k]) for k in plain)
 
 
 @pytest.mark.parametrize("ppo", [None, {"epochs": 1, "minibatches": 2}])
