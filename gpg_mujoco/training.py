@@ -110,6 +110,11 @@ class ImitationConfig:
             raise ValueError(f"imitation.near_gap must be a finite number >= 0 (metres), "
                              f"got {self.near_gap!r}")
 
+    @property
+    def weighted(self) -> bool:
+        """Whether the loss weighs near-contact robot-steps (and so needs their clearance)."""
+        return self.near_weight != 1.0
+
 
 @dataclass
 class PPOConfig:
@@ -379,7 +384,7 @@ def imitation_update(policy: torch.nn.Module, optimizer: torch.optim.Optimizer,
     g = g.reshape(t * b, *g.shape[2:])
     y = y.reshape(t * b, *y.shape[2:])
     w = None
-    if im.near_weight != 1.0:
+    if im.weighted:
         gap = batch["clearance"].reshape(t * b, -1)
         w = torch.where(gap < im.near_gap, im.near_weight, 1.0)
     n_robots = f.shape[1]
@@ -543,7 +548,7 @@ def train(stages: list[TrainConfig], out: str | os.PathLike[str], resume: bool =
         # Records only the stage's estimator needs (per-robot ones carry their own rest values).
         extras = (("robot",) if cfg.credit == "difference"
                   else ("hold",) if cfg.baseline == "hold" else ())
-        if cfg.imitation is not None and cfg.imitation.near_weight != 1.0:
+        if cfg.imitation is not None and cfg.imitation.weighted:
             extras += ("clearance",)  # for the near-contact weighted DAgger loss
         rollouts = make_backend(backend, chunks, policy, seed=cfg.seed, actors=actors,
                                 extras=extras)

@@ -41,14 +41,15 @@ STRICT = {("obstacles", 5): 150}
 # on one goal); hiding occupied goals (and stopping after the first GPG stage) lifts coverage
 # success 0.89 -> 0.99 (single integrator), 0.82 -> 0.96 (point mass) and 0.69 -> 0.99
 # (obstacles); strict success 0.72 -> 0.72, 0.56 -> 0.53 and 0.40 -> 0.39 (seed 2026).
-FREE_GOALS = {("single_integrator", 10), ("point_mass", 10), ("obstacles", 10)}
+TEN_ROBOTS = {(setting, 10) for setting in SETTINGS}
+FREE_GOALS = TEN_ROBOTS
 # DAgger loss weighted towards near-contact states: robot-steps within 0.2 m (surface gap) of
 # another robot or an obstacle weigh 10x (imitation.near_weight / near_gap). Those states, where
 # the expert's safety term acts, are rare in the data and are where the 10-robot students
 # collided. Stage evaluations after the first GPG stage, coverage / strict, plain -> weighted:
 # point mass 0.99/0.57 -> 0.94/0.69, obstacles 1.00/0.44 -> 0.99/0.64. Weight 30 was worse
 # for the point mass (0.88/0.65), and a 0.3 m gap worse for obstacles (0.99/0.57).
-NEAR = {("single_integrator", 10), ("point_mass", 10), ("obstacles", 10)}
+NEAR = TEN_ROBOTS
 # An appended GPG stage; `extra` holds lines only some stages set.
 GPG_STAGE = """
 [[stages]]
