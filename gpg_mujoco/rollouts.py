@@ -80,18 +80,21 @@ def clearance(obs: dict[str, np.ndarray], config: WorldConfig) -> np.ndarray:
 def collect(policy: torch.nn.Module, world: DiskWorld, seed: list[int],
             expert: str | None = None, beta: float = 0.0,
             expert_kwargs: dict[str, Any] | None = None,
-            extras: tuple[str, ...] = ()) -> dict[str, Any]:
+            extras: tuple[str, ...] = (), sample: bool = False) -> dict[str, Any]:
     """Roll out one batch of episodes (all reset together) and return stacked tensors.
 
     Policy-gradient collection (expert=None): actions sampled from the policy.
     DAgger collection: per episode, execute the expert (prob. beta) or the policy mean; the
     expert's action is recorded as the label at every step.
+    With an expert and `sample`, the policy's sampled actions are executed and the expert only
+    labels the states: a policy-gradient batch that also carries labels (a GPG stage's
+    behaviour-cloning anchor, `TrainConfig.bc`); `beta` is then ignored.
     `extras` adds records only some estimators need (they cost a proximity pass per step):
     "hold" the reward each observed state earns at rest (`hold_rewards`, T x B), "robot" the
     per-robot difference rewards and their rest values (`robot_rewards`,
     `robot_hold_rewards`, T x B x N; disk worlds with the shaped reward, 2-128 robots),
-    "clearance" each robot's gap to the nearest sensed surface (`clearance`, T x B x N; DAgger
-    collection only, for the near-contact weighted loss).
+    "clearance" each robot's gap to the nearest sensed surface (`clearance`, T x B x N; with an
+    expert only, for the near-contact weighted loss).
     """
     unknown = sorted(set(extras) - set(EXTRAS))
     if unknown:
@@ -101,7 +104,7 @@ def collect(policy: torch.nn.Module, world: DiskWorld, seed: list[int],
     obs = world.reset()
     steps = world.config.episode_steps
     b = world.batch_size
-    use_expert = torch.rand(b, generator=gen).numpy() < beta
+    use_expert = torch.rand(b, generator=gen).numpy() < (0.0 if sample else beta)
     feats, graphs, acts, labels, gaps, rewards, holds = [], [], [], [], [], [], []
     cov, coll, success = [], [], None
     wc = sensing_world(world.config)  # quadrotors: the embedded 3-D world
@@ -114,12 +117,13 @@ def collect(policy: torch.nn.Module, world: DiskWorld, seed: list[int],
         for _ in range(steps):
             f = torch.from_numpy(obs["features"])
             g = torch.from_numpy(obs["graph"])
-            if expert is None:
+            if expert is None or sample:
                 a = policy.act(f, g, deterministic=False, generator=gen).numpy()
-            else:
+            if expert is not None:
                 label = EXPERTS[expert](world, **(expert_kwargs or {}))
-                mean = policy.act(f, g, deterministic=True).numpy()
-                a = np.where(use_expert[:, None, None], label, mean)
+                if not sample:
+                    mean = policy.act(f, g, deterministic=True).numpy()
+                    a = np.where(use_expert[:, None, None], label, mean)
                 labels.append(torch.from_numpy(label.astype(np.float32)))
                 if "clearance" in extras:
                     gaps.append(torch.from_numpy(clearance(obs, world.config)
@@ -229,8 +233,8 @@ class RolloutBackend(Protocol):
     chunks: list[Chunk]
 
     def collect(self, policy: torch.nn.Module, seed: list[int], expert: str | None = None,
-                beta: float = 0.0, expert_kwargs: dict[str, Any] | None = None
-                ) -> dict[str, Any]: ...
+                beta: float = 0.0, expert_kwargs: dict[str, Any] | None = None,
+                sample: bool = False) -> dict[str, Any]: ...
 
     def close(self) -> None: ...
 
@@ -245,11 +249,11 @@ class InProcessRollouts:
         self.worlds = [make_world(c.config, c.episodes, seed) for c in chunks]
 
     def collect(self, policy: torch.nn.Module, seed: list[int], expert: str | None = None,
-                beta: float = 0.0, expert_kwargs: dict[str, Any] | None = None
-                ) -> dict[str, Any]:
+                beta: float = 0.0, expert_kwargs: dict[str, Any] | None = None,
+                sample: bool = False) -> dict[str, Any]:
         n = len(self.chunks)
         return merge([collect(policy, w, chunk_seed(seed, c, n), expert, beta, expert_kwargs,
-                              self.extras)
+                              self.extras, sample)
                       for c, w in zip(self.chunks, self.worlds, strict=True)])
 
     def close(self) -> None:
@@ -269,10 +273,11 @@ class _RolloutWorker:
         self.worlds = [make_world(c.config, c.episodes, seed) for c in chunks]
 
     def collect(self, weights: dict[str, torch.Tensor], seed: list[int], expert: str | None,
-                beta: float, expert_kwargs: dict[str, Any] | None) -> list[dict[str, Any]]:
+                beta: float, expert_kwargs: dict[str, Any] | None, sample: bool = False
+                ) -> list[dict[str, Any]]:
         self.policy.load_state_dict(weights)
         return [collect(self.policy, w, chunk_seed(seed, c, self.n_chunks), expert, beta,
-                        expert_kwargs, self.extras)
+                        expert_kwargs, self.extras, sample)
                 for c, w in zip(self.chunks, self.worlds, strict=True)]
 
 
@@ -303,11 +308,12 @@ class RayRollouts:
                        for share in self.shares]
 
     def collect(self, policy: torch.nn.Module, seed: list[int], expert: str | None = None,
-                beta: float = 0.0, expert_kwargs: dict[str, Any] | None = None
-                ) -> dict[str, Any]:
+                beta: float = 0.0, expert_kwargs: dict[str, Any] | None = None,
+                sample: bool = False) -> dict[str, Any]:
         ray = self._ray
         weights = ray.put({k: v.detach().clone() for k, v in policy.state_dict().items()})
-        parts = ray.get([a.collect.remote(weights, list(seed), expert, beta, expert_kwargs)
+        parts = ray.get([a.collect.remote(weights, list(seed), expert, beta, expert_kwargs,
+                                          sample)
                          for a in self.actors])
         by_index = {c.index: bt for share, got in zip(self.shares, parts, strict=True)
                     for c, bt in zip(share, got, strict=True)}

@@ -82,6 +82,15 @@ CREDITS = ("team", "difference")      # see `pg_update`
 # ------------------------------------------------------------------------------------------
 
 
+def _check_near(near_weight: float, near_gap: float, where: str) -> None:
+    if not (math.isfinite(near_weight) and near_weight >= 1.0):
+        raise ValueError(f"{where}.near_weight must be a finite number >= 1, "
+                         f"got {near_weight!r}")
+    if not (math.isfinite(near_gap) and near_gap >= 0.0):
+        raise ValueError(f"{where}.near_gap must be a finite number >= 0 (metres), "
+                         f"got {near_gap!r}")
+
+
 @dataclass
 class ImitationConfig:
     """DAgger warm start towards `expert` (a key of EXPERTS)."""
@@ -103,16 +112,42 @@ class ImitationConfig:
     near_gap: float = 0.2
 
     def __post_init__(self) -> None:
-        if not (math.isfinite(self.near_weight) and self.near_weight >= 1.0):
-            raise ValueError(f"imitation.near_weight must be a finite number >= 1, "
-                             f"got {self.near_weight!r}")
-        if not (math.isfinite(self.near_gap) and self.near_gap >= 0.0):
-            raise ValueError(f"imitation.near_gap must be a finite number >= 0 (metres), "
-                             f"got {self.near_gap!r}")
+        _check_near(self.near_weight, self.near_gap, "imitation")
 
     @property
     def weighted(self) -> bool:
         """Whether the loss weighs near-contact robot-steps (and so needs their clearance)."""
+        return self.near_weight != 1.0
+
+
+@dataclass
+class BCConfig:
+    """Behaviour-cloning anchor kept in a GPG stage's loss (as in DAPG, Rajeswaran et al.).
+
+    The stage stays on-policy policy-gradient training: its batches are the policy's own
+    sampled episodes, and the expert only labels the states visited. The loss adds
+    `coef` x the (near-contact weighted) squared error of the policy mean to those labels,
+    so the fine-tune cannot drift far from the imitation's safe behaviour while the policy
+    gradient reshapes it. A pure GPG fine-tune of the 10-robot students took back the strict
+    success their DAgger stage had reached.
+    """
+
+    expert: str = "safe_hungarian"
+    expert_kwargs: dict[str, Any] = field(default_factory=dict)
+    coef: float = 1.0
+    near_weight: float = 1.0
+    near_gap: float = 0.2
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.coef) and self.coef > 0.0):
+            raise ValueError(f"bc.coef must be a finite number > 0, got {self.coef!r}")
+        if self.expert not in EXPERTS:
+            raise ValueError(f"unknown bc.expert {self.expert!r}; choose from {sorted(EXPERTS)}")
+        _check_near(self.near_weight, self.near_gap, "bc")
+
+    @property
+    def weighted(self) -> bool:
+        """Whether the anchor weighs near-contact robot-steps (and so needs their clearance)."""
         return self.near_weight != 1.0
 
 
@@ -151,6 +186,7 @@ class TrainConfig:
     credit: str = "team"               # "team" (the paper's) or "difference" (per robot)
     log_std: float | None = None       # reset log_std to this at the start of the stage
     imitation: ImitationConfig | None = None
+    bc: BCConfig | None = None         # behaviour-cloning anchor in the GPG loss
     ppo: PPOConfig | None = None
     checkpoint_every: int = 1
     eval_episodes: int = 0             # evaluate (unshaped) at the end of the stage
@@ -160,6 +196,8 @@ class TrainConfig:
             self.imitation = ImitationConfig(**self.imitation)
         if isinstance(self.ppo, dict):
             self.ppo = PPOConfig(**self.ppo)
+        if isinstance(self.bc, dict):
+            self.bc = BCConfig(**self.bc)
         if self.reward not in ("shaped", "coverage"):
             raise ValueError(f"reward must be 'shaped' or 'coverage', got {self.reward!r}")
         if self.baseline not in BASELINES:
@@ -344,15 +382,38 @@ def pg_update(policy: torch.nn.Module, optimizer: torch.optim.Optimizer, batch: 
     def weighted(x: torch.Tensor) -> torch.Tensor:  # robots summed, steps/episodes averaged
         return x.sum(dim=-1).mean() if per_robot else x.mean()
 
+    if cfg.bc is not None and batch.get("labels") is None:
+        raise ValueError("a stage with a bc anchor needs the batch collected with its expert "
+                         "(collect(..., expert=bc.expert, sample=True))")
+    if cfg.bc is not None and cfg.bc.weighted and batch.get("clearance") is None:
+        raise ValueError("a near-contact weighted bc anchor needs the batch collected with "
+                         "extras=('clearance',)")
+
+    def anchor(index: torch.Tensor | None = None) -> torch.Tensor:  # bc term of the loss
+        if cfg.bc is None:
+            return torch.zeros(())
+        f, g, y = batch["features"], batch["graph"], batch["labels"]
+        gap = batch.get("clearance")
+        if index is not None:
+            f, g, y = f[:, index], g[:, index], y[:, index]
+            gap = None if gap is None else gap[:, index]
+        w = (near_weights(gap.flatten(0, 1), cfg.bc.near_weight, cfg.bc.near_gap)
+             if cfg.bc.weighted else None)
+        return clone_loss(policy(f.flatten(0, 1), g.flatten(0, 1)), y.flatten(0, 1), w)
+
     if cfg.ppo is None:
         lp = log_prob_tb(policy, batch, per_robot=per_robot)
         entropy = policy.entropy(n_robots)
+        bc = anchor()
         loss = -weighted(lp * adv) - cfg.entropy_coef * entropy
+        if cfg.bc is not None:
+            loss = loss + cfg.bc.coef * bc
         optimizer.zero_grad()
         loss.backward()
         grad = torch.nn.utils.clip_grad_norm_(policy.parameters(), cfg.max_grad_norm)
         optimizer.step()
-        return {"loss": float(loss.detach()), "grad_norm": float(grad)}
+        return {"loss": float(loss.detach()), "bc_loss": float(bc.detach()),
+                "grad_norm": float(grad)}
     with torch.no_grad():
         old_lp = log_prob_tb(policy, batch, per_robot=per_robot)
     gen = torch.Generator().manual_seed(int(cfg.seed))
@@ -363,13 +424,31 @@ def pg_update(policy: torch.nn.Module, optimizer: torch.optim.Optimizer, batch: 
             ratio = torch.exp(lp - old_lp[:, idx])
             a = adv[:, idx]
             surr = torch.min(ratio * a, ratio.clamp(1 - cfg.ppo.clip, 1 + cfg.ppo.clip) * a)
+            bc = anchor(idx)
             loss = -weighted(surr) - cfg.entropy_coef * policy.entropy(n_robots)
+            if cfg.bc is not None:
+                loss = loss + cfg.bc.coef * bc
             optimizer.zero_grad()
             loss.backward()
             grad = torch.nn.utils.clip_grad_norm_(policy.parameters(), cfg.max_grad_norm)
             optimizer.step()
-            stats = {"loss": float(loss.detach()), "grad_norm": float(grad)}
+            stats = {"loss": float(loss.detach()), "bc_loss": float(bc.detach()),
+                     "grad_norm": float(grad)}
     return stats
+
+
+def near_weights(clearance: torch.Tensor, near_weight: float, near_gap: float
+                 ) -> torch.Tensor:
+    """Per robot-step loss weights: `near_weight` where the gap is below `near_gap`, else 1."""
+    return torch.where(clearance < near_gap, near_weight, 1.0)
+
+
+def clone_loss(mean: torch.Tensor, labels: torch.Tensor, w: torch.Tensor | None
+               ) -> torch.Tensor:
+    """Squared error of the policy mean to the expert labels, summed over the action's axes
+    and averaged over robot-steps (weighted by `w`, so the scale stays the plain MSE's)."""
+    err = (mean - labels).pow(2).sum(-1)
+    return err.mean() if w is None else (err * w).sum() / w.sum()
 
 
 def imitation_update(policy: torch.nn.Module, optimizer: torch.optim.Optimizer,
@@ -385,17 +464,14 @@ def imitation_update(policy: torch.nn.Module, optimizer: torch.optim.Optimizer,
     y = y.reshape(t * b, *y.shape[2:])
     w = None
     if im.weighted:
-        gap = batch["clearance"].reshape(t * b, -1)
-        w = torch.where(gap < im.near_gap, im.near_weight, 1.0)
+        w = near_weights(batch["clearance"].reshape(t * b, -1), im.near_weight, im.near_gap)
     n_robots = f.shape[1]
     per = max(1, im.minibatch // n_robots)  # samples (team-steps) per minibatch
     gen = torch.Generator().manual_seed(int(np.random.SeedSequence(seed).generate_state(1)[0]))
     loss = torch.zeros(())
     for _ in range(im.epochs):
         for idx in torch.randperm(t * b, generator=gen).split(per):
-            mean = policy(f[idx], g[idx])
-            err = (mean - y[idx]).pow(2).sum(-1)
-            loss = err.mean() if w is None else (err * w[idx]).sum() / w[idx].sum()
+            loss = clone_loss(policy(f[idx], g[idx]), y[idx], None if w is None else w[idx])
             optimizer.zero_grad()
             loss.backward()
             torch.nn.utils.clip_grad_norm_(policy.parameters(), 1.0)
@@ -444,7 +520,7 @@ class Logger:
 
     FIELDS = ("global_iter", "stage", "phase", "iteration", "wall_s", "return",
               "final_coverage", "coverage_success", "strict_success", "collisions",
-              "entropy", "log_std", "loss", "steps_per_s")
+              "entropy", "log_std", "loss", "steps_per_s", "bc_loss")
 
     def __init__(self, out: Path, resume: bool) -> None:
         self.path = out / "log.csv"
@@ -491,9 +567,11 @@ def train(stages: list[TrainConfig], out: str | os.PathLike[str], resume: bool =
     layout = ObservationLayout.from_config(sensing_world(first.world_config())).to_dict()
     for i, st in enumerate(stages):
         for wc in st.world_configs():
-            if st.imitation is not None and not isinstance(wc, WorldConfig):
-                raise ValueError(f"stage {i} ({st.name}): imitation needs a disks task (the "
-                                 f"experts drive DiskWorlds); quadrotor stages are GPG only")
+            if (st.imitation is not None or st.bc is not None) and not isinstance(
+                    wc, WorldConfig):
+                raise ValueError(f"stage {i} ({st.name}): imitation and bc need a disks task "
+                                 f"(the experts drive DiskWorlds); quadrotor stages are GPG "
+                                 f"only")
             if st.credit == "difference" and not supports_robot_credit(wc):
                 raise ValueError(f"stage {i} ({st.name}): credit 'difference' needs a disks "
                                  f"task with the shaped reward and 2..{DENSE_MAX} robots")
@@ -548,8 +626,8 @@ def train(stages: list[TrainConfig], out: str | os.PathLike[str], resume: bool =
         # Records only the stage's estimator needs (per-robot ones carry their own rest values).
         extras = (("robot",) if cfg.credit == "difference"
                   else ("hold",) if cfg.baseline == "hold" else ())
-        if cfg.imitation is not None and cfg.imitation.weighted:
-            extras += ("clearance",)  # for the near-contact weighted DAgger loss
+        if any(c is not None and c.weighted for c in (cfg.imitation, cfg.bc)):
+            extras += ("clearance",)  # for a near-contact weighted imitation or bc loss
         rollouts = make_backend(backend, chunks, policy, seed=cfg.seed, actors=actors,
                                 extras=extras)
         n = chunks[0].config.n_robots
@@ -593,9 +671,17 @@ def train(stages: list[TrainConfig], out: str | os.PathLike[str], resume: bool =
                     del buffer[:-im.buffer]
                     data = {k: torch.cat([d[k] for d in buffer], dim=1) for k in buffer[0]}
                     loss = imitation_update(policy, optimizer, data, im, seed)
+                    bc_loss = None
                 else:
-                    batch = rollouts.collect(policy, seed)
-                    loss = pg_update(policy, optimizer, batch, cfg, n)["loss"]
+                    if cfg.bc is None:
+                        batch = rollouts.collect(policy, seed)
+                    else:  # the policy's own episodes, labelled by the anchor's expert
+                        batch = rollouts.collect(policy, seed, expert=cfg.bc.expert,
+                                                 expert_kwargs=cfg.bc.expert_kwargs,
+                                                 sample=True)
+                    upd = pg_update(policy, optimizer, batch, cfg, n)
+                    loss = upd["loss"]
+                    bc_loss = upd["bc_loss"] if cfg.bc is not None else None
                 dt = time.perf_counter() - t0
                 pos["iteration"] += 1
                 pos["global_iter"] += 1
@@ -612,6 +698,7 @@ def train(stages: list[TrainConfig], out: str | os.PathLike[str], resume: bool =
                     "entropy": float(policy.entropy(n).detach()),
                     "log_std": float(policy.log_std.detach().mean()),
                     "loss": loss,
+                    "bc_loss": bc_loss,
                     "steps_per_s": cfg.batch_episodes * steps / dt,
                 }
                 logger.write(row)

@@ -12,6 +12,7 @@ from gpg_mujoco.policy import load_policy
 from gpg_mujoco.reward import difference_reward, hold_reward
 from gpg_mujoco.rollouts import clearance, collect
 from gpg_mujoco.training import (
+    BCConfig,
     ImitationConfig,
     TrainConfig,
     advantages,
@@ -19,6 +20,7 @@ from gpg_mujoco.training import (
     imitation_update,
     load_spec,
     load_state,
+    pg_update,
     reward_to_go,
     train,
 )
@@ -210,6 +212,86 @@ def test_near_contact_weighted_dagger_trains_end_to_end(tmp_path):
     assert not all(torch.equal(plain[k], near[k]) for k in plain)
 
 
+def test_bc_anchor_batch_is_the_policys_own_episode_labelled_by_the_expert():
+    from gpg_mujoco.evaluation import load_task
+    from gpg_mujoco.observation import ObservationLayout
+    from gpg_mujoco.policy import PolicyConfig, build_policy
+    from gpg_mujoco.rollouts import EXPERTS
+    from gpg_mujoco.world import DiskWorld
+
+    cfg = load_task("disks/single_integrator_3", episode_steps=5)
+    torch.manual_seed(0)
+    policy = build_policy(PolicyConfig(hidden=(8,), taps=2),
+                          obs_dim=ObservationLayout.from_config(cfg).size, action_dim=2)
+    world = DiskWorld(cfg, batch_size=2, seed=0)
+    pg = collect(policy, world, [7])
+    anchored = collect(policy, world, [7], expert="safe_hungarian", sample=True)
+    # the same sampled actions and rewards as the plain policy-gradient batch ...
+    torch.testing.assert_close(anchored["actions"], pg["actions"], rtol=0, atol=0)
+    np.testing.assert_array_equal(anchored["rewards"], pg["rewards"])
+    # ... plus the expert's action in each visited state (not executed)
+    world.rng = np.random.default_rng([7])
+    world.reset()
+    first = EXPERTS["safe_hungarian"](world)
+    np.testing.assert_allclose(anchored["labels"][0].numpy(), first.astype(np.float32))
+    assert not torch.allclose(anchored["labels"], anchored["actions"])
+
+
+def test_bc_anchor_pulls_the_policy_mean_towards_the_labels():
+    from gpg_mujoco.policy import PolicyConfig, build_policy
+
+    gen = torch.Generator().manual_seed(0)
+    t, b, n, d = 6, 4, 3, 5
+    batch = {"features": torch.randn(t, b, n, d, generator=gen),
+             "graph": torch.arange(n).repeat(t, b, 1)[..., None].expand(t, b, n, 2).clone(),
+             "actions": torch.randn(t, b, n, 2, generator=gen),
+             "labels": torch.randn(t, b, n, 2, generator=gen).clamp(-1, 1),
+             "rewards": torch.randn(t, b, generator=gen).numpy()}
+
+    def run(bc, steps=30, ppo=None):
+        torch.manual_seed(0)
+        policy = build_policy(PolicyConfig(hidden=(16,), taps=2), obs_dim=d, action_dim=2)
+        cfg = TrainConfig(bc=bc, ppo=ppo)
+        opt = torch.optim.Adam(policy.parameters(), lr=1e-2)
+        stats = [pg_update(policy, opt, batch, cfg, n) for _ in range(steps)]
+        with torch.no_grad():
+            mean = policy(batch["features"].flatten(0, 1), batch["graph"].flatten(0, 1))
+        err = float((mean - batch["labels"].flatten(0, 1)).pow(2).sum(-1).mean())
+        return err, stats
+
+    plain, _ = run(None)
+    anchored, stats = run({"coef": 100.0})
+    assert anchored < 0.5 * plain  # the anchor, not the policy gradient, decides the mean
+    assert stats[-1]["bc_loss"] < stats[0]["bc_loss"]
+    assert run({"coef": 100.0}, ppo={"epochs": 1, "minibatches": 2})[0] < 0.5 * plain
+    with pytest.raises(ValueError, match="bc anchor needs the batch"):
+        pg_update(
+            build_policy(PolicyConfig(hidden=(8,), taps=2), obs_dim=d, action_dim=2),
+            None, {**batch, "labels": None}, TrainConfig(bc={}), n)
+    with pytest.raises(ValueError, match="clearance"):
+        pg_update(build_policy(PolicyConfig(hidden=(8,), taps=2), obs_dim=d, action_dim=2),
+                  None, batch, TrainConfig(bc={"near_weight": 10.0}), n)
+    for bad, msg in (({"coef": 0.0}, "bc.coef"), ({"coef": math.nan}, "bc.coef"),
+                     ({"expert": "oracle"}, "bc.expert"), ({"near_weight": 0.5}, "bc.near_")):
+        with pytest.raises(ValueError, match=msg):
+            BCConfig(**bad)
+
+
+def test_bc_anchored_gpg_stage_trains_end_to_end_and_resumes(tmp_path):
+    bc = {"expert": "safe_hungarian", "coef": 10.0, "near_weight": 10.0, "near_gap": 0.3}
+    spec = tiny_spec(task="disks/single_integrator_5", iterations=3, checkpoint_every=1)
+    plain = weights(train(load_spec(spec), tmp_path / "plain", progress=False))
+    spec["defaults"]["bc"] = bc
+    whole = weights(train(load_spec(spec), tmp_path / "whole", progress=False))
+    assert not all(torch.equal(plain[k], whole[k]) for k in plain)
+    train(load_spec(spec), tmp_path / "killed", progress=False, max_iterations=2)
+    resumed = weights(train(load_spec(spec), tmp_path / "killed", resume=True, progress=False))
+    assert all(torch.equal(whole[k], resumed[k]) for k in whole)
+    import csv
+    rows = list(csv.DictReader(open(tmp_path / "whole" / "log.csv")))
+    assert len(rows) == 3 and all(float(r["bc_loss"]) > 0 for r in rows)
+
+
 @pytest.mark.parametrize("ppo", [None, {"epochs": 1, "minibatches": 2}])
 def test_difference_credit_trains_and_differs_from_team_credit(tmp_path, ppo):
     team = weights(train(load_spec(tiny_spec(baseline="hold", ppo=ppo)), tmp_path / "t",
@@ -319,7 +401,7 @@ def test_fine_tunes_on_quadrotors(tmp_path):
     assert sensing_of(ckpt["metadata"])["sense_goals"] == 2
     bad = tiny_spec(task="quadrotors/random_10", task_overrides=over,
                     imitation={"expert": "safe_hungarian", "iterations": 1})
-    with pytest.raises(ValueError, match="imitation needs a disks task"):
+    with pytest.raises(ValueError, match="imitation and bc need a disks task"):
         train(load_spec(bad), tmp_path / "bad", progress=False)
 
 

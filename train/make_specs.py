@@ -50,6 +50,18 @@ FREE_GOALS = TEN_ROBOTS
 # point mass 0.99/0.57 -> 0.94/0.69, obstacles 1.00/0.44 -> 0.99/0.64. Weight 30 was worse
 # for the point mass (0.88/0.65), and a 0.3 m gap worse for obstacles (0.99/0.57).
 NEAR = TEN_ROBOTS
+# GPG stages that keep a behaviour-cloning anchor in their loss (TrainConfig.bc, DAPG-style):
+# the policy's own sampled episodes, labelled by the DAgger expert, with the anchor's squared
+# error (near-contact weighted as in NEAR) added at `coef` x. Tried on the 10-robot students
+# (40 GPG iterations, lr 1e-4, from the same DAgger student; at coef 100 the anchor's gradient
+# is ~7x the policy gradient's). Stage evaluations (100 episodes), coverage / strict, obstacles:
+# DAgger alone 0.95/0.64, no anchor 0.94/0.61, coef 10 0.98/0.66, 100 0.99/0.70, 1000
+# 0.96/0.67. On 300 other episodes (seed 5000) the gain is gone: obstacles DAgger alone
+# 0.97/0.65, shipped 0.97/0.62, coef 100 0.99/0.62; point mass 0.97/0.64, 0.98/0.68 and
+# 0.98/0.64. So no shipped spec uses it.
+ANCHORED: dict[tuple[str, int], dict[str, float]] = {}
+ANCHOR = ("bc = {{ expert = \"safe_hungarian\", expert_kwargs = {{ tau = 0.15, robot_margin = "
+          "{margin} }}, coef = {coef}, near_weight = 10.0, near_gap = 0.2 }}\n")
 # An appended GPG stage; `extra` holds lines only some stages set.
 GPG_STAGE = """
 [[stages]]
@@ -87,7 +99,7 @@ iterations = {pg}
 lr = {pg_lr}
 log_std = -2.0
 eval_episodes = 100
-"""
+{bc}"""
 
 
 def main() -> None:
@@ -99,7 +111,9 @@ def main() -> None:
             knobs.update(RETUNED.get((setting, n), {}))
             free = ", sense_free_goals = true" if (setting, n) in FREE_GOALS else ""
             near = ", near_weight = 10.0, near_gap = 0.2" if (setting, n) in NEAR else ""
-            text = TEMPLATE.format(setting=setting, n=n, m=n - 1, free=free, near=near,
+            anchored = ANCHORED.get((setting, n))
+            bc = "" if anchored is None else ANCHOR.format(margin=knobs["margin"], **anchored)
+            text = TEMPLATE.format(setting=setting, n=n, m=n - 1, free=free, near=near, bc=bc,
                                    **knobs)
             if (setting, n) in EXTRA_GPG:
                 text += GPG_STAGE.format(name="gpg2", iterations=EXTRA_GPG[setting, n],

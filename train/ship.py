@@ -34,7 +34,9 @@ def describe(stage) -> str:
         parts.append(f"GPG policy gradient {stage.iterations} it x {stage.batch_episodes} "
                      f"episodes, lr {stage.lr}, {stage.reward} reward, collision penalty "
                      f"{stage.collision_penalty}, {stage.baseline} baseline, {stage.credit} "
-                     f"credit" + (", PPO" if stage.ppo else ""))
+                     f"credit" + (", PPO" if stage.ppo else "")
+                     + (f", behaviour-cloning anchor {stage.bc.coef} x MSE to {stage.bc.expert}"
+                        if stage.bc else ""))
     return f"{stage.name}: " + " + ".join(parts)
 
 
