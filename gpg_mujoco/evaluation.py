@@ -156,10 +156,15 @@ def avoid_obstacles(world: DiskWorld, v: np.ndarray, margin: float = 0.3) -> np.
     return v * np.minimum(1.0, speed / np.maximum(norm, 1e-9))
 
 
-def separate_robots(world: DiskWorld, v: np.ndarray, margin: float = 0.12) -> np.ndarray:
+def separate_robots(world: DiskWorld, v: np.ndarray, margin: float = 0.12,
+                    push: float = 0.0) -> np.ndarray:
     """Remove the approaching component of velocity between robots closer than 2r + margin.
 
-    Sparse over the pairs within reach (KD-tree per episode), so it runs at any N.
+    With `push` > 0 (m/s) such robots are also pushed apart, at up to `push` at contact
+    (linear in the gap, as the removal is). Removal alone leaves contact marginally stable:
+    a robot that imitates it with a small bias towards a neighbour drifts into it, while the
+    push gives the imitated behaviour a restoring force. Sparse over the pairs within reach
+    (KD-tree per episode), so it runs at any N.
     """
     cfg = world.config
     pos = world.positions
@@ -177,8 +182,8 @@ def separate_robots(world: DiskWorld, v: np.ndarray, margin: float = 0.12) -> np
         # i is pushed along +n when closing on j, j along -n when closing on i
         close_i = np.maximum(0.0, -(v[b, i] * n).sum(-1, keepdims=True))
         close_j = np.maximum(0.0, (v[b, j] * n).sum(-1, keepdims=True))
-        np.add.at(out[b], i, w * close_i * n)
-        np.add.at(out[b], j, -w * close_j * n)
+        np.add.at(out[b], i, w * (close_i + push) * n)
+        np.add.at(out[b], j, -w * (close_j + push) * n)
     return out
 
 
@@ -202,7 +207,8 @@ def nearest_free_goals(world: DiskWorld) -> tuple[np.ndarray, np.ndarray]:
 
 
 def local_greedy_controller(world: DiskWorld, tau: float = 0.15, robot_margin: float = 0.12,
-                            obstacle_margin: float = 0.3, safety: bool = True) -> np.ndarray:
+                            obstacle_margin: float = 0.3, safety: bool = True,
+                            robot_push: float = 0.0) -> np.ndarray:
     """Decentralised reference and imitation expert: full speed to the nearest free goal.
 
     Every input is local (the nearest unoccupied goal, the robots about to touch, nearby
@@ -214,14 +220,14 @@ def local_greedy_controller(world: DiskWorld, tau: float = 0.15, robot_margin: f
     v = _goal_seeking(target - world.positions, cfg.max_speed, tau)
     if safety:
         v = avoid_obstacles(world, v, margin=obstacle_margin)
-        v = separate_robots(world, v, margin=robot_margin)
+        v = separate_robots(world, v, margin=robot_margin, push=robot_push)
     return velocity_command(world, v)
 
 
 def capt_replan_expert(world: DiskWorld, tau: float = 0.5, speed_fraction: float = 1.0,
                        safety: bool = True, shared: bool = True,
                        greedy: bool = False, robot_margin: float = 0.12,
-                       obstacle_margin: float = 0.3) -> np.ndarray:
+                       obstacle_margin: float = 0.3, robot_push: float = 0.0) -> np.ndarray:
     """Collision-aware imitation expert, re-planned from the current state every call.
 
     CAPT from the current positions: squared-distance assignment and one shared time scaling
@@ -242,7 +248,7 @@ def capt_replan_expert(world: DiskWorld, tau: float = 0.5, speed_fraction: float
     v = delta / t_f
     if safety:
         v = avoid_obstacles(world, v, margin=obstacle_margin)
-        v = separate_robots(world, v, margin=robot_margin)
+        v = separate_robots(world, v, margin=robot_margin, push=robot_push)
     return velocity_command(world, v)
 
 

@@ -116,6 +116,31 @@ def test_expert_baselines_succeed():
         assert s["coverage_success"]["mean"] == 1.0, method
 
 
+def test_robot_separation_push_restores_a_gap_and_removal_alone_does_not():
+    """Removal only stops closing; `push` drives robots inside the margin apart (linear in the
+    gap, zero at the margin) and leaves robots beyond it alone."""
+    from types import SimpleNamespace
+
+    from gpg_mujoco.evaluation import separate_robots
+
+    cfg = load_task("disks/single_integrator_3")
+    r = cfg.robot_radius
+    # robots 0 and 1 with a 5 cm gap on the x axis, robot 2 far away (the rule reads only
+    # the config and the positions)
+    world = SimpleNamespace(config=cfg, positions=np.array([[[0.0, 0.0], [2 * r + 0.05, 0.0],
+                                                             [3.0, 3.0]]]))
+    v = np.zeros((1, 3, 2))
+    v[0, 0] = [0.4, 0.0]   # robot 0 heads into robot 1
+    stopped = separate_robots(world, v, margin=0.2)
+    assert stopped[0, 0, 0] == pytest.approx(0.4 * (1 - 0.75))   # 75 % of closing removed
+    np.testing.assert_array_equal(stopped[0, 1:], 0.0)
+    pushed = separate_robots(world, v, margin=0.2, push=0.5)
+    assert pushed[0, 0, 0] == pytest.approx(0.1 - 0.75 * 0.5)     # now moves away
+    assert pushed[0, 1, 0] == pytest.approx(0.75 * 0.5)
+    np.testing.assert_array_equal(pushed[0, 2], 0.0)
+    np.testing.assert_array_equal(pushed[..., 1], 0.0)
+
+
 def test_wilson_interval():
     lo, hi = wilson(50, 100)
     assert lo == pytest.approx(0.404, abs=1e-3) and hi == pytest.approx(0.596, abs=1e-3)

@@ -89,7 +89,7 @@ name = "dagger"
 iterations = 0
 eval_episodes = 100
 imitation = {{ expert = "safe_hungarian", \
-expert_kwargs = {{ tau = 0.15, robot_margin = {margin} }}, iterations = {dagger}, \
+expert_kwargs = {{ tau = 0.15, robot_margin = {margin}{push} }}, iterations = {dagger}, \
 beta_start = 1.0, beta_end = 0.0, buffer = 8, epochs = {epochs}, lr = 1e-3{near} }}
 
 [[stages]]
@@ -107,7 +107,8 @@ def main() -> None:
     for setting in SETTINGS:
         for n in (3, 5, 10):
             knobs = {"dagger": {3: 80, 5: 100, 10: 100}[n], "pg": {3: 30, 5: 30, 10: 20}[n],
-                     "margin": 0.2, "pg_lr": 3e-5, "epochs": 2, "hidden": "[64, 64]"}
+                     "margin": 0.2, "pg_lr": 3e-5, "epochs": 2, "hidden": "[64, 64]",
+                     "push": ""}
             knobs.update(RETUNED.get((setting, n), {}))
             free = ", sense_free_goals = true" if (setting, n) in FREE_GOALS else ""
             near = ", near_weight = 10.0, near_gap = 0.2" if (setting, n) in NEAR else ""
