@@ -135,13 +135,18 @@ def _goal_seeking(delta: np.ndarray, speed: float, tau: float) -> np.ndarray:
     return speed * goal_seeking_action(np.zeros_like(delta), delta, speed, tau)
 
 
-def avoid_obstacles(world: DiskWorld, v: np.ndarray, margin: float = 0.3) -> np.ndarray:
-    """Remove the velocity component into nearby obstacles and slide along them instead."""
+def avoid_obstacles(world: DiskWorld, v: np.ndarray, margin: float = 0.3,
+                    push: float = 0.0) -> np.ndarray:
+    """Remove the velocity component into nearby obstacles and slide along them instead.
+
+    With `push` > 0 (m/s) a robot inside the margin is also pushed away from the obstacle, at
+    up to `push` at contact (the restoring force `separate_robots` explains)."""
     cfg = world.config
     if cfg.n_obstacles == 0:
         return v
     pos = world.positions
     speed = np.linalg.norm(v, axis=-1, keepdims=True)
+    away = np.zeros_like(v)
     for k in range(cfg.n_obstacles):
         rel = pos - world.obstacles[:, None, k, :]
         dist = np.linalg.norm(rel, axis=-1, keepdims=True)
@@ -152,8 +157,10 @@ def avoid_obstacles(world: DiskWorld, v: np.ndarray, margin: float = 0.3) -> np.
         t = np.concatenate([-n[..., 1:], n[..., :1]], axis=-1)
         side = np.where((v * t).sum(-1, keepdims=True) >= 0, 1.0, -1.0)
         v = v + w * inward * (n + side * t)
+        if push:
+            away += w * push * n
     norm = np.linalg.norm(v, axis=-1, keepdims=True)
-    return v * np.minimum(1.0, speed / np.maximum(norm, 1e-9))
+    return v * np.minimum(1.0, speed / np.maximum(norm, 1e-9)) + away
 
 
 def separate_robots(world: DiskWorld, v: np.ndarray, margin: float = 0.12,
@@ -208,7 +215,7 @@ def nearest_free_goals(world: DiskWorld) -> tuple[np.ndarray, np.ndarray]:
 
 def local_greedy_controller(world: DiskWorld, tau: float = 0.15, robot_margin: float = 0.12,
                             obstacle_margin: float = 0.3, safety: bool = True,
-                            robot_push: float = 0.0) -> np.ndarray:
+                            robot_push: float = 0.0, obstacle_push: float = 0.0) -> np.ndarray:
     """Decentralised reference and imitation expert: full speed to the nearest free goal.
 
     Every input is local (the nearest unoccupied goal, the robots about to touch, nearby
@@ -219,7 +226,7 @@ def local_greedy_controller(world: DiskWorld, tau: float = 0.15, robot_margin: f
     target, _ = nearest_free_goals(world)
     v = _goal_seeking(target - world.positions, cfg.max_speed, tau)
     if safety:
-        v = avoid_obstacles(world, v, margin=obstacle_margin)
+        v = avoid_obstacles(world, v, margin=obstacle_margin, push=obstacle_push)
         v = separate_robots(world, v, margin=robot_margin, push=robot_push)
     return velocity_command(world, v)
 
@@ -227,7 +234,8 @@ def local_greedy_controller(world: DiskWorld, tau: float = 0.15, robot_margin: f
 def capt_replan_expert(world: DiskWorld, tau: float = 0.5, speed_fraction: float = 1.0,
                        safety: bool = True, shared: bool = True,
                        greedy: bool = False, robot_margin: float = 0.12,
-                       obstacle_margin: float = 0.3, robot_push: float = 0.0) -> np.ndarray:
+                       obstacle_margin: float = 0.3, robot_push: float = 0.0,
+                       obstacle_push: float = 0.0) -> np.ndarray:
     """Collision-aware imitation expert, re-planned from the current state every call.
 
     CAPT from the current positions: squared-distance assignment and one shared time scaling
@@ -247,7 +255,7 @@ def capt_replan_expert(world: DiskWorld, tau: float = 0.5, speed_fraction: float
     t_f = np.maximum(longest / v_max, tau)
     v = delta / t_f
     if safety:
-        v = avoid_obstacles(world, v, margin=obstacle_margin)
+        v = avoid_obstacles(world, v, margin=obstacle_margin, push=obstacle_push)
         v = separate_robots(world, v, margin=robot_margin, push=robot_push)
     return velocity_command(world, v)
 

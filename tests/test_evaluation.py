@@ -141,6 +141,25 @@ def test_robot_separation_push_restores_a_gap_and_removal_alone_does_not():
     np.testing.assert_array_equal(pushed[..., 1], 0.0)
 
 
+def test_obstacle_push_moves_a_resting_robot_out_of_the_margin():
+    from types import SimpleNamespace
+
+    from gpg_mujoco.evaluation import avoid_obstacles
+
+    cfg = load_task("disks/obstacles_5")
+    gap = 0.1  # robot 0 rests 10 cm from the first obstacle's surface; robot 1 is far away
+    reach = cfg.robot_radius + cfg.obstacle_radius
+    obstacles = np.zeros((1, cfg.n_obstacles, 2)) + 50.0
+    obstacles[0, 0] = [0.0, 0.0]
+    world = SimpleNamespace(config=cfg, obstacles=obstacles,
+                            positions=np.array([[[reach + gap, 0.0], [-9.0, -9.0]]]))
+    rest = np.zeros((1, 2, 2))
+    np.testing.assert_array_equal(avoid_obstacles(world, rest, margin=0.3), 0.0)
+    pushed = avoid_obstacles(world, rest, margin=0.3, push=0.5)
+    np.testing.assert_allclose(pushed[0, 0], [0.5 * (1 - gap / 0.3), 0.0])  # straight out
+    np.testing.assert_array_equal(pushed[0, 1], 0.0)
+
+
 def test_wilson_interval():
     lo, hi = wilson(50, 100)
     assert lo == pytest.approx(0.404, abs=1e-3) and hi == pytest.approx(0.596, abs=1e-3)

@@ -25,7 +25,18 @@ RETUNED = {
     # the point mass's stage evaluation 0.94/0.69 -> 0.98/0.71 (coverage / strict); 40 GPG
     # iterations instead of 20 gave 0.98/0.69, 200 DAgger iterations x 2 epochs 0.98/0.70
     # (0.98/0.76 before its GPG stage). 128 wide did not help obstacles (0.94/0.57).
-    ("point_mass", 10): {"dagger": 150, "epochs": 3, "hidden": "[128, 128]"},
+    # The expert's push (see obstacles_10 below) lifts the point mass from 0.98/0.68 to
+    # 0.98/0.92 on the same 300 episodes; 256 wide without it gave 0.98/0.69 (DAgger alone).
+    ("point_mass", 10): {"dagger": 150, "epochs": 3, "hidden": "[128, 128]",
+                         "push": ", robot_push = 0.5"},
+    # The expert also pushes robots inside its 0.2 m margin apart (robot_push = 0.5 m/s at
+    # contact; it still covers every goal with no collision in 100 of 100 episodes). Its
+    # removal-only rule left contact marginally stable: the student's small bias towards a
+    # neighbour drifted into it. 300 episodes (seed 5000), coverage / strict: 0.97/0.62 ->
+    # 0.99/0.73. Not helped (same 300 episodes): 128 or 256 wide (DAgger alone 0.95/0.60;
+    # stage evaluation 0.97/0.66), DAgger towards the observable local_greedy expert with
+    # 200-step episodes (1.00/0.61), 30 more DAgger iterations at lr 1e-4 (0.98/0.66).
+    ("obstacles", 10): {"push": ", robot_push = 0.5"},
 }
 # A second, longer GPG stage after the first (obstacles_5 only). The 10-robot settings, with
 # free goals, stop after the first: a second one lowered every 10-robot student (stage
