@@ -42,6 +42,15 @@ def tiny_spec(**over) -> dict:
     return {"defaults": defaults}
 
 
+def synthetic_batch(t: int, b: int, n: int, d: int) -> tuple[dict, torch.Generator]:
+    """Random features on a fully connected graph of n robots (T x B team-steps), and the
+    generator to draw the rest of the batch from."""
+    gen = torch.Generator().manual_seed(0)
+    return {"features": torch.randn(t, b, n, d, generator=gen),
+            "graph": torch.arange(n).repeat(t, b, 1)[..., None].expand(t, b, n, 2).clone(),
+            }, gen
+
+
 def weights(path) -> dict[str, torch.Tensor]:
     policy, _ = load_policy(path)
     return policy.state_dict()
@@ -152,12 +161,10 @@ def test_clearance_is_the_gap_to_the_nearest_robot_or_obstacle_surface():
 def test_near_contact_weighting_changes_only_the_near_samples_weight():
     from gpg_mujoco.policy import PolicyConfig, build_policy
 
-    gen = torch.Generator().manual_seed(0)
     t, b, n, d = 4, 2, 3, 5
-    batch = {"features": torch.randn(t, b, n, d, generator=gen),
-             "graph": torch.arange(n).repeat(t, b, 1)[..., None].expand(t, b, n, 2).clone(),
-             "labels": torch.randn(t, b, n, 2, generator=gen),
-             "clearance": torch.rand(t, b, n, generator=gen)}
+    batch, gen = synthetic_batch(t, b, n, d)
+    batch.update(labels=torch.randn(t, b, n, 2, generator=gen),
+                 clearance=torch.rand(t, b, n, generator=gen))
 
     def step(im, clearance=None):
         torch.manual_seed(0)
@@ -240,13 +247,11 @@ def test_bc_anchor_batch_is_the_policys_own_episode_labelled_by_the_expert():
 def test_bc_anchor_pulls_the_policy_mean_towards_the_labels():
     from gpg_mujoco.policy import PolicyConfig, build_policy
 
-    gen = torch.Generator().manual_seed(0)
     t, b, n, d = 6, 4, 3, 5
-    batch = {"features": torch.randn(t, b, n, d, generator=gen),
-             "graph": torch.arange(n).repeat(t, b, 1)[..., None].expand(t, b, n, 2).clone(),
-             "actions": torch.randn(t, b, n, 2, generator=gen),
-             "labels": torch.randn(t, b, n, 2, generator=gen).clamp(-1, 1),
-             "rewards": torch.randn(t, b, generator=gen).numpy()}
+    batch, gen = synthetic_batch(t, b, n, d)
+    batch.update(actions=torch.randn(t, b, n, 2, generator=gen),
+                 labels=torch.randn(t, b, n, 2, generator=gen).clamp(-1, 1),
+                 rewards=torch.randn(t, b, generator=gen).numpy())
 
     def run(bc, steps=30, ppo=None):
         torch.manual_seed(0)
