@@ -33,10 +33,12 @@ RETUNED = {
     # contact; it still covers every goal with no collision in 100 of 100 episodes). Its
     # removal-only rule left contact marginally stable: the student's small bias towards a
     # neighbour drifted into it. 300 episodes (seed 5000), coverage / strict: 0.97/0.62 ->
-    # 0.99/0.73. Not helped (same 300 episodes): 128 or 256 wide (DAgger alone 0.95/0.60;
-    # stage evaluation 0.97/0.66), DAgger towards the observable local_greedy expert with
-    # 200-step episodes (1.00/0.61), 30 more DAgger iterations at lr 1e-4 (0.98/0.66).
-    ("obstacles", 10): {"push": ", robot_push = 0.5"},
+    # 0.99/0.73 (0.2 m margin). Not helped (same 300 episodes): 128 or 256 wide (DAgger
+    # alone 0.95/0.60; stage evaluation 0.97/0.66), DAgger towards the observable local_greedy
+    # expert with 200-step episodes (1.00/0.61), 30 more DAgger iterations at lr 1e-4
+    # (0.98/0.66), and pushing robots off obstacles as well (obstacle_push = 0.5: 0.97/0.67).
+    # A 0.3 m margin with the push gives 0.94/0.77 (shipped); push 1.0 at 0.2 m 0.94/0.70.
+    ("obstacles", 10): {"margin": 0.3, "push": ", robot_push = 0.5"},
 }
 # A second, longer GPG stage after the first (obstacles_5 only). The 10-robot settings, with
 # free goals, stop after the first: a second one lowered every 10-robot student (stage
