@@ -82,17 +82,34 @@ CREDITS = ("team", "difference")      # see `pg_update`
 # ------------------------------------------------------------------------------------------
 
 
-def _check_near(near_weight: float, near_gap: float, where: str) -> None:
-    if not (math.isfinite(near_weight) and near_weight >= 1.0):
-        raise ValueError(f"{where}.near_weight must be a finite number >= 1, "
-                         f"got {near_weight!r}")
-    if not (math.isfinite(near_gap) and near_gap >= 0.0):
-        raise ValueError(f"{where}.near_gap must be a finite number >= 0 (metres), "
-                         f"got {near_gap!r}")
+class _NearContactWeighting:
+    """Shared by the losses that weigh near-contact robot-steps: robot-steps whose gap to the
+    nearest sensed robot or obstacle surface is below `near_gap` (m) weigh `near_weight`
+    times the others. The dataclass declares the two fields."""
+
+    near_weight: float
+    near_gap: float
+
+    def _check_near(self, where: str) -> None:
+        if not (math.isfinite(self.near_weight) and self.near_weight >= 1.0):
+            raise ValueError(f"{where}.near_weight must be a finite number >= 1, "
+                             f"got {self.near_weight!r}")
+        if not (math.isfinite(self.near_gap) and self.near_gap >= 0.0):
+            raise ValueError(f"{where}.near_gap must be a finite number >= 0 (metres), "
+                             f"got {self.near_gap!r}")
+
+    @property
+    def weighted(self) -> bool:
+        """Whether the loss weighs near-contact robot-steps (and so needs their clearance)."""
+        return self.near_weight != 1.0
+
+    def weights(self, clearance: torch.Tensor) -> torch.Tensor:
+        """Per robot-step loss weights: `near_weight` where the gap is below `near_gap`."""
+        return torch.where(clearance < self.near_gap, self.near_weight, 1.0)
 
 
 @dataclass
-class ImitationConfig:
+class ImitationConfig(_NearContactWeighting):
     """DAgger warm start towards `expert` (a key of EXPERTS)."""
 
     expert: str = "capt_replan"
@@ -112,16 +129,11 @@ class ImitationConfig:
     near_gap: float = 0.2
 
     def __post_init__(self) -> None:
-        _check_near(self.near_weight, self.near_gap, "imitation")
-
-    @property
-    def weighted(self) -> bool:
-        """Whether the loss weighs near-contact robot-steps (and so needs their clearance)."""
-        return self.near_weight != 1.0
+        self._check_near("imitation")
 
 
 @dataclass
-class BCConfig:
+class BCConfig(_NearContactWeighting):
     """Behaviour-cloning anchor kept in a GPG stage's loss (as in DAPG, Rajeswaran et al.).
 
     The stage stays on-policy policy-gradient training: its batches are the policy's own
@@ -143,12 +155,7 @@ class BCConfig:
             raise ValueError(f"bc.coef must be a finite number > 0, got {self.coef!r}")
         if self.expert not in EXPERTS:
             raise ValueError(f"unknown bc.expert {self.expert!r}; choose from {sorted(EXPERTS)}")
-        _check_near(self.near_weight, self.near_gap, "bc")
-
-    @property
-    def weighted(self) -> bool:
-        """Whether the anchor weighs near-contact robot-steps (and so needs their clearance)."""
-        return self.near_weight != 1.0
+        self._check_near("bc")
 
 
 @dataclass
@@ -397,8 +404,7 @@ def pg_update(policy: torch.nn.Module, optimizer: torch.optim.Optimizer, batch: 
         if index is not None:
             f, g, y = f[:, index], g[:, index], y[:, index]
             gap = None if gap is None else gap[:, index]
-        w = (near_weights(gap.flatten(0, 1), cfg.bc.near_weight, cfg.bc.near_gap)
-             if cfg.bc.weighted else None)
+        w = cfg.bc.weights(gap.flatten(0, 1)) if cfg.bc.weighted else None
         return clone_loss(policy(f.flatten(0, 1), g.flatten(0, 1)), y.flatten(0, 1), w)
 
     if cfg.ppo is None:
@@ -437,12 +443,6 @@ def pg_update(policy: torch.nn.Module, optimizer: torch.optim.Optimizer, batch: 
     return stats
 
 
-def near_weights(clearance: torch.Tensor, near_weight: float, near_gap: float
-                 ) -> torch.Tensor:
-    """Per robot-step loss weights: `near_weight` where the gap is below `near_gap`, else 1."""
-    return torch.where(clearance < near_gap, near_weight, 1.0)
-
-
 def clone_loss(mean: torch.Tensor, labels: torch.Tensor, w: torch.Tensor | None
                ) -> torch.Tensor:
     """Squared error of the policy mean to the expert labels, summed over the action's axes
@@ -464,7 +464,7 @@ def imitation_update(policy: torch.nn.Module, optimizer: torch.optim.Optimizer,
     y = y.reshape(t * b, *y.shape[2:])
     w = None
     if im.weighted:
-        w = near_weights(batch["clearance"].reshape(t * b, -1), im.near_weight, im.near_gap)
+        w = im.weights(batch["clearance"].reshape(t * b, -1))
     n_robots = f.shape[1]
     per = max(1, im.minibatch // n_robots)  # samples (team-steps) per minibatch
     gen = torch.Generator().manual_seed(int(np.random.SeedSequence(seed).generate_state(1)[0]))
