@@ -24,6 +24,7 @@ passing. Checkpoints are plain-type torch files loadable with ``weights_only=Tru
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import os
 import tempfile
@@ -158,6 +159,8 @@ def flat_neighbour_index(neighbours: torch.Tensor, n_robots: int) -> torch.Tenso
     all episodes at once.
     """
     b = neighbours.shape[0]
+    if b == 1:  # one episode (every large-N rollout): no offsets to add
+        return neighbours.long().reshape(n_robots, -1)
     offsets = torch.arange(b, device=neighbours.device, dtype=torch.long) * n_robots
     return (neighbours.long() + offsets.view(b, 1, 1)).reshape(b * n_robots, -1)
 
@@ -168,8 +171,18 @@ def graph_sum(x: torch.Tensor, flat_index: torch.Tensor) -> torch.Tensor:
     A sum over fixed-size bags (1-D index + offsets): at 2-3x the speed of torch's 2-D bags.
     """
     rows, d = flat_index.shape
-    offsets = torch.arange(0, rows * d, d, device=flat_index.device)
-    return F.embedding_bag(flat_index.reshape(-1), x, offsets, mode="sum")
+    return F.embedding_bag(flat_index.reshape(-1), x, _bag_offsets(rows, d, flat_index.device),
+                           mode="sum")
+
+
+@functools.lru_cache(maxsize=32)
+def _bag_offsets(rows: int, d: int, device: torch.device) -> torch.Tensor:
+    """Start of each robot's bag in the flat index (0, D, 2D, ...), built once per shape:
+    a forward pass asks for the same offsets 2(K-1) times per layer. Read-only for callers.
+    Built outside inference mode, so a tensor cached during evaluation can still be saved for
+    backward by a later training pass."""
+    with torch.inference_mode(False):
+        return torch.arange(0, rows * d, d, device=device)
 
 
 def graph_shift(x: torch.Tensor, flat_index: torch.Tensor) -> torch.Tensor:

@@ -270,6 +270,19 @@ def test_log_prob_is_sum_of_per_robot_log_probs_and_grads_flow(kind: str) -> Non
         assert p.grad is not None and p.grad.abs().sum() > 0, name
 
 
+def test_training_pass_after_an_inference_pass_of_the_same_shape() -> None:
+    """Evaluation (inference mode) and training share shapes, so whatever a forward pass
+    caches per shape must still be usable by autograd afterwards."""
+    policy = make("gnn")
+    g = torch.Generator().manual_seed(9)
+    feats = torch.randn(3, 6, OBS, generator=g)
+    neigh = torch.stack([knn_index(6, 3, g) for _ in range(3)])
+    with torch.inference_mode():
+        before = policy(feats, neigh)
+    policy.log_prob(feats, neigh, before.clone()).sum().backward()
+    assert all(p.grad is not None for p in policy.parameters())
+
+
 @pytest.mark.parametrize("kind", ["gnn", "mlp"])
 def test_batched_equals_per_episode(kind: str) -> None:
     policy = make(kind)
