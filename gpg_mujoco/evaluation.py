@@ -373,6 +373,7 @@ def rollout(controller: Controller, config: WorldConfig, episodes: int = 100, se
         final: dict[str, np.ndarray] = {}
         robot_coll = np.zeros(b, dtype=np.int64)
         obst_coll = np.zeros(b, dtype=np.int64)
+        touched = np.zeros((b, cfg.n_robots), dtype=bool)  # robots in >= 1 contact onset
         trace: list[np.ndarray] = []
         at: dict[int, np.ndarray] = {}
         wall = 0.0
@@ -391,6 +392,7 @@ def rollout(controller: Controller, config: WorldConfig, episodes: int = 100, se
             live = ~finished
             robot_coll += np.where(live, info["collisions"], 0)
             obst_coll += np.where(live, info["obstacle_collisions"], 0)
+            touched |= live[:, None] & (info["collisions_per_robot"] > 0)
             newly = live & info["all_covered"] & np.isnan(first_cover)
             first_cover[newly] = info["step"][newly] * dt
             near = live & (info["coverage"] >= 0.95) & np.isnan(first_95)
@@ -422,6 +424,9 @@ def rollout(controller: Controller, config: WorldConfig, episodes: int = 100, se
                 "collisions": collisions,
                 "robot_collisions": int(robot_coll[e]),
                 "obstacle_collisions": int(obst_coll[e]),
+                # Share of robots in at least one onset: tells a few jams (many onsets among
+                # a few robots) from contact spread over the whole swarm.
+                "robots_touched": float(touched[e].mean()),
                 "time_to_goals": float(first_cover[e]),
                 "time_to_95": float(first_95[e]),
                 "interventions": (int(interventions[e]) if interventions is not None

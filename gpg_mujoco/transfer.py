@@ -191,6 +191,8 @@ def run_study(policy_path: str | None, formations: list[str], sizes: list[int], 
             "time_to_95": float(np.nanmean([r["time_to_95"] for r in records]))
             if any(np.isfinite(r["time_to_95"]) for r in records) else math.nan,
             "collisions_per_robot": float(np.mean([r["collisions"] for r in records]) / n),
+            "robots_touched": float(np.mean([r.get("robots_touched", math.nan)
+                                             for r in records])),
             "decision_ms": 1e3 * float(np.mean([r["decision_time"] for r in records])),
         })
     (out / "transfer.json").write_text(json.dumps({"rows": rows, "policy": policy_path,
@@ -207,13 +209,14 @@ def write_outputs(rows: list[dict[str, Any]], out: Path) -> None:
     import matplotlib.pyplot as plt
 
     lines = ["| formation | N | method | coverage (mean / min) | coverage at 2 crossings | "
-             "success | time to 95% (s) | collisions / robot |",
-             "|---|---|---|---|---|---|---|---|"]
+             "success | time to 95% (s) | collisions / robot | robots touched |",
+             "|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         lines.append(f"| {r['formation']} | {r['n_robots']} | {r['method']} | "
                      f"{r['coverage']:.3f} / {r['coverage_min']:.3f} | "
                      f"{r.get('coverage_2x', math.nan):.3f} | {r['success']:.2f} | "
-                     f"{r['time_to_95']:.1f} | {r['collisions_per_robot']:.3f} |")
+                     f"{r['time_to_95']:.1f} | {r['collisions_per_robot']:.3f} | "
+                     f"{r.get('robots_touched', math.nan):.3f} |")
     (out / "transfer.md").write_text("\n".join(lines) + "\n")
     formations = list(dict.fromkeys(r["formation"] for r in rows))
     fig, axes = plt.subplots(1, len(formations), figsize=(3.2 * len(formations), 3.6),

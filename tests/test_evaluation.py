@@ -24,7 +24,8 @@ from gpg_mujoco.policy import PolicyConfig, build_policy, save_policy
 torch.set_num_threads(1)
 
 KEYS = {"method", "task", "n_robots", "seed", "coverage_success", "strict_success",
-        "coverage", "collisions", "time_to_goals", "decision_time", "code_version"}
+        "coverage", "collisions", "robots_touched", "time_to_goals", "decision_time",
+        "code_version"}
 
 
 def small(**over):
@@ -88,6 +89,7 @@ def test_collision_breaks_strict_but_not_coverage():
         ev.DiskWorld = orig
     assert rec["coverage_success"] and not rec["strict_success"]
     assert rec["collisions"] >= 1 and rec["robot_collisions"] >= 1
+    assert rec["robots_touched"] == 1.0  # both robots of the swap took part in an onset
 
 
 def test_records_are_well_formed_and_summary():
@@ -240,3 +242,8 @@ def test_transfer_horizon_scales_with_crossings():
                                     "method": "local_greedy", "seed": 0, "crossings": 2.0})
     assert short["steps"] == two
     assert rec["coverage_2x"] == short["coverage"] == short["coverage_2x"]
+    # Robots touched: whole robots, none without an onset, at most two per onset.
+    touched = rec["robots_touched"] * 30
+    assert touched == pytest.approx(round(touched))
+    assert (rec["collisions"] == 0) == (round(touched) == 0)
+    assert round(touched) <= 2 * rec["collisions"]
