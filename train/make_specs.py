@@ -37,8 +37,15 @@ RETUNED = {
     # alone 0.95/0.60; stage evaluation 0.97/0.66), DAgger towards the observable local_greedy
     # expert with 200-step episodes (1.00/0.61), 30 more DAgger iterations at lr 1e-4
     # (0.98/0.66), and pushing robots off obstacles as well (obstacle_push = 0.5: 0.97/0.67).
-    # A 0.3 m margin with the push gives 0.94/0.77 (shipped); push 1.0 at 0.2 m 0.94/0.70.
-    ("obstacles", 10): {"margin": 0.3, "push": ", robot_push = 0.5"},
+    # A 0.3 m margin with the push gives 0.94/0.77; push 1.0 at 0.2 m 0.94/0.70. With both,
+    # 128 wide and 150 DAgger iterations x 3 epochs (as the point mass) give 0.95/0.78 and a
+    # stage evaluation of 0.97/0.85 (shipped). On the 64-wide network, tried from the same
+    # spec: the expert's obstacle margin (default 0.3 m) at 0.2 m 0.97/0.79 (stage evaluation
+    # 0.93/0.75), at 0.15 m 0.96/0.73, at 0.4 m 0.95/0.74; robot push 0.7 0.91/0.76; obstacle
+    # push 0.2 0.96/0.77; and a 150-iteration strict GPG stage (log_std -2.5, collision
+    # penalty 20) after the first 0.91/0.74.
+    ("obstacles", 10): {"dagger": 150, "epochs": 3, "hidden": "[128, 128]", "margin": 0.3,
+                        "push": ", robot_push = 0.5"},
 }
 # A second, longer GPG stage after the first (obstacles_5 only). The 10-robot settings, with
 # free goals, stop after the first: a second one lowered every 10-robot student (stage
