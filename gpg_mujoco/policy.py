@@ -357,7 +357,12 @@ class _GaussianPolicy(nn.Module):
         robots and action dimensions; summing logs avoids the underflow of the product.
         `per_robot` keeps the robots apart: [B, N], each robot's log-probability.
         """
-        mean = self.forward(features, neighbours)
+        return self.log_prob_of_mean(self.forward(features, neighbours), actions, per_robot)
+
+    def log_prob_of_mean(self, mean: torch.Tensor, actions: torch.Tensor,
+                         per_robot: bool = False) -> torch.Tensor:
+        """`log_prob` for a mean already computed, so one forward pass can serve a loss that
+        also needs the mean (the behaviour-cloning anchor of a GPG stage)."""
         if actions.shape != mean.shape:
             raise ValueError(
                 f"actions shape {tuple(actions.shape)} does not match mean shape "

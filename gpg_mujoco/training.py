@@ -352,13 +352,20 @@ def log_prob_tb(policy: torch.nn.Module, batch: dict[str, Any],
                 index: torch.Tensor | None = None, per_robot: bool = False) -> torch.Tensor:
     """Joint (summed over robots) log-prob, shape (T, B') for episodes `index`; with
     `per_robot`, each robot's, (T, B', N)."""
+    return log_prob_and_mean_tb(policy, batch, index, per_robot)[0]
+
+
+def log_prob_and_mean_tb(policy: torch.nn.Module, batch: dict[str, Any],
+                         index: torch.Tensor | None = None, per_robot: bool = False
+                         ) -> tuple[torch.Tensor, torch.Tensor]:
+    """`log_prob_tb` and the policy mean it came from, (T*B', N, a), from one forward pass."""
     f, g, a = batch["features"], batch["graph"], batch["actions"]
     if index is not None:
         f, g, a = f[:, index], g[:, index], a[:, index]
     t, b = f.shape[:2]
-    lp = policy.log_prob(f.reshape(t * b, *f.shape[2:]), g.reshape(t * b, *g.shape[2:]),
-                         a.reshape(t * b, *a.shape[2:]), per_robot=per_robot)
-    return lp.view(t, b, -1) if per_robot else lp.view(t, b)
+    mean = policy(f.reshape(t * b, *f.shape[2:]), g.reshape(t * b, *g.shape[2:]))
+    lp = policy.log_prob_of_mean(mean, a.reshape(t * b, *a.shape[2:]), per_robot=per_robot)
+    return (lp.view(t, b, -1) if per_robot else lp.view(t, b)), mean
 
 
 def pg_update(policy: torch.nn.Module, optimizer: torch.optim.Optimizer, batch: dict[str, Any],
@@ -396,50 +403,45 @@ def pg_update(policy: torch.nn.Module, optimizer: torch.optim.Optimizer, batch: 
         raise ValueError("a near-contact weighted bc anchor needs the batch collected with "
                          "extras=('clearance',)")
 
-    def anchor(index: torch.Tensor | None = None) -> torch.Tensor:  # bc term of the loss
+    def with_anchor(loss: torch.Tensor, mean: torch.Tensor, index: torch.Tensor | None = None
+                    ) -> tuple[torch.Tensor, float]:
+        """The loss plus the bc anchor's term (on the same forward pass's mean), and the
+        anchor's own value (0 without one)."""
         if cfg.bc is None:
-            return torch.zeros(())
-        f, g, y = batch["features"], batch["graph"], batch["labels"]
-        gap = batch.get("clearance")
+            return loss, 0.0
+        y, gap = batch["labels"], batch.get("clearance")
         if index is not None:
-            f, g, y = f[:, index], g[:, index], y[:, index]
-            gap = None if gap is None else gap[:, index]
+            y, gap = y[:, index], None if gap is None else gap[:, index]
         w = cfg.bc.weights(gap.flatten(0, 1)) if cfg.bc.weighted else None
-        return clone_loss(policy(f.flatten(0, 1), g.flatten(0, 1)), y.flatten(0, 1), w)
+        bc = clone_loss(mean, y.flatten(0, 1), w)
+        return loss + cfg.bc.coef * bc, float(bc.detach())
 
     if cfg.ppo is None:
-        lp = log_prob_tb(policy, batch, per_robot=per_robot)
+        lp, mean = log_prob_and_mean_tb(policy, batch, per_robot=per_robot)
         entropy = policy.entropy(n_robots)
-        bc = anchor()
-        loss = -weighted(lp * adv) - cfg.entropy_coef * entropy
-        if cfg.bc is not None:
-            loss = loss + cfg.bc.coef * bc
+        loss, bc = with_anchor(-weighted(lp * adv) - cfg.entropy_coef * entropy, mean)
         optimizer.zero_grad()
         loss.backward()
         grad = torch.nn.utils.clip_grad_norm_(policy.parameters(), cfg.max_grad_norm)
         optimizer.step()
-        return {"loss": float(loss.detach()), "bc_loss": float(bc.detach()),
-                "grad_norm": float(grad)}
+        return {"loss": float(loss.detach()), "bc_loss": bc, "grad_norm": float(grad)}
     with torch.no_grad():
         old_lp = log_prob_tb(policy, batch, per_robot=per_robot)
     gen = torch.Generator().manual_seed(int(cfg.seed))
     for _ in range(cfg.ppo.epochs):
         perm = torch.randperm(b, generator=gen)
         for idx in perm.chunk(cfg.ppo.minibatches):
-            lp = log_prob_tb(policy, batch, idx, per_robot=per_robot)
+            lp, mean = log_prob_and_mean_tb(policy, batch, idx, per_robot=per_robot)
             ratio = torch.exp(lp - old_lp[:, idx])
             a = adv[:, idx]
             surr = torch.min(ratio * a, ratio.clamp(1 - cfg.ppo.clip, 1 + cfg.ppo.clip) * a)
-            bc = anchor(idx)
-            loss = -weighted(surr) - cfg.entropy_coef * policy.entropy(n_robots)
-            if cfg.bc is not None:
-                loss = loss + cfg.bc.coef * bc
+            loss, bc = with_anchor(
+                -weighted(surr) - cfg.entropy_coef * policy.entropy(n_robots), mean, idx)
             optimizer.zero_grad()
             loss.backward()
             grad = torch.nn.utils.clip_grad_norm_(policy.parameters(), cfg.max_grad_norm)
             optimizer.step()
-            stats = {"loss": float(loss.detach()), "bc_loss": float(bc.detach()),
-                     "grad_norm": float(grad)}
+            stats = {"loss": float(loss.detach()), "bc_loss": bc, "grad_norm": float(grad)}
     return stats
 
 
