@@ -90,6 +90,10 @@ class WorldConfig:
     # Sensed goals skip markers taken by another robot (one within goal_radius): a robot sees
     # which goals are occupied, as a camera would. Lets dense swarms stop chasing taken goals.
     sense_free_goals: bool = False
+    # Each sensed robot also shows its velocity relative to the observer: what a velocity
+    # obstacle needs (who is closing in, how fast), which positions alone give only by
+    # differencing over time. Appended after the other blocks, so older layouts are unchanged.
+    sense_robot_velocities: bool = False
     degree: int = 2                    # communication graph: nearest robots besides self
     goals: FormationSpec = field(default_factory=FormationSpec)
     starts: FormationSpec = field(default_factory=FormationSpec)

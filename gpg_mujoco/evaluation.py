@@ -42,7 +42,7 @@ from gpg_mujoco.world import DiskWorld
 
 Controller = Callable[[dict[str, np.ndarray], DiskWorld], np.ndarray]
 METHODS = ("gpg", "gpg_vo", "capt", "orca", "hungarian", "greedy", "capt_replan",
-           "safe_hungarian", "safe_greedy", "local_greedy")
+           "safe_hungarian", "safe_greedy", "local_greedy", "local_greedy_vo")
 
 
 # ------------------------------------------------------------------------------------------
@@ -231,6 +231,22 @@ def local_greedy_controller(world: DiskWorld, tau: float = 0.15, robot_margin: f
     return velocity_command(world, v)
 
 
+def local_greedy_vo_expert(world: DiskWorld, horizon: float = 1.0, radius_margin: float = 0.1,
+                           **greedy_kwargs: Any) -> np.ndarray:
+    """`local_greedy_controller` behind the VO safety layer (GPG+VO's backup, `safety.py`).
+
+    The nearest-free-goal rule alone jams in crowds (at N = 100 on the transfer layouts 0.9-1
+    of robots touch another); behind velocity obstacles it covers the same goals with next to
+    no contact. Still decentralised: ORCA uses each robot's nearby robots and their
+    velocities, which a graph policy reaches through its neighbours, so it can be imitated.
+    """
+    from gpg_mujoco.safety import VOSafetyLayer
+
+    layer = VOSafetyLayer(lambda obs, w: local_greedy_controller(w, **greedy_kwargs),
+                          horizon=horizon, radius_margin=radius_margin)
+    return layer({}, world)
+
+
 def capt_replan_expert(world: DiskWorld, tau: float = 0.5, speed_fraction: float = 1.0,
                        safety: bool = True, shared: bool = True,
                        greedy: bool = False, robot_margin: float = 0.12,
@@ -331,6 +347,8 @@ def make_controller(method: str, policy: torch.nn.Module | None = None,
         return lambda obs, world: capt_replan_expert(world, shared=False, greedy=True)
     if method == "local_greedy":
         return lambda obs, world: local_greedy_controller(world)
+    if method == "local_greedy_vo":
+        return lambda obs, world: local_greedy_vo_expert(world)
     raise ValueError(f"unknown method {method!r}; choose from {METHODS}")
 
 

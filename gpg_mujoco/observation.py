@@ -32,21 +32,25 @@ class ObservationLayout:
     sense_goals: int
     sense_obstacles: int
     free_goals: bool = False  # goal slots hold the nearest *unoccupied* goals
+    robot_velocities: bool = False  # a last block: the sensed robots' relative velocities
 
     @classmethod
     def from_config(cls, config: WorldConfig) -> ObservationLayout:
         return cls(config.dim, config.sense_robots, config.sense_goals, config.sense_obstacles,
-                   config.sense_free_goals)
+                   config.sense_free_goals, config.sense_robot_velocities)
 
     @property
     def blocks(self) -> list[tuple[str, int]]:
         """(name, width) of each block, in order: velocity, robots, goals, obstacles + masks."""
         d = self.dim
-        return [("velocity", d),
-                ("robots", d * self.sense_robots), ("robots_mask", self.sense_robots),
-                ("goals", d * self.sense_goals), ("goals_mask", self.sense_goals),
-                ("obstacles", d * self.sense_obstacles),
-                ("obstacles_mask", self.sense_obstacles)]
+        blocks = [("velocity", d),
+                  ("robots", d * self.sense_robots), ("robots_mask", self.sense_robots),
+                  ("goals", d * self.sense_goals), ("goals_mask", self.sense_goals),
+                  ("obstacles", d * self.sense_obstacles),
+                  ("obstacles_mask", self.sense_obstacles)]
+        if self.robot_velocities:
+            blocks.append(("robots_velocity", d * self.sense_robots))
+        return blocks
 
     @property
     def size(self) -> int:
@@ -55,8 +59,11 @@ class ObservationLayout:
     def to_dict(self) -> dict[str, int]:
         out = {"dim": self.dim, "sense_robots": self.sense_robots,
                "sense_goals": self.sense_goals, "sense_obstacles": self.sense_obstacles}
-        if self.free_goals:  # only when set, so layouts saved before the option still match
+        # Options only when set, so layouts saved before them still match.
+        if self.free_goals:
             out["free_goals"] = 1
+        if self.robot_velocities:
+            out["robot_velocities"] = 1
         return out
 
 
@@ -360,9 +367,16 @@ def observe(config: WorldConfig, positions: np.ndarray, velocities: np.ndarray,
     obst, obst_mask = _relative(obstacles, nb.obstacle_idx, nb.obstacle_dist, positions, config)
     graph = np.concatenate([np.broadcast_to(np.arange(n), (b, n))[..., None],
                             nb.robot_idx[:, :, :config.degree]], axis=2)
-    features = np.concatenate(
-        [velocities, rob.reshape(b, n, -1), rob_mask, goal.reshape(b, n, -1), goal_mask,
-         obst.reshape(b, n, -1), obst_mask], axis=2, dtype=np.float32)
-    return {"velocity": velocities, "robots": rob, "robots_mask": rob_mask, "goals": goal,
-            "goals_mask": goal_mask, "obstacles": obst, "obstacles_mask": obst_mask,
-            "graph": graph, "features": features}
+    blocks = [velocities, rob.reshape(b, n, -1), rob_mask, goal.reshape(b, n, -1), goal_mask,
+              obst.reshape(b, n, -1), obst_mask]
+    out = {"velocity": velocities, "robots": rob, "robots_mask": rob_mask, "goals": goal,
+           "goals_mask": goal_mask, "obstacles": obst, "obstacles_mask": obst_mask,
+           "graph": graph}
+    if config.sense_robot_velocities:  # v_j - v_i of each sensed robot j, zero where masked
+        rel_vel = _gather(velocities, nb.robot_idx[:, :, :ms])
+        rel_vel -= velocities[:, :, None, :]
+        rel_vel *= rob_mask[..., None]
+        out["robots_velocity"] = rel_vel
+        blocks.append(rel_vel.reshape(b, n, -1))
+    out["features"] = np.concatenate(blocks, axis=2, dtype=np.float32)
+    return out

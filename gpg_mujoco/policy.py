@@ -233,8 +233,10 @@ class GraphFilter(nn.Module):
         for tap in range(1, self.taps):
             # fold: A^tap X (exactly D^tap S^tap X); else S^tap X
             shifted = (graph_sum if fold else graph_shift)(shifted, flat_index)
-            z = z.addmm(shifted, w[:, tap * fin:(tap + 1) * fin].t(),
-                        alpha=float(d) ** -tap if fold else 1.0)
+            # In place: z is this layer's own buffer and no backward needs its old value;
+            # the out-of-place addmm copied z into a fresh [B*N, out] buffer every tap.
+            z.addmm_(shifted, w[:, tap * fin:(tap + 1) * fin].t(),
+                     alpha=float(d) ** -tap if fold else 1.0)
         return z
 
     def _forward_horner(self, x: torch.Tensor, flat_index: torch.Tensor) -> torch.Tensor:

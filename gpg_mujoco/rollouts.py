@@ -27,6 +27,7 @@ from gpg_mujoco.evaluation import (
     greedy_controller,
     hungarian_controller,
     local_greedy_controller,
+    local_greedy_vo_expert,
 )
 from gpg_mujoco.observation import DENSE_MAX
 from gpg_mujoco.tasks import sensing_world
@@ -40,6 +41,7 @@ EXPERTS = {  # name -> f(world, **expert_kwargs) -> normalised actions (B, N, di
     "safe_greedy": lambda world, **kw: capt_replan_expert(world, shared=False, greedy=True,
                                                           **kw),
     "local_greedy": lambda world, **kw: local_greedy_controller(world, **kw),
+    "local_greedy_vo": lambda world, **kw: local_greedy_vo_expert(world, **kw),
 }
 BACKENDS = ("inprocess", "ray")
 

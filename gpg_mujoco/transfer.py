@@ -221,8 +221,8 @@ def write_outputs(rows: list[dict[str, Any]], out: Path) -> None:
     formations = list(dict.fromkeys(r["formation"] for r in rows))
     fig, axes = plt.subplots(1, len(formations), figsize=(3.2 * len(formations), 3.6),
                              sharey=True, squeeze=False)
-    styles = {"gpg": "-o", "gpg_vo": "-D", "local_greedy": "-.x", "greedy": ":s",
-              "capt": "--^", "hungarian": ":v"}
+    styles = {"gpg": "-o", "gpg_vo": "-D", "local_greedy": "-.x", "local_greedy_vo": "-.+",
+              "greedy": ":s", "capt": "--^", "hungarian": ":v"}
     for ax, formation in zip(axes[0], formations, strict=True):
         for method, style in styles.items():
             pts = [(r["n_robots"], r["coverage"]) for r in rows
@@ -250,7 +250,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--sizes", nargs="+", type=int, default=list(SIZES))
     p.add_argument("--seeds", type=int, default=3)
     p.add_argument("--methods", nargs="+", default=["gpg", "greedy", "capt"],
-                   choices=[*POLICY_METHODS, "greedy", "capt", "hungarian", "local_greedy"])
+                   choices=[*POLICY_METHODS, "greedy", "capt", "hungarian", "local_greedy",
+                            "local_greedy_vo"])
     p.add_argument("--out", default="results/transfer",
                    help="results folder; <out>/cells.jsonl keeps finished episodes, so a "
                         "re-run with the same --out resumes")

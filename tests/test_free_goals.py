@@ -74,3 +74,16 @@ def test_local_greedy_covers_a_small_swarm(goals_name):
     rec = rollout(lambda obs, world: local_greedy_controller(world), cfg, episodes=2, seed=1)
     assert min(r["coverage"] for r in rec) >= 0.9
 
+
+
+def test_local_greedy_vo_keeps_a_crowd_apart():
+    """The VO-filtered expert covers a 30-robot block -> word layout as the plain rule does,
+    without the plain rule's contacts (28 onsets, 73 % of robots touched)."""
+    from gpg_mujoco import transfer
+
+    cells = {m: transfer.transfer_cell({"formation": "word", "n_robots": 30, "method": m,
+                                        "seed": 0, "crossings": 2.0})
+             for m in ("local_greedy", "local_greedy_vo")}
+    assert cells["local_greedy"]["collisions"] >= 10
+    assert cells["local_greedy_vo"]["coverage"] == 1.0
+    assert cells["local_greedy_vo"]["collisions"] <= 1

@@ -156,6 +156,31 @@ def test_observation_is_relative_and_graph_has_self_and_nearest():
                                 "sense_obstacles": 0}
 
 
+def test_sensed_robot_velocities_are_relative_and_appended():
+    """The option adds v_j - v_i of each sensed robot as the last block; the columns before
+    it are exactly the layout without the option, so older checkpoints read the same."""
+    goals = np.array([[0.0, 0.0], [2.0, 0.0], [0.0, 2.0]])
+    starts = np.array([[1.0, 1.0], [1.5, 1.0], [-1.0, 1.0]])
+    plain = DiskWorld(cfg(degree=1, sense_robots=2), goals=goals, starts=starts)
+    w = DiskWorld(cfg(degree=1, sense_robots=2, sense_robot_velocities=True), goals=goals,
+                  starts=starts)
+    plain.reset(), w.reset()
+    action = np.array([[0.5, 0.0], [-0.5, 0.2], [0.0, 0.0]])
+    p, o = plain.step(action).observation, w.step(action).observation
+    assert w.layout.size == plain.layout.size + 2 * 2
+    assert w.layout.blocks[-1] == ("robots_velocity", 4)
+    assert w.layout.to_dict() == {**plain.layout.to_dict(), "robot_velocities": 1}
+    np.testing.assert_array_equal(o["features"][..., :plain.layout.size], p["features"])
+    vel = w.velocities[0]
+    for i in range(3):
+        for slot, j in enumerate(o["graph"][0, i, 1:]):  # degree 1: the nearest robot
+            np.testing.assert_allclose(o["robots_velocity"][0, i, slot], vel[j] - vel[i])
+    # robot 0 senses 1 then 2; the features carry them flat, in that order
+    np.testing.assert_allclose(o["features"][0, 0, -4:],
+                               np.concatenate([vel[1] - vel[0], vel[2] - vel[0]]), rtol=1e-6)
+    assert np.abs(o["robots_velocity"]).max() > 0.1
+
+
 def test_sense_range_masks_far_entities():
     goals = np.array([[0.0, 0.0], [9.0, 0.0], [0.0, 9.0]])
     starts = np.array([[1.0, 0.0], [1.5, 0.0], [8.0, 8.0]])
