@@ -76,6 +76,40 @@ def difference_reward(goals: np.ndarray, positions: np.ndarray) -> np.ndarray:
     return out
 
 
+def free_difference_reward(goals: np.ndarray, positions: np.ndarray, goal_radius: float,
+                           cap: float) -> np.ndarray:
+    """`difference_reward` where a robot seated on a goal does not count for the other goals.
+
+    With the plain difference reward a robot queued behind seated robots earns nothing for
+    approaching the free goals beyond them: each such goal's nearest robot is a seated
+    neighbour, so the queued robot's credit is zero whether it moves or not, and holding still
+    (no contact) is its best reply: the crowd stage's stall. Here goal g's candidates are the
+    robots not seated on another goal (seated: within `goal_radius` of their nearest goal), so
+    a free goal credits the nearest unseated robot for closing in, and a seated robot keeps
+    its credit for its own goal. A goal with a single candidate credits it with `cap` (m), the
+    distance it would be left at without that robot.
+    """
+    b, n = positions.shape[:2]
+    g = goals.shape[1]
+    if n < 2:
+        raise ValueError(f"difference rewards need n_robots >= 2, got {n}")
+    if not cap > 0:
+        raise ValueError(f"cap must be > 0, got {cap!r}")
+    diff = goals[:, :, None, :] - positions[:, None, :, :]
+    d = np.sqrt(np.einsum("bgnd,bgnd->bgn", diff, diff))      # (B, G, N)
+    seat = d.argmin(axis=1)                                   # (B, N) each robot's nearest goal
+    seated = np.take_along_axis(d, seat[:, None, :], axis=1)[:, 0] <= goal_radius
+    elsewhere = seated[:, None, :] & (seat[:, None, :] != np.arange(g)[None, :, None])
+    d = np.where(elsewhere, np.inf, d)
+    two = np.partition(d, 1, axis=2)[..., :2]
+    nearest = d.argmin(axis=2)                                # (B, G)
+    runner_up = np.minimum(two[..., 1], two[..., 0] + cap)
+    gain = np.where(np.isfinite(two[..., 0]), runner_up - two[..., 0], 0.0) / g
+    out = np.zeros((b, n))
+    np.add.at(out, (np.arange(b)[:, None], nearest), gain)
+    return out
+
+
 def hold_reward(goals: np.ndarray, positions: np.ndarray, reward: str, goal_radius: float
                 ) -> np.ndarray:
     """The reward (B,) the current state earns per step if every robot holds still.

@@ -61,7 +61,8 @@ def make_world(config: Any, batch_size: int, seed: int) -> Any:
     return DiskWorld(config, batch_size=batch_size, seed=seed)
 
 
-EXTRAS = ("hold", "robot", "clearance")  # optional per-step records: see `collect`
+EXTRAS = ("hold", "robot", "robot_free", "clearance")  # optional per-step records: `collect`
+FREE_CREDIT_CAP = 2.5  # m: free_difference credit of a goal's only candidate (see reward.py)
 
 
 def clearance(obs: dict[str, np.ndarray], config: WorldConfig) -> np.ndarray:
@@ -112,8 +113,16 @@ def collect(policy: torch.nn.Module, world: DiskWorld, seed: list[int],
     wc = sensing_world(world.config)  # quadrotors: the embedded 3-D world
     # Per-robot credit (difference rewards, dense: training-sized teams) for disk worlds
     # with the shaped reward.
-    per_robot = "robot" in extras and supports_robot_credit(world.config)
-    shares = [rw.difference_reward(world.goals, world.positions)] if per_robot else []
+    per_robot = bool({"robot", "robot_free"} & set(extras)) and supports_robot_credit(
+        world.config)
+    if "robot_free" in extras:  # seated robots do not count for the other goals
+        def share() -> np.ndarray:
+            return rw.free_difference_reward(world.goals, world.positions,
+                                             world.config.goal_radius, FREE_CREDIT_CAP)
+    else:
+        def share() -> np.ndarray:
+            return rw.difference_reward(world.goals, world.positions)
+    shares = [share()] if per_robot else []
     robot_rewards = []
     with torch.no_grad():
         for _ in range(steps):
@@ -146,7 +155,7 @@ def collect(policy: torch.nn.Module, world: DiskWorld, seed: list[int],
             else:
                 coll.append(res.info["collisions"] + res.info["obstacle_collisions"])
             if per_robot:  # D_i of the new state, minus each robot's own collision onsets
-                shares.append(rw.difference_reward(world.goals, world.positions))
+                shares.append(share())
                 robot_rewards.append(shares[-1] - wc.collision_penalty
                                      * res.info["collisions_per_robot"])
             success = res.info["success"]

@@ -74,7 +74,7 @@ from gpg_mujoco.tasks import any_task_config, sensing_world
 
 CHECKPOINT_FORMAT = "gpg-mujoco-train-state"
 BASELINES = ("time", "hold", "none")  # see `advantages`
-CREDITS = ("team", "difference")      # see `pg_update`
+CREDITS = ("team", "difference", "free_difference")  # see `pg_update`
 
 
 # ------------------------------------------------------------------------------------------
@@ -190,7 +190,7 @@ class TrainConfig:
     reward: str = "shaped"             # "shaped" (dense) or "coverage" (eq. 2)
     collision_penalty: float = 1.0
     baseline: str = "time"             # "time" (batch mean per step), "hold" or "none"
-    credit: str = "team"               # "team" (the paper's) or "difference" (per robot)
+    credit: str = "team"               # "team" (the paper's), "difference" or "free_difference"
     log_std: float | None = None       # reset log_std to this at the start of the stage
     imitation: ImitationConfig | None = None
     bc: BCConfig | None = None         # behaviour-cloning anchor in the GPG loss
@@ -211,8 +211,8 @@ class TrainConfig:
             raise ValueError(f"baseline must be one of {BASELINES}, got {self.baseline!r}")
         if self.credit not in CREDITS:
             raise ValueError(f"credit must be one of {CREDITS}, got {self.credit!r}")
-        if self.credit == "difference" and self.reward != "shaped":
-            raise ValueError("credit 'difference' splits the shaped reward; set reward = "
+        if self.credit != "team" and self.reward != "shaped":
+            raise ValueError(f"credit {self.credit!r} splits the shaped reward; set reward = "
                              "'shaped'")
         if self.imitation is not None and self.imitation.expert not in EXPERTS:
             raise ValueError(f"unknown expert {self.imitation.expert!r}; "
@@ -376,12 +376,15 @@ def pg_update(policy: torch.nn.Module, optimizer: torch.optim.Optimizer, batch: 
     advantage. "difference": robot i's by the advantage of its own difference reward
     (`reward.difference_reward` minus its own collision onsets), so a robot is no longer
     credited with what the other robots did; the loss sums over robots as the team's does.
+    "free_difference": the same with `reward.free_difference_reward`, where robots seated on
+    a goal do not count for the others, so queued robots are credited for closing in.
     """
-    per_robot = cfg.credit == "difference"
+    per_robot = cfg.credit != "team"
     key = "robot_rewards" if per_robot else "rewards"
     if batch.get(key) is None:
-        raise ValueError("credit 'difference' needs per-robot rewards: one team size per "
-                         "stage, and the batch collected with extras=('robot',)")
+        raise ValueError(f"credit {cfg.credit!r} needs per-robot rewards: one team size per "
+                         "stage, and the batch collected with extras=('robot',) (or "
+                         "('robot_free',) for free_difference)")
     if cfg.baseline == "hold" and batch.get(
             "robot_hold_rewards" if per_robot else "hold_rewards") is None:
         raise ValueError("baseline 'hold' needs the batch collected with extras=('hold',) "
@@ -574,8 +577,8 @@ def train(stages: list[TrainConfig], out: str | os.PathLike[str], resume: bool =
                 raise ValueError(f"stage {i} ({st.name}): imitation and bc need a disks task "
                                  f"(the experts drive DiskWorlds); quadrotor stages are GPG "
                                  f"only")
-            if st.credit == "difference" and not supports_robot_credit(wc):
-                raise ValueError(f"stage {i} ({st.name}): credit 'difference' needs a disks "
+            if st.credit != "team" and not supports_robot_credit(wc):
+                raise ValueError(f"stage {i} ({st.name}): credit {st.credit!r} needs a disks "
                                  f"task with the shaped reward and 2..{DENSE_MAX} robots")
             lay = ObservationLayout.from_config(sensing_world(wc)).to_dict()
             if lay != layout:
@@ -627,6 +630,7 @@ def train(stages: list[TrainConfig], out: str | os.PathLike[str], resume: bool =
         chunks = plan_chunks(cfg.world_configs(), cfg.batch_episodes, cfg.rollout_chunks)
         # Records only the stage's estimator needs (per-robot ones carry their own rest values).
         extras = (("robot",) if cfg.credit == "difference"
+                  else ("robot_free",) if cfg.credit == "free_difference"
                   else ("hold",) if cfg.baseline == "hold" else ())
         if any(c is not None and c.weighted for c in (cfg.imitation, cfg.bc)):
             extras += ("clearance",)  # for a near-contact weighted imitation or bc loss
