@@ -76,38 +76,29 @@ def difference_reward(goals: np.ndarray, positions: np.ndarray) -> np.ndarray:
     return out
 
 
-def free_difference_reward(goals: np.ndarray, positions: np.ndarray, goal_radius: float,
-                           cap: float) -> np.ndarray:
-    """`difference_reward` where a robot seated on a goal does not count for the other goals.
+def free_goal_progress(goals: np.ndarray, positions: np.ndarray, goal_radius: float,
+                       cap: float) -> np.ndarray:
+    """Each robot's share (B, N): minus its distance to the nearest goal no *other* robot
+    occupies (the goal `sense_free_goals` shows it first), capped at `cap` (m).
 
-    With the plain difference reward a robot queued behind seated robots earns nothing for
-    approaching the free goals beyond them: each such goal's nearest robot is a seated
-    neighbour, so the queued robot's credit is zero whether it moves or not, and holding still
-    (no contact) is its best reply: the crowd stage's stall. Here goal g's candidates are the
-    robots not seated on another goal (seated: within `goal_radius` of their nearest goal), so
-    a free goal credits the nearest unseated robot for closing in, and a seated robot keeps
-    its credit for its own goal. A goal with a single candidate credits it with `cap` (m), the
-    distance it would be left at without that robot.
+    Difference rewards credit a goal to its nearest robot, so a robot queued behind seated
+    robots earns nothing for approaching the free goals beyond them (their nearest robot is a
+    seated neighbour) and holding still, with no contact, is its best reply: the crowd
+    stage's stall. Here every robot answers for exactly one goal, the one it is heading for,
+    and sitting on it is the best it can do, so neither hovering between goals nor waiting
+    pays. Occupied: a goal's nearest robot is within `goal_radius`. Divided by the number of
+    goals, as the difference reward's per-goal gains are, so a collision penalty weighs the
+    same against either.
     """
-    b, n = positions.shape[:2]
-    g = goals.shape[1]
-    if n < 2:
-        raise ValueError(f"difference rewards need n_robots >= 2, got {n}")
     if not cap > 0:
         raise ValueError(f"cap must be > 0, got {cap!r}")
+    n = positions.shape[1]
     diff = goals[:, :, None, :] - positions[:, None, :, :]
     d = np.sqrt(np.einsum("bgnd,bgnd->bgn", diff, diff))      # (B, G, N)
-    seat = d.argmin(axis=1)                                   # (B, N) each robot's nearest goal
-    seated = np.take_along_axis(d, seat[:, None, :], axis=1)[:, 0] <= goal_radius
-    elsewhere = seated[:, None, :] & (seat[:, None, :] != np.arange(g)[None, :, None])
-    d = np.where(elsewhere, np.inf, d)
-    two = np.partition(d, 1, axis=2)[..., :2]
-    nearest = d.argmin(axis=2)                                # (B, G)
-    runner_up = np.minimum(two[..., 1], two[..., 0] + cap)
-    gain = np.where(np.isfinite(two[..., 0]), runner_up - two[..., 0], 0.0) / g
-    out = np.zeros((b, n))
-    np.add.at(out, (np.arange(b)[:, None], nearest), gain)
-    return out
+    occupant = d.argmin(axis=2)                               # (B, G)
+    taken = (d.min(axis=2) <= goal_radius)[:, :, None] & (
+        occupant[:, :, None] != np.arange(n)[None, None, :])  # (B, G, N) by another robot
+    return -np.minimum(np.where(taken, np.inf, d).min(axis=1), cap) / goals.shape[1]
 
 
 def hold_reward(goals: np.ndarray, positions: np.ndarray, reward: str, goal_radius: float

@@ -61,8 +61,8 @@ def make_world(config: Any, batch_size: int, seed: int) -> Any:
     return DiskWorld(config, batch_size=batch_size, seed=seed)
 
 
-EXTRAS = ("hold", "robot", "robot_free", "clearance")  # optional per-step records: `collect`
-FREE_CREDIT_CAP = 2.5  # m: free_difference credit of a goal's only candidate (see reward.py)
+EXTRAS = ("hold", "robot", "robot_progress", "clearance")  # optional records: `collect`
+PROGRESS_CAP = 2.5  # m: free_progress credit floor, the transfer policies' sense_clip
 
 
 def clearance(obs: dict[str, np.ndarray], config: WorldConfig) -> np.ndarray:
@@ -113,12 +113,12 @@ def collect(policy: torch.nn.Module, world: DiskWorld, seed: list[int],
     wc = sensing_world(world.config)  # quadrotors: the embedded 3-D world
     # Per-robot credit (difference rewards, dense: training-sized teams) for disk worlds
     # with the shaped reward.
-    per_robot = bool({"robot", "robot_free"} & set(extras)) and supports_robot_credit(
+    per_robot = bool({"robot", "robot_progress"} & set(extras)) and supports_robot_credit(
         world.config)
-    if "robot_free" in extras:  # seated robots do not count for the other goals
+    if "robot_progress" in extras:  # each robot answers for its nearest free goal
         def share() -> np.ndarray:
-            return rw.free_difference_reward(world.goals, world.positions,
-                                             world.config.goal_radius, FREE_CREDIT_CAP)
+            return rw.free_goal_progress(world.goals, world.positions,
+                                         world.config.goal_radius, PROGRESS_CAP)
     else:
         def share() -> np.ndarray:
             return rw.difference_reward(world.goals, world.positions)

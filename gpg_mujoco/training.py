@@ -74,7 +74,7 @@ from gpg_mujoco.tasks import any_task_config, sensing_world
 
 CHECKPOINT_FORMAT = "gpg-mujoco-train-state"
 BASELINES = ("time", "hold", "none")  # see `advantages`
-CREDITS = ("team", "difference", "free_difference")  # see `pg_update`
+CREDITS = ("team", "difference", "free_progress")  # see `pg_update`
 
 
 # ------------------------------------------------------------------------------------------
@@ -190,7 +190,7 @@ class TrainConfig:
     reward: str = "shaped"             # "shaped" (dense) or "coverage" (eq. 2)
     collision_penalty: float = 1.0
     baseline: str = "time"             # "time" (batch mean per step), "hold" or "none"
-    credit: str = "team"               # "team" (the paper's), "difference" or "free_difference"
+    credit: str = "team"               # "team" (the paper's), "difference", "free_progress"
     log_std: float | None = None       # reset log_std to this at the start of the stage
     imitation: ImitationConfig | None = None
     bc: BCConfig | None = None         # behaviour-cloning anchor in the GPG loss
@@ -376,15 +376,16 @@ def pg_update(policy: torch.nn.Module, optimizer: torch.optim.Optimizer, batch: 
     advantage. "difference": robot i's by the advantage of its own difference reward
     (`reward.difference_reward` minus its own collision onsets), so a robot is no longer
     credited with what the other robots did; the loss sums over robots as the team's does.
-    "free_difference": the same with `reward.free_difference_reward`, where robots seated on
-    a goal do not count for the others, so queued robots are credited for closing in.
+    "free_progress": robot i's own share is `reward.free_goal_progress` (minus its distance
+    to its nearest free goal) instead, so a robot queued behind seated ones is credited for
+    closing in.
     """
     per_robot = cfg.credit != "team"
     key = "robot_rewards" if per_robot else "rewards"
     if batch.get(key) is None:
         raise ValueError(f"credit {cfg.credit!r} needs per-robot rewards: one team size per "
                          "stage, and the batch collected with extras=('robot',) (or "
-                         "('robot_free',) for free_difference)")
+                         "('robot_progress',) for free_progress)")
     if cfg.baseline == "hold" and batch.get(
             "robot_hold_rewards" if per_robot else "hold_rewards") is None:
         raise ValueError("baseline 'hold' needs the batch collected with extras=('hold',) "
@@ -630,7 +631,7 @@ def train(stages: list[TrainConfig], out: str | os.PathLike[str], resume: bool =
         chunks = plan_chunks(cfg.world_configs(), cfg.batch_episodes, cfg.rollout_chunks)
         # Records only the stage's estimator needs (per-robot ones carry their own rest values).
         extras = (("robot",) if cfg.credit == "difference"
-                  else ("robot_free",) if cfg.credit == "free_difference"
+                  else ("robot_progress",) if cfg.credit == "free_progress"
                   else ("hold",) if cfg.baseline == "hold" else ())
         if any(c is not None and c.weighted for c in (cfg.imitation, cfg.bc)):
             extras += ("clearance",)  # for a near-contact weighted imitation or bc loss

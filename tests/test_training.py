@@ -306,8 +306,15 @@ def test_difference_credit_trains_and_differs_from_team_credit(tmp_path, ppo):
     diff = weights(path)
     assert all(torch.isfinite(v).all() for v in diff.values())
     assert not all(torch.equal(team[k], diff[k]) for k in team)  # same episodes, other credit
+    if ppo is None:  # free-goal progress shares: the same batch, credited per robot otherwise
+        prog = weights(train(load_spec(tiny_spec(baseline="hold", credit="free_progress")),
+                             tmp_path / "p", progress=False))
+        assert all(torch.isfinite(v).all() for v in prog.values())
+        assert not all(torch.equal(prog[k], diff[k]) for k in diff)
     with pytest.raises(ValueError, match="difference"):
         TrainConfig(credit="difference", reward="coverage")
+    with pytest.raises(ValueError, match="free_progress"):
+        TrainConfig(credit="free_progress", reward="coverage")
     with pytest.raises(ValueError, match="credit must be one of"):
         TrainConfig(credit="shared")
     # an unsupported stage fails before any rollout, naming the limits

@@ -68,29 +68,26 @@ def test_difference_reward_hand_example_and_alignment():
         rw.difference_reward(goals, robots[:, :1])
 
 
-def test_free_difference_reward_credits_the_queued_robot():
+def test_free_goal_progress_credits_the_queued_robot():
     """A robot seated on goal 0 sits 0.6 m from the free goal 1; a robot queued 2 m behind
-    it gets nothing from the plain difference reward, and the free one credits its approach."""
+    it gets nothing from the difference reward, while its progress share counts its distance
+    to goal 1, the nearest goal no other robot occupies."""
     goals = np.array([[[0.0, 0.0], [0.6, 0.0], [5.0, 0.0]]])
     robots = np.array([[[0.05, 0.0], [2.6, 0.0], [5.0, 1.0]]])  # seated, queued, unseated
-    plain = rw.difference_reward(goals, robots)[0]
-    free = rw.free_difference_reward(goals, robots, goal_radius=0.15, cap=5.0)[0]
-    assert plain[1] == 0.0  # the seated robot is nearest to the free goal
-    # goal 0: seated robot 0 (0.05), runner-up robot 1 (2.6); goal 1: robot 0 does not count,
-    # robot 1 (2.0) then robot 2 (hypot(4.4, 1)); goal 2: robot 2 (1.0) then robot 1 (2.4)
-    assert free.tolist() == pytest.approx([(2.6 - 0.05) / 3, (np.hypot(4.4, 1.0) - 2.0) / 3,
-                                           (2.4 - 1.0) / 3])
-    # the cap bounds each goal's credit (here goals 0 and 1)
-    capped = rw.free_difference_reward(goals, robots, 0.15, 2.5)[0]
-    assert capped.tolist() == pytest.approx([2.5 / 3, 2.5 / 3, 1.4 / 3])
+    assert rw.difference_reward(goals, robots)[0, 1] == 0.0
+    share = rw.free_goal_progress(goals, robots, goal_radius=0.15, cap=2.5)[0]
+    # robot 0 its own goal (0.05); robot 1 goal 1 (2.0: goal 0 is taken); robot 2 goal 2
+    assert share.tolist() == pytest.approx([-0.05 / 3, -2.0 / 3, -1.0 / 3])
     closer = robots.copy()
-    closer[0, 1, 0] -= 0.5  # the queued robot closes in on the free goal: credited
-    assert rw.free_difference_reward(goals, closer, 0.15, 5.0)[0, 1] > free[1]
-    # a goal's only candidate is credited with the cap
-    two = rw.free_difference_reward(goals[:, :2], robots[:, :2], 0.15, 2.5)[0]
-    assert two.tolist() == pytest.approx([2.5 / 2, 2.5 / 2])
+    closer[0, 1, 0] -= 0.5
+    assert rw.free_goal_progress(goals, closer, 0.15, 2.5)[0, 1] == pytest.approx(-1.5 / 3)
+    seated = robots.copy()
+    seated[0, 1] = (0.62, 0.0)  # on goal 1 now: as good as it gets, no gain from hovering
+    assert rw.free_goal_progress(goals, seated, 0.15, 2.5)[0, 1] == pytest.approx(-0.02 / 3)
+    assert rw.free_goal_progress(goals, robots, 0.15, 1.5)[0].tolist() == pytest.approx(
+        [-0.05 / 3, -1.5 / 3, -1.0 / 3])  # capped
     with pytest.raises(ValueError, match="cap"):
-        rw.free_difference_reward(goals, robots, 0.15, 0.0)
+        rw.free_goal_progress(goals, robots, 0.15, 0.0)
 
 
 def test_collisions_per_robot_sum_to_twice_the_onsets(monkeypatch):
