@@ -101,3 +101,24 @@ def test_training_on_ray_gives_the_same_weights(local_ray, tmp_path):
     b = train(load_spec(spec), tmp_path / "b", progress=False, backend="ray", actors=2)
     wa, wb = load_policy(a)[0].state_dict(), load_policy(b)[0].state_dict()
     assert all(torch.equal(wa[k], wb[k]) for k in wa)
+
+
+def test_vo_expert_labels_are_bounded_and_steer_apart():
+    """local_greedy_vo as a DAgger expert: unit-bounded labels, and for two robots closing in
+    on each other at speed (0.7 m apart, 2 m/s) it changes what the plain rule commands."""
+    from gpg_mujoco.config import WorldConfig
+    from gpg_mujoco.rollouts import EXPERTS
+    from gpg_mujoco.world import DiskWorld
+
+    cfg = WorldConfig(n_robots=2, sense_robots=1, degree=1, sense_free_goals=True,
+                      arena_size=10.0)
+    world = DiskWorld(cfg, batch_size=1, goals=np.array([[2.0, 0.0], [-2.0, 0.0]]),
+                      starts=np.array([[-0.6, 0.0], [0.6, 0.0]]))
+    world.reset()
+    for _ in range(3):  # both robots gather speed towards each other
+        world.step(np.array([[1.0, 0.0], [-1.0, 0.0]]))
+    plain = EXPERTS["local_greedy"](world)
+    vo = EXPERTS["local_greedy_vo"](world)
+    assert vo.shape == plain.shape == (1, 2, 2) and np.isfinite(vo).all()
+    assert np.linalg.norm(vo, axis=-1).max() <= 1.0 + 1e-9
+    assert np.abs(vo - plain).max() > 0.05
