@@ -235,10 +235,12 @@ def local_greedy_vo_expert(world: DiskWorld, horizon: float = 1.0, radius_margin
                            **greedy_kwargs: Any) -> np.ndarray:
     """`local_greedy_controller` behind the VO safety layer (GPG+VO's backup, `safety.py`).
 
-    The nearest-free-goal rule alone jams in crowds (at N = 100 on the transfer layouts 0.9-1
-    of robots touch another); behind velocity obstacles it covers the same goals with next to
-    no contact. Still decentralised: ORCA uses each robot's nearby robots and their
-    velocities, which a graph policy reaches through its neighbours, so it can be imitated.
+    The nearest-free-goal rule alone jams in crowds (at N = 100 on the transfer study's
+    block-start layouts 0.89-1 of the robots touch another); behind velocity obstacles it
+    covers the same goals with next to no contact. Still decentralised: ORCA uses each
+    robot's nearby robots and their velocities (`sense_robot_velocities` shows a policy
+    those of the robots it senses), so it is a DAgger expert a student can see enough to
+    follow (how far that carries to large N: train/transfer_free_goals_vo*.toml).
     """
     from gpg_mujoco.safety import VOSafetyLayer
 

@@ -62,7 +62,7 @@ def make_world(config: Any, batch_size: int, seed: int) -> Any:
 
 
 EXTRAS = ("hold", "robot", "robot_progress", "clearance")  # optional records: `collect`
-PROGRESS_CAP = 2.5  # m: free_progress credit floor, the transfer policies' sense_clip
+PROGRESS_CAP = 2.5  # m: free_progress counts farther goals as this far (the sense_clip)
 
 
 def clearance(obs: dict[str, np.ndarray], config: WorldConfig) -> np.ndarray:
