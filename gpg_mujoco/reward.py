@@ -19,12 +19,17 @@ from scipy.spatial import cKDTree
 from gpg_mujoco.observation import DENSE_MAX
 
 
+def goal_robot_sq(goals: np.ndarray, positions: np.ndarray) -> np.ndarray:
+    """Squared distances (B,G,N) from every goal (B,G,d) to every robot (B,N,d)."""
+    diff = goals[:, :, None, :] - positions[:, None, :, :]
+    return np.einsum("bgnd,bgnd->bgn", diff, diff)
+
+
 def nearest_robot_distance(goals: np.ndarray, positions: np.ndarray) -> np.ndarray:
     """Distance from each goal to its nearest robot: goals (B,G,d), positions (B,N,d) -> (B,G)."""
     b, n = positions.shape[:2]
     if n <= DENSE_MAX and goals.shape[1] <= DENSE_MAX:
-        diff = goals[:, :, None, :] - positions[:, None, :, :]
-        return np.sqrt(np.einsum("bgnd,bgnd->bgn", diff, diff).min(axis=2))
+        return np.sqrt(goal_robot_sq(goals, positions).min(axis=2))
     return np.stack([cKDTree(positions[e]).query(goals[e], k=1)[0] for e in range(b)])
 
 
@@ -66,8 +71,7 @@ def difference_reward(goals: np.ndarray, positions: np.ndarray) -> np.ndarray:
     b, n = positions.shape[:2]
     if n < 2:
         raise ValueError(f"difference rewards need n_robots >= 2, got {n}")
-    diff = goals[:, :, None, :] - positions[:, None, :, :]
-    d = np.sqrt(np.einsum("bgnd,bgnd->bgn", diff, diff))      # (B, G, N)
+    d = np.sqrt(goal_robot_sq(goals, positions))              # (B, G, N)
     two = np.partition(d, 1, axis=2)[..., :2]
     nearest = d.argmin(axis=2)                                # (B, G)
     gain = (two[..., 1] - two[..., 0]) / goals.shape[1]
@@ -93,8 +97,7 @@ def free_goal_progress(goals: np.ndarray, positions: np.ndarray, goal_radius: fl
     if not cap > 0:
         raise ValueError(f"cap must be > 0, got {cap!r}")
     n = positions.shape[1]
-    diff = goals[:, :, None, :] - positions[:, None, :, :]
-    d = np.sqrt(np.einsum("bgnd,bgnd->bgn", diff, diff))      # (B, G, N)
+    d = np.sqrt(goal_robot_sq(goals, positions))              # (B, G, N)
     occupant = d.argmin(axis=2)                               # (B, G)
     taken = (d.min(axis=2) <= goal_radius)[:, :, None] & (
         occupant[:, :, None] != np.arange(n)[None, None, :])  # (B, G, N) by another robot

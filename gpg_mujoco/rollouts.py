@@ -13,6 +13,7 @@ Ray is imported only by `RayRollouts` (`pip install .[ray]`).
 from __future__ import annotations
 
 import copy
+import functools
 import os
 from dataclasses import dataclass
 from typing import Any, Protocol
@@ -116,13 +117,11 @@ def collect(policy: torch.nn.Module, world: DiskWorld, seed: list[int],
     per_robot = bool({"robot", "robot_progress"} & set(extras)) and supports_robot_credit(
         world.config)
     if "robot_progress" in extras:  # each robot answers for its nearest free goal
-        def share() -> np.ndarray:
-            return rw.free_goal_progress(world.goals, world.positions,
-                                         world.config.goal_radius, PROGRESS_CAP)
+        share = functools.partial(rw.free_goal_progress, goal_radius=world.config.goal_radius,
+                                  cap=PROGRESS_CAP)
     else:
-        def share() -> np.ndarray:
-            return rw.difference_reward(world.goals, world.positions)
-    shares = [share()] if per_robot else []
+        share = rw.difference_reward
+    shares = [share(world.goals, world.positions)] if per_robot else []
     robot_rewards = []
     with torch.no_grad():
         for _ in range(steps):
@@ -155,7 +154,7 @@ def collect(policy: torch.nn.Module, world: DiskWorld, seed: list[int],
             else:
                 coll.append(res.info["collisions"] + res.info["obstacle_collisions"])
             if per_robot:  # D_i of the new state, minus each robot's own collision onsets
-                shares.append(share())
+                shares.append(share(world.goals, world.positions))
                 robot_rewards.append(shares[-1] - wc.collision_penalty
                                      * res.info["collisions_per_robot"])
             success = res.info["success"]

@@ -75,6 +75,8 @@ from gpg_mujoco.tasks import any_task_config, sensing_world
 CHECKPOINT_FORMAT = "gpg-mujoco-train-state"
 BASELINES = ("time", "hold", "none")  # see `advantages`
 CREDITS = ("team", "difference", "free_progress")  # see `pg_update`
+# The per-robot record (`rollouts.collect` extras) each per-robot credit is computed from.
+CREDIT_EXTRAS = {"difference": "robot", "free_progress": "robot_progress"}
 
 
 # ------------------------------------------------------------------------------------------
@@ -630,8 +632,7 @@ def train(stages: list[TrainConfig], out: str | os.PathLike[str], resume: bool =
         cfg = stages[s_idx]
         chunks = plan_chunks(cfg.world_configs(), cfg.batch_episodes, cfg.rollout_chunks)
         # Records only the stage's estimator needs (per-robot ones carry their own rest values).
-        extras = (("robot",) if cfg.credit == "difference"
-                  else ("robot_progress",) if cfg.credit == "free_progress"
+        extras = ((CREDIT_EXTRAS[cfg.credit],) if cfg.credit in CREDIT_EXTRAS
                   else ("hold",) if cfg.baseline == "hold" else ())
         if any(c is not None and c.weighted for c in (cfg.imitation, cfg.bc)):
             extras += ("clearance",)  # for a near-contact weighted imitation or bc loss
