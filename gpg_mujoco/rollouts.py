@@ -31,6 +31,7 @@ from gpg_mujoco.evaluation import (
     local_greedy_vo_expert,
 )
 from gpg_mujoco.observation import DENSE_MAX
+from gpg_mujoco.safety import VOSafetyLayer
 from gpg_mujoco.tasks import sensing_world
 from gpg_mujoco.world import DiskWorld
 
@@ -84,7 +85,8 @@ def clearance(obs: dict[str, np.ndarray], config: WorldConfig) -> np.ndarray:
 def collect(policy: torch.nn.Module, world: DiskWorld, seed: list[int],
             expert: str | None = None, beta: float = 0.0,
             expert_kwargs: dict[str, Any] | None = None,
-            extras: tuple[str, ...] = (), sample: bool = False) -> dict[str, Any]:
+            extras: tuple[str, ...] = (), sample: bool = False,
+            safety: dict[str, Any] | None = None) -> dict[str, Any]:
     """Roll out one batch of episodes (all reset together) and return stacked tensors.
 
     Policy-gradient collection (expert=None): actions sampled from the policy.
@@ -99,6 +101,12 @@ def collect(policy: torch.nn.Module, world: DiskWorld, seed: list[int],
     `robot_hold_rewards`, T x B x N; disk worlds with the shaped reward, 2-128 robots),
     "clearance" each robot's gap to the nearest sensed surface (`clearance`, T x B x N; with an
     expert only, for the near-contact weighted loss).
+    `safety` (VOSafetyLayer keyword arguments) puts the GPG+VO safety layer in the loop: the
+    recorded action stays the policy's own (its log-probability is what the update weighs),
+    the executed one is the layer's, and every robot-step the layer overrides costs
+    `penalty` in the team reward and in that robot's share (the paper trains GPG+VO so,
+    that the policy learns not to need the backup). The batch's "interventions" is the mean
+    number of overridden robot-steps per episode.
     """
     unknown = sorted(set(extras) - set(EXTRAS))
     if unknown:
@@ -123,6 +131,8 @@ def collect(policy: torch.nn.Module, world: DiskWorld, seed: list[int],
         share = rw.difference_reward
     shares = [share(world.goals, world.positions)] if per_robot else []
     robot_rewards = []
+    layer = None if safety is None else VOSafetyLayer(None, **safety)
+    interventions = np.zeros(b)
     with torch.no_grad():
         for _ in range(steps):
             f = torch.from_numpy(obs["features"])
@@ -145,9 +155,11 @@ def collect(policy: torch.nn.Module, world: DiskWorld, seed: list[int],
                 holds.append(rw.hold_reward(world.goals, world.positions, wc.reward,
                                             wc.goal_radius))
             acts.append(torch.from_numpy(a.astype(np.float32)))
-            res = world.step(a)
+            res = world.step(a if layer is None else layer.filter(a, world))
             obs = res.observation
-            rewards.append(res.reward)
+            rewards.append(res.reward if layer is None else res.reward + layer.penalty_reward())
+            if layer is not None:
+                interventions += layer.step_interventions
             cov.append(res.info["coverage"])
             if "crashes" in res.info:  # quadrotors: robots crashed this step (any cause)
                 coll.append(res.info["crashes"])
@@ -157,6 +169,8 @@ def collect(policy: torch.nn.Module, world: DiskWorld, seed: list[int],
                 shares.append(share(world.goals, world.positions))
                 robot_rewards.append(shares[-1] - wc.collision_penalty
                                      * res.info["collisions_per_robot"])
+                if layer is not None:
+                    robot_rewards[-1] += layer.penalty_per_robot()
             success = res.info["success"]
     final = np.asarray(cov[-1])
     return {
@@ -173,6 +187,7 @@ def collect(policy: torch.nn.Module, world: DiskWorld, seed: list[int],
         "coverage_success": float(np.mean(final >= 1.0)),
         "strict_success": float(np.mean(success)),
         "collisions": float(np.sum(coll) / b),
+        "interventions": float(interventions.mean()),
         "episodes": b,
     }
 
@@ -193,7 +208,8 @@ def merge(batches: list[dict[str, Any]]) -> dict[str, Any]:
         parts = [bt[k] for bt in batches]
         same = all(p is not None and p.shape[2:] == parts[0].shape[2:] for p in parts)
         out[k] = np.concatenate(parts, axis=1) if same else None  # per robot: one N only
-    for k in ("final_coverage", "coverage_success", "strict_success", "collisions"):
+    for k in ("final_coverage", "coverage_success", "strict_success", "collisions",
+              "interventions"):
         out[k] = float(np.dot(w, [bt[k] for bt in batches]) / w.sum())
     out["episodes"] = int(w.sum())
     return out
@@ -252,10 +268,11 @@ class RolloutBackend(Protocol):
 class InProcessRollouts:
     """Every chunk is a DiskWorld in this process (the default backend)."""
 
-    def __init__(self, chunks: list[Chunk], seed: int = 0, extras: tuple[str, ...] = ()
-                 ) -> None:
+    def __init__(self, chunks: list[Chunk], seed: int = 0, extras: tuple[str, ...] = (),
+                 safety: dict[str, Any] | None = None) -> None:
         self.chunks = chunks
         self.extras = tuple(extras)
+        self.safety = safety
         self.worlds = [make_world(c.config, c.episodes, seed) for c in chunks]
 
     def collect(self, policy: torch.nn.Module, seed: list[int], expert: str | None = None,
@@ -263,7 +280,7 @@ class InProcessRollouts:
                 sample: bool = False) -> dict[str, Any]:
         n = len(self.chunks)
         return merge([collect(policy, w, chunk_seed(seed, c, n), expert, beta, expert_kwargs,
-                              self.extras, sample)
+                              self.extras, sample, self.safety)
                       for c, w in zip(self.chunks, self.worlds, strict=True)])
 
     def close(self) -> None:
@@ -274,11 +291,13 @@ class _RolloutWorker:
     """A Ray actor: owns the worlds of its chunks and a private copy of the policy."""
 
     def __init__(self, chunks: list[Chunk], policy: torch.nn.Module, n_chunks: int,
-                 seed: int, extras: tuple[str, ...] = ()) -> None:
+                 seed: int, extras: tuple[str, ...] = (),
+                 safety: dict[str, Any] | None = None) -> None:
         torch.set_num_threads(1)
         self.chunks = chunks
         self.n_chunks = n_chunks
         self.extras = tuple(extras)
+        self.safety = safety
         self.policy = policy
         self.worlds = [make_world(c.config, c.episodes, seed) for c in chunks]
 
@@ -287,7 +306,7 @@ class _RolloutWorker:
                 ) -> list[dict[str, Any]]:
         self.policy.load_state_dict(weights)
         return [collect(self.policy, w, chunk_seed(seed, c, self.n_chunks), expert, beta,
-                        expert_kwargs, self.extras, sample)
+                        expert_kwargs, self.extras, sample, self.safety)
                 for c, w in zip(self.chunks, self.worlds, strict=True)]
 
 
@@ -298,7 +317,8 @@ class RayRollouts:
     """
 
     def __init__(self, chunks: list[Chunk], policy: torch.nn.Module, actors: int = 2,
-                 seed: int = 0, extras: tuple[str, ...] = ()) -> None:
+                 seed: int = 0, extras: tuple[str, ...] = (),
+                 safety: dict[str, Any] | None = None) -> None:
         try:
             import ray
         except ImportError as exc:  # pragma: no cover - depends on the extra
@@ -314,7 +334,7 @@ class RayRollouts:
         worker = ray.remote(num_cpus=1)(_RolloutWorker)
         self.shares = [chunks[a::actors] for a in range(actors)]
         self.actors = [worker.remote(share, copy.deepcopy(policy), len(chunks), seed,
-                                     tuple(extras))
+                                     tuple(extras), safety)
                        for share in self.shares]
 
     def collect(self, policy: torch.nn.Module, seed: list[int], expert: str | None = None,
@@ -336,10 +356,13 @@ class RayRollouts:
 
 
 def make_backend(name: str, chunks: list[Chunk], policy: torch.nn.Module, seed: int = 0,
-                 actors: int = 2, extras: tuple[str, ...] = ()) -> RolloutBackend:
-    """The backend `name`; `extras` are the optional records each batch carries (`collect`)."""
+                 actors: int = 2, extras: tuple[str, ...] = (),
+                 safety: dict[str, Any] | None = None) -> RolloutBackend:
+    """The backend `name`; `extras` are the optional records each batch carries and `safety`
+    the VO layer's arguments when it is in the loop (`collect`)."""
     if name == "inprocess":
-        return InProcessRollouts(chunks, seed=seed, extras=extras)
+        return InProcessRollouts(chunks, seed=seed, extras=extras, safety=safety)
     if name == "ray":
-        return RayRollouts(chunks, policy, actors=actors, seed=seed, extras=extras)
+        return RayRollouts(chunks, policy, actors=actors, seed=seed, extras=extras,
+                           safety=safety)
     raise ValueError(f"unknown rollout backend {name!r}; choose from {list(BACKENDS)}")

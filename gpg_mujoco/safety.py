@@ -67,7 +67,8 @@ class VOSafetyLayer:
     """Controller wrapper: base actions, replaced by ORCA velocities only when at risk.
 
     Args:
-        base_controller: any `(obs, world) -> actions (B, N, 2)` controller.
+        base_controller: any `(obs, world) -> actions (B, N, 2)` controller; None for a layer
+            used only through `filter` (training, where the policy's sample is the proposal).
         horizon: seconds ahead a collision counts as imminent (also ORCA's time horizon
             unless `orca_params` is given).
         radius_margin: fractional radius inflation for both the test and ORCA (0.1 = 10%).
@@ -82,7 +83,7 @@ class VOSafetyLayer:
             and ORCA is solved again, up to this many times.
     """
 
-    def __init__(self, base_controller: Controller, horizon: float = 1.0,
+    def __init__(self, base_controller: Controller | None, horizon: float = 1.0,
                  radius_margin: float = 0.1, orca_params: ORCAParams | None = None,
                  penalty: float = 0.0, gain: float = 4.0, drag_feedforward: bool = True,
                  max_neighbors: int = 10, symmetry_bias: float = 0.2,
@@ -192,8 +193,15 @@ class VOSafetyLayer:
         return risk
 
     def __call__(self, obs: dict[str, np.ndarray], world: Any) -> np.ndarray:
+        if self.base is None:
+            raise ValueError("this VOSafetyLayer has no base controller; call filter(actions, "
+                             "world) with the proposed actions instead")
+        return self.filter(self.base(obs, world), world)
+
+    def filter(self, actions: np.ndarray, world: Any) -> np.ndarray:
+        """The proposed normalised actions (B, N, 2), with at-risk robots' replaced."""
         cfg = world.config
-        actions = np.asarray(self.base(obs, world), dtype=np.float64)
+        actions = np.asarray(actions, dtype=np.float64)
         b, n = actions.shape[:2]
         if self.episode_interventions.shape != (b,):
             self.episode_interventions = np.zeros(b, dtype=np.int64)

@@ -16,7 +16,9 @@ previous stage's weights. Within a stage:
    time-dependent average return; no learned critic). Baseline "hold" first subtracts the
    discounted return of holding the current state still (`hold_value`), a state baseline
    that needs no critic. Optional PPO-style clipped epochs
-   (`[stages.ppo]`) reuse each batch for several clipped-ratio updates.
+   (`[stages.ppo]`) reuse each batch for several clipped-ratio updates. Optional `safety`
+   (`SafetyConfig`) trains GPG+VO: the VO layer filters the executed actions and each
+   robot-step it overrides costs `safety.penalty`.
 
 A stage's task may also be a `quadrotors/...` task (policy-gradient stages only: the experts
 drive DiskWorlds): the episodes are then QuadrotorWorlds, whose observations and shaped
@@ -161,6 +163,42 @@ class BCConfig(_NearContactWeighting):
 
 
 @dataclass
+class SafetyConfig:
+    """The GPG+VO safety layer in the training loop (`rollouts.collect`'s `safety`).
+
+    Robots act through `safety.VOSafetyLayer`, and each robot-step it overrides costs
+    `penalty` (reward units: the shaped reward's, or the per-robot share's under a per-robot
+    credit), as the paper trains GPG+VO: the backup keeps training episodes free of the
+    pushing that a collision penalty alone trades against progress, and the penalty teaches
+    the policy to propose what the backup would not have to change. The other fields are the
+    layer's own.
+    """
+
+    penalty: float = 0.05
+    horizon: float = 1.0
+    radius_margin: float = 0.1
+    symmetry_bias: float = 0.2
+    max_passes: int = 4
+    max_neighbors: int = 10
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.penalty) and self.penalty >= 0.0):
+            raise ValueError(f"safety.penalty must be a finite number >= 0, got {self.penalty!r}")
+        if not (math.isfinite(self.horizon) and self.horizon > 0.0):
+            raise ValueError(f"safety.horizon must be a finite number > 0 (s), "
+                             f"got {self.horizon!r}")
+        if not (math.isfinite(self.radius_margin) and self.radius_margin >= 0.0):
+            raise ValueError(f"safety.radius_margin must be a finite number >= 0, "
+                             f"got {self.radius_margin!r}")
+        if self.max_passes < 1 or self.max_neighbors < 1:
+            raise ValueError(f"safety.max_passes and safety.max_neighbors must be >= 1, got "
+                             f"{self.max_passes!r} and {self.max_neighbors!r}")
+
+    def layer_kwargs(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+
+@dataclass
 class PPOConfig:
     """Optional clipped-surrogate reuse of each batch (epochs x minibatches of episodes)."""
 
@@ -197,6 +235,7 @@ class TrainConfig:
     imitation: ImitationConfig | None = None
     bc: BCConfig | None = None         # behaviour-cloning anchor in the GPG loss
     ppo: PPOConfig | None = None
+    safety: SafetyConfig | None = None  # GPG+VO in the loop (policy-gradient batches)
     checkpoint_every: int = 1
     eval_episodes: int = 0             # evaluate (unshaped) at the end of the stage
 
@@ -207,6 +246,13 @@ class TrainConfig:
             self.ppo = PPOConfig(**self.ppo)
         if isinstance(self.bc, dict):
             self.bc = BCConfig(**self.bc)
+        if isinstance(self.safety, dict):
+            unknown = sorted(set(self.safety) - {f.name for f in
+                                                 dataclasses.fields(SafetyConfig)})
+            if unknown:
+                raise ValueError(f"unknown safety field(s) {unknown}; allowed "
+                                 f"{[f.name for f in dataclasses.fields(SafetyConfig)]}")
+            self.safety = SafetyConfig(**self.safety)
         if self.reward not in ("shaped", "coverage"):
             raise ValueError(f"reward must be 'shaped' or 'coverage', got {self.reward!r}")
         if self.baseline not in BASELINES:
@@ -528,11 +574,17 @@ class Logger:
 
     FIELDS = ("global_iter", "stage", "phase", "iteration", "wall_s", "return",
               "final_coverage", "coverage_success", "strict_success", "collisions",
-              "entropy", "log_std", "loss", "steps_per_s", "bc_loss")
+              "entropy", "log_std", "loss", "steps_per_s", "bc_loss", "interventions")
 
     def __init__(self, out: Path, resume: bool) -> None:
         self.path = out / "log.csv"
-        if not resume or not self.path.exists():
+        self.fields: tuple[str, ...] = self.FIELDS
+        if resume and self.path.exists():  # keep the columns the run started with
+            with open(self.path, newline="") as fh:
+                header = next(csv.reader(fh), None)
+            if header:
+                self.fields = tuple(header)
+        else:
             with open(self.path, "w", newline="") as fh:
                 csv.writer(fh).writerow(self.FIELDS)
         try:
@@ -543,9 +595,9 @@ class Logger:
 
     def write(self, row: dict[str, Any]) -> None:
         with open(self.path, "a", newline="") as fh:
-            csv.writer(fh).writerow([row.get(k, "") for k in self.FIELDS])
+            csv.writer(fh).writerow([row.get(k, "") for k in self.fields])
         if self.tb is not None:
-            for k in self.FIELDS[4:]:
+            for k in self.fields[4:]:
                 if isinstance(row.get(k), int | float):
                     self.tb.add_scalar(f"{row['phase']}/{k}", row[k], row["global_iter"])
             self.tb.flush()
@@ -631,13 +683,17 @@ def train(stages: list[TrainConfig], out: str | os.PathLike[str], resume: bool =
     for s_idx in range(pos["stage"], len(stages)):
         cfg = stages[s_idx]
         chunks = plan_chunks(cfg.world_configs(), cfg.batch_episodes, cfg.rollout_chunks)
+        if cfg.safety is not None and not all(isinstance(c.config, WorldConfig) for c in chunks):
+            raise ValueError(f"stage {cfg.name!r}: safety (the VO layer in the loop) needs disk "
+                             "tasks; quadrotor stages fly without it")
         # Records only the stage's estimator needs (per-robot ones carry their own rest values).
         extras = ((CREDIT_EXTRAS[cfg.credit],) if cfg.credit in CREDIT_EXTRAS
                   else ("hold",) if cfg.baseline == "hold" else ())
         if any(c is not None and c.weighted for c in (cfg.imitation, cfg.bc)):
             extras += ("clearance",)  # for a near-contact weighted imitation or bc loss
         rollouts = make_backend(backend, chunks, policy, seed=cfg.seed, actors=actors,
-                                extras=extras)
+                                extras=extras,
+                                safety=None if cfg.safety is None else cfg.safety.layer_kwargs())
         n = chunks[0].config.n_robots
         steps = chunks[0].config.episode_steps
         phases = []
@@ -707,12 +763,14 @@ def train(stages: list[TrainConfig], out: str | os.PathLike[str], resume: bool =
                     "log_std": float(policy.log_std.detach().mean()),
                     "loss": loss,
                     "bc_loss": bc_loss,
+                    "interventions": batch["interventions"] if cfg.safety else None,
                     "steps_per_s": cfg.batch_episodes * steps / dt,
                 }
                 logger.write(row)
                 bar.set_postfix(cov=f"{row['coverage_success']:.2f}",
                                 strict=f"{row['strict_success']:.2f}",
-                                coll=f"{row['collisions']:.2f}")
+                                coll=f"{row['collisions']:.2f}",
+                                **({"vo": f"{row['interventions']:.0f}"} if cfg.safety else {}))
                 bar.update(1)
                 if pos["iteration"] % cfg.checkpoint_every == 0 or pos["iteration"] == n_iter:
                     checkpoint(optimizer)

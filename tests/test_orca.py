@@ -284,3 +284,20 @@ def test_sparse_vo_and_orca_neighbours_match_dense(monkeypatch):
     sparse_nb = orca._neighbours(pos, 10, 1.5)
     np.testing.assert_array_equal(np.sort(sparse_nb[0], -1), np.sort(dense_nb[0], -1))
     np.testing.assert_array_equal(sparse_nb[1], dense_nb[1])
+
+
+def test_filter_is_the_layer_without_its_base() -> None:
+    s, g = head_on()
+    cfg = WorldConfig(n_robots=2, sense_robots=1, degree=1)
+    world = DiskWorld(cfg, starts=s, goals=g)
+    obs = world.reset()
+    wrapped, bare = VOSafetyLayer(naive), VOSafetyLayer(None)
+    for _ in range(40):  # drive head on until the layer steps in
+        np.testing.assert_array_equal(wrapped(obs, world), bare.filter(naive(obs, world), world))
+        assert bare.step_interventions.tolist() == wrapped.step_interventions.tolist()
+        if wrapped.step_interventions[0]:
+            break
+        obs = world.step(naive(obs, world)).observation
+    assert bare.step_interventions.tolist() == [2]
+    with pytest.raises(ValueError, match="no base controller"):
+        bare(obs, world)

@@ -122,3 +122,32 @@ def test_vo_expert_labels_are_bounded_and_steer_apart():
     assert vo.shape == plain.shape == (1, 2, 2) and np.isfinite(vo).all()
     assert np.linalg.norm(vo, axis=-1).max() <= 1.0 + 1e-9
     assert np.abs(vo - plain).max() > 0.05
+
+
+def test_safety_in_the_loop_keeps_the_proposal_and_charges_each_override():
+    """GPG+VO in training: the recorded actions are the policy's own samples, the layer's
+    overrides change what the robots do, and each overridden robot-step costs exactly
+    `penalty` in the team reward and in that robot's share (the penalty leaves the
+    trajectories themselves unchanged)."""
+    from gpg_mujoco.rollouts import collect
+    from gpg_mujoco.world import DiskWorld
+
+    cfg = load_task("disks/train_free_block_word_30", episode_steps=12, reward="shaped")
+    policy = small_policy(cfg)
+    batches = {}
+    for name, safety in (("bare", None), ("free", {"penalty": 0.0}),
+                         ("charged", {"penalty": 0.3})):
+        world = DiskWorld(cfg, batch_size=2, seed=0)
+        batches[name] = collect(policy, world, [5], extras=("robot",), safety=safety)
+    bare, free, charged = batches["bare"], batches["free"], batches["charged"]
+    assert charged["interventions"] == free["interventions"] > 0
+    assert bare["interventions"] == 0.0
+    assert torch.equal(free["actions"], charged["actions"])
+    assert torch.equal(free["features"], charged["features"])
+    assert torch.equal(bare["actions"][0], free["actions"][0])  # same state, same sample
+    assert not torch.equal(bare["features"], free["features"])  # the overrides acted
+    overridden = free["interventions"] * 2  # robot-steps over both episodes
+    np.testing.assert_allclose((free["rewards"] - charged["rewards"]).sum(), 0.3 * overridden)
+    gap = free["robot_rewards"] - charged["robot_rewards"]
+    np.testing.assert_allclose(gap.sum(), 0.3 * overridden)
+    assert set(np.round(np.unique(gap), 12)) <= {0.0, 0.3}

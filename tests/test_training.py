@@ -325,6 +325,59 @@ def test_difference_credit_trains_and_differs_from_team_credit(tmp_path, ppo):
         train(load_spec(bad), tmp_path / "bad", progress=False)
 
 
+def test_vo_in_the_loop_stage_trains_logs_interventions_and_resumes(tmp_path):
+    """A GPG+VO training stage (safety in the loop): finite weights other than the bare
+    stage's, its interventions in the log, and kill/resume gives the same weights."""
+    import csv
+
+    over = {"task": "disks/single_integrator_5", "baseline": "hold", "credit": "difference",
+            "iterations": 3}
+    bare = weights(train(load_spec(tiny_spec(**over)), tmp_path / "bare", progress=False))
+    spec = tiny_spec(**over, safety={"penalty": 0.2, "horizon": 2.0})
+    whole = weights(train(load_spec(spec), tmp_path / "vo", progress=False))
+    assert all(torch.isfinite(v).all() for v in whole.values())
+    assert not all(torch.equal(bare[k], whole[k]) for k in bare)
+    rows = list(csv.DictReader(open(tmp_path / "vo" / "log.csv")))
+    assert len(rows) == 3 and sum(float(r["interventions"]) for r in rows) > 0
+    train(load_spec(spec), tmp_path / "killed", progress=False, max_iterations=1)
+    resumed = weights(train(load_spec(spec), tmp_path / "killed", resume=True,
+                            progress=False))
+    assert all(torch.equal(whole[k], resumed[k]) for k in whole)
+
+
+def test_safety_config_is_validated(tmp_path):
+    from gpg_mujoco.training import SafetyConfig
+
+    assert TrainConfig(safety={"penalty": 0.1}).safety == SafetyConfig(penalty=0.1)
+    with pytest.raises(ValueError, match="safety.penalty must be a finite number >= 0"):
+        TrainConfig(safety={"penalty": -1.0})
+    with pytest.raises(ValueError, match="safety.horizon must be a finite number > 0"):
+        TrainConfig(safety={"horizon": float("nan")})
+    with pytest.raises(ValueError, match=r"unknown safety field\(s\) \['gain_x'\]"):
+        TrainConfig(safety={"gain_x": 1.0})
+    quad = tiny_spec(task="quadrotors/random_10", safety={"penalty": 0.1},
+                     task_overrides={"n_robots": 3, "sense_robots": 2, "sense_goals": 2,
+                                     "degree": 2})
+    with pytest.raises(ValueError, match="safety .* needs disk tasks"):
+        train(load_spec(quad), tmp_path / "quad", progress=False)
+
+
+def test_resumed_log_keeps_the_columns_it_started_with(tmp_path):
+    """A run resumed by newer code appends rows in the old header's columns."""
+    import csv
+
+    from gpg_mujoco.training import Logger
+
+    (tmp_path / "log.csv").write_text("global_iter,stage,phase,iteration,wall_s,return\n")
+    log = Logger(tmp_path, resume=True)
+    log.write({"global_iter": 1, "stage": "s", "phase": "pg", "iteration": 0, "wall_s": 1.0,
+               "return": 2.0, "interventions": 7.0})
+    log.close()
+    rows = list(csv.reader(open(tmp_path / "log.csv")))
+    assert rows == [["global_iter", "stage", "phase", "iteration", "wall_s", "return"],
+                    ["1", "s", "pg", "0", "1.0", "2.0"]]
+
+
 def test_init_policy_must_match_the_specs_squash(tmp_path):
     path = train(load_spec(tiny_spec(iterations=1)), tmp_path / "a", progress=False)
     spec = tiny_spec(iterations=1)
