@@ -5,7 +5,9 @@ For each formation and N the robots start in a compact block placed beside the g
 inference experiments. The same layouts are given to every method (GPG, the greedy heuristic,
 CAPT where its assignment is affordable), and every method is judged by `evaluation.rollout`.
 Each episode is a sweep cell (`gpg_mujoco.sweep`): kept in ``<out>/cells.jsonl`` as it
-finishes, resumed on a re-run, run as Ray tasks with ``--ray``.
+finishes, resumed on a re-run, run as Ray tasks with ``--ray``. GPG+VO rows also give the
+*VO share*: the fraction of robot-steps whose command the safety backup replaced, i.e. how
+much of the driving the backup, rather than the policy, did.
 
     python -m gpg_mujoco.transfer --policy assets/policies/transfer_free_goals_crowd \
         --out results/transfer
@@ -194,11 +196,18 @@ def run_study(policy_path: str | None, formations: list[str], sizes: list[int], 
             "robots_touched": float(np.mean([r.get("robots_touched", math.nan)
                                              for r in records])),
             "decision_ms": 1e3 * float(np.mean([r["decision_time"] for r in records])),
+            # Share of the robot-steps whose command the VO backup replaced (GPG+VO only).
+            "vo_share": float(np.mean([r["interventions"] / (r["steps"] * n)
+                                       for r in records])) if method == "gpg_vo" else math.nan,
         })
     (out / "transfer.json").write_text(json.dumps({"rows": rows, "policy": policy_path,
                                                    "crossings": crossings}, indent=1))
     write_outputs(rows, out)
     return rows
+
+
+def _share(x: float) -> str:
+    return "-" if math.isnan(x) else f"{x:.3f}"
 
 
 def write_outputs(rows: list[dict[str, Any]], out: Path) -> None:
@@ -209,14 +218,15 @@ def write_outputs(rows: list[dict[str, Any]], out: Path) -> None:
     import matplotlib.pyplot as plt
 
     lines = ["| formation | N | method | coverage (mean / min) | coverage at 2 crossings | "
-             "success | time to 95% (s) | collisions / robot | robots touched |",
-             "|---|---|---|---|---|---|---|---|---|"]
+             "success | time to 95% (s) | collisions / robot | robots touched | VO share |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         lines.append(f"| {r['formation']} | {r['n_robots']} | {r['method']} | "
                      f"{r['coverage']:.3f} / {r['coverage_min']:.3f} | "
                      f"{r.get('coverage_2x', math.nan):.3f} | {r['success']:.2f} | "
                      f"{r['time_to_95']:.1f} | {r['collisions_per_robot']:.3f} | "
-                     f"{r.get('robots_touched', math.nan):.3f} |")
+                     f"{r.get('robots_touched', math.nan):.3f} | "
+                     f"{_share(r.get('vo_share', math.nan))} |")
     (out / "transfer.md").write_text("\n".join(lines) + "\n")
     formations = list(dict.fromkeys(r["formation"] for r in rows))
     fig, axes = plt.subplots(1, len(formations), figsize=(3.2 * len(formations), 3.6),

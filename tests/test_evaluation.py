@@ -247,3 +247,26 @@ def test_transfer_horizon_scales_with_crossings():
     assert touched == pytest.approx(round(touched))
     assert (rec["collisions"] == 0) == (round(touched) == 0)
     assert round(touched) <= 2 * rec["collisions"]
+
+
+def test_transfer_rows_give_the_vo_share_of_gpg_vo_only(tmp_path):
+    """The study's GPG+VO rows report the share of robot-steps the backup drove, in [0, 1];
+    rows of methods without the layer say so ("-") rather than 0."""
+    import math
+
+    from gpg_mujoco import transfer
+
+    rows = transfer.run_study(f"{transfer.DEFAULT_POLICY}/policy.pt", ["word"], [10], 1,
+                              ["gpg", "gpg_vo"], tmp_path, progress=False, crossings=1.0)
+    by = {r["method"]: r for r in rows}
+    assert math.isnan(by["gpg"]["vo_share"])
+    assert 0.0 < by["gpg_vo"]["vo_share"] <= 1.0
+    cells = [line for line in (tmp_path / "cells.jsonl").read_text().splitlines()
+             if '"gpg_vo"' in line]
+    import json
+
+    rec = json.loads(cells[0])["record"]
+    assert by["gpg_vo"]["vo_share"] == rec["interventions"] / (rec["steps"] * 10)
+    table = (tmp_path / "transfer.md").read_text().splitlines()
+    assert table[0].endswith("| VO share |")
+    assert table[2].endswith("| - |") and not table[3].endswith("| - |")

@@ -36,7 +36,9 @@ def describe(stage) -> str:
                      f"{stage.collision_penalty}, {stage.baseline} baseline, {stage.credit} "
                      f"credit" + (", PPO" if stage.ppo else "")
                      + (f", behaviour-cloning anchor {stage.bc.coef} x MSE to {stage.bc.expert}"
-                        if stage.bc else ""))
+                        if stage.bc else "")
+                     + (f", VO safety layer in the loop ({stage.safety.penalty} per overridden "
+                        f"robot-step)" if stage.safety else ""))
     return f"{stage.name}: " + " + ".join(parts)
 
 
