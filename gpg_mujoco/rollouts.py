@@ -155,11 +155,14 @@ def collect(policy: torch.nn.Module, world: DiskWorld, seed: list[int],
                 holds.append(rw.hold_reward(world.goals, world.positions, wc.reward,
                                             wc.goal_radius))
             acts.append(torch.from_numpy(a.astype(np.float32)))
-            res = world.step(a if layer is None else layer.filter(a, world))
-            obs = res.observation
-            rewards.append(res.reward if layer is None else res.reward + layer.penalty_reward())
-            if layer is not None:
+            if layer is None:
+                res = world.step(a)
+                rewards.append(res.reward)
+            else:  # GPG+VO: the layer's actions act, its overrides are charged
+                res = world.step(layer.filter(a, world))
+                rewards.append(res.reward + layer.penalty_reward())
                 interventions += layer.step_interventions
+            obs = res.observation
             cov.append(res.info["coverage"])
             if "crashes" in res.info:  # quadrotors: robots crashed this step (any cause)
                 coll.append(res.info["crashes"])
