@@ -231,6 +231,18 @@ def kdtree(points: np.ndarray) -> cKDTree:
     return cKDTree(points, balanced_tree=False, compact_nodes=False)
 
 
+def taken_by_others(nearest: np.ndarray, occupant: np.ndarray, n_robots: int,
+                    goal_radius: float) -> np.ndarray:
+    """(B, G, N): goal g is occupied by a robot other than robot i.
+
+    nearest/occupant (B, G): each goal's nearest-robot distance and index; a goal is occupied
+    when that robot is within `goal_radius`. The one definition of "free" that the free-goal
+    observation and the free-goal credit (`reward.free_goal_progress`) share.
+    """
+    return (nearest <= goal_radius)[:, :, None] & (
+        occupant[:, :, None] != np.arange(n_robots)[None, None, :])
+
+
 def free_goal_knn(goals: np.ndarray, nearest: np.ndarray, occupant: np.ndarray,
                   positions: np.ndarray, m: int, goal_radius: float
                   ) -> tuple[np.ndarray, np.ndarray]:
@@ -310,9 +322,8 @@ def neighbourhoods(config: WorldConfig, positions: np.ndarray, goals: np.ndarray
         nearest = np.sqrt(rg.min(axis=1))
         if config.sense_free_goals:
             occupant = rg.argmin(axis=1)                                   # (B,G)
-            taken = (nearest <= config.goal_radius)[:, None, :] & (
-                occupant[:, None, :] != np.arange(n)[None, :, None])       # (B,N,G)
-            rg = np.where(taken, np.inf, rg)
+            taken = taken_by_others(nearest, occupant, n, config.goal_radius)  # (B,G,N)
+            rg = np.where(taken.transpose(0, 2, 1), np.inf, rg)
         g_idx, g_dist = _select(rg, config.sense_goals)
     else:
         r_idx = np.empty((b, n, k_rob), dtype=np.int64)

@@ -16,7 +16,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial import cKDTree
 
-from gpg_mujoco.observation import DENSE_MAX
+from gpg_mujoco.observation import DENSE_MAX, taken_by_others
 
 
 def goal_robot_sq(goals: np.ndarray, positions: np.ndarray) -> np.ndarray:
@@ -98,9 +98,7 @@ def free_goal_progress(goals: np.ndarray, positions: np.ndarray, goal_radius: fl
         raise ValueError(f"cap must be > 0, got {cap!r}")
     n = positions.shape[1]
     d = np.sqrt(goal_robot_sq(goals, positions))              # (B, G, N)
-    occupant = d.argmin(axis=2)                               # (B, G)
-    taken = (d.min(axis=2) <= goal_radius)[:, :, None] & (
-        occupant[:, :, None] != np.arange(n)[None, None, :])  # (B, G, N) by another robot
+    taken = taken_by_others(d.min(axis=2), d.argmin(axis=2), n, goal_radius)  # (B, G, N)
     return -np.minimum(np.where(taken, np.inf, d).min(axis=1), cap) / goals.shape[1]
 
 
