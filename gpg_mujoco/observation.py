@@ -185,26 +185,51 @@ def _relative(points: np.ndarray, idx: np.ndarray, dist: np.ndarray, origin: np.
     """Relative vectors to the selected points, zeroed and masked beyond sense_range.
 
     An infinite distance marks an empty slot (fewer unoccupied goals than slots)."""
+    k, d = idx.shape[2], points.shape[2]
     rel = _gather(points, idx)
-    rel -= origin[:, :, None, :]
+    rel -= per_slot(origin, k)
     limit = np.inf if config.sense_range is None else config.sense_range
     valid = np.isfinite(dist) & (dist <= limit)
     mask = valid.astype(float)
     all_valid = valid.all()
     if not all_valid:
-        rel *= mask[..., None]
+        rel *= per_axis(mask, d)
     if config.sense_clip is not None:
         norm = dist if all_valid else np.where(valid, dist, 1.0)
-        rel *= np.minimum(1.0, config.sense_clip / np.maximum(norm, 1e-12))[..., None]
+        rel *= per_axis(np.minimum(1.0, config.sense_clip / np.maximum(norm, 1e-12)), d)
     return rel, mask
 
 
+# numpy broadcasts over a trailing axis of length 2-3 slowly (its inner loop is that short):
+# a product or difference with an explicitly repeated operand is about 3x faster at N = 1000
+# and gives the same numbers bit for bit.
+def per_axis(x: np.ndarray, d: int) -> np.ndarray:
+    """x (..., k) -> (..., k, d): each entry repeated along a new last axis of length d."""
+    return np.repeat(x, d, axis=-1).reshape(*x.shape, d)
+
+
+def per_slot(origin: np.ndarray, k: int) -> np.ndarray:
+    """origin (B, Q, d) -> (B, Q, k, d): each query's row repeated for its k slots."""
+    b, q, d = origin.shape
+    return np.repeat(origin, k, axis=1).reshape(b, q, k, d)
+
+
+def row_norm(v: np.ndarray) -> np.ndarray:
+    """Euclidean norm over the last axis, summed axis by axis as np.linalg.norm does for
+    d <= 3 (so the same numbers), without its slow reduction over a short axis."""
+    sq = v[..., 0] * v[..., 0]
+    for axis in range(1, v.shape[-1]):
+        sq += v[..., axis] * v[..., axis]
+    return np.sqrt(sq)
+
+
 def _gather(points: np.ndarray, idx: np.ndarray) -> np.ndarray:
-    """points (B,P,d), idx (B,Q,k) -> (B,Q,k,d) (a new array)."""
-    b = points.shape[0]
-    if b == 1:  # one large episode: plain take beats broadcast fancy indexing
-        return points[0][idx[0]][None]
-    return points[np.arange(b)[:, None, None], idx]
+    """points (B,P,d), idx (B,Q,k) -> (B,Q,k,d) (a new array).
+
+    One `take` over the flattened episodes: about 8x faster than fancy indexing."""
+    b, p, d = points.shape
+    flat = idx if b == 1 else idx + (np.arange(b) * p)[:, None, None]
+    return np.take(points.reshape(b * p, d), flat.reshape(-1), axis=0).reshape(*idx.shape, d)
 
 
 @dataclass
@@ -266,7 +291,7 @@ def free_goal_knn(goals: np.ndarray, nearest: np.ndarray, occupant: np.ndarray,
         robots = occupant[own]
         idx[robots, 1:], dist[robots, 1:] = idx[robots, :-1], dist[robots, :-1]
         idx[robots, 0] = own
-        dist[robots, 0] = np.linalg.norm(goals[own] - positions[robots], axis=-1)
+        dist[robots, 0] = row_norm(goals[own] - positions[robots])
     return idx, dist
 
 
@@ -385,8 +410,8 @@ def observe(config: WorldConfig, positions: np.ndarray, velocities: np.ndarray,
            "graph": graph}
     if config.sense_robot_velocities:  # v_j - v_i of each sensed robot j, zero where masked
         rel_vel = _gather(velocities, nb.robot_idx[:, :, :ms])
-        rel_vel -= velocities[:, :, None, :]
-        rel_vel *= rob_mask[..., None]
+        rel_vel -= per_slot(velocities, ms)
+        rel_vel *= per_axis(rob_mask, velocities.shape[2])
         out["robots_velocity"] = rel_vel
         blocks.append(rel_vel.reshape(b, n, -1))
     out["features"] = np.concatenate(blocks, axis=2, dtype=np.float32)

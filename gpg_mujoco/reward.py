@@ -51,10 +51,19 @@ def robot_onsets(now: np.ndarray | list[np.ndarray], before: np.ndarray | list[n
         return new.sum(axis=2) + new.sum(axis=1)
     out = np.zeros((len(now), n_robots), dtype=np.int64)
     for e, (a, p) in enumerate(zip(now, before, strict=True)):
-        codes = a[~np.isin(a, p, assume_unique=True)]
+        codes = a[~_member(a, p)]
         out[e] = (np.bincount(codes // n_robots, minlength=n_robots)
                   + np.bincount(codes % n_robots, minlength=n_robots))
     return out
+
+
+def _member(a: np.ndarray, sorted_b: np.ndarray) -> np.ndarray:
+    """Which entries of `a` occur in the sorted array `sorted_b` (np.isin's answer; a binary
+    search is ~4x faster than np.isin on the handful of contacts a step holds)."""
+    if len(sorted_b) == 0:
+        return np.zeros(len(a), dtype=bool)
+    at = np.minimum(np.searchsorted(sorted_b, a), len(sorted_b) - 1)
+    return sorted_b[at] == a
 
 
 def difference_reward(goals: np.ndarray, positions: np.ndarray) -> np.ndarray:

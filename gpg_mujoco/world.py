@@ -24,6 +24,8 @@ from gpg_mujoco.observation import (
     PointIndex,
     neighbourhoods,
     observe,
+    per_axis,
+    row_norm,
 )
 from gpg_mujoco.scene import compile_scene
 
@@ -212,8 +214,7 @@ class DiskWorld:
             raise ValueError(f"actions must be finite; got {a[tuple(bad)]} at index "
                              f"{tuple(int(x) for x in bad)}")
         # Unit-norm saturation: a real actuator caps the magnitude, not each axis.
-        norm = np.linalg.norm(a, axis=2, keepdims=True)
-        return a / np.maximum(norm, 1.0)
+        return a / per_axis(np.maximum(row_norm(a), 1.0), self.dim)
 
     def step(self, actions: np.ndarray) -> StepResult:
         """Apply normalised actions (B, N, dim) for one control step of every episode."""

@@ -382,3 +382,22 @@ def test_kdtree_contacts_use_the_dense_paths_exact_test():
     i, j = np.nonzero(np.triu(d2 < contact * contact, 1))
     assert (i * n + j).tolist() == [1]
     assert nb.robot_contacts[0].tolist() == [1]
+
+
+@pytest.mark.parametrize("b, d", [(1, 2), (3, 2), (2, 3)])
+def test_fast_array_helpers_give_numpys_numbers_bit_for_bit(b, d):
+    # The sensing path replaces broadcasting over the short coordinate axis, fancy indexing
+    # and np.isin by faster forms; results (and so every rollout) must not move by one ulp.
+    rng = np.random.default_rng(7)
+    points = rng.normal(size=(b, 50, d)) * 10.0
+    idx = rng.integers(0, 50, size=(b, 40, 4))
+    ref = points[np.arange(b)[:, None, None], idx]
+    assert np.array_equal(obs_mod._gather(points, idx), ref)
+    origin = rng.normal(size=(b, 40, d))
+    assert np.array_equal(ref - obs_mod.per_slot(origin, 4), ref - origin[:, :, None, :])
+    scale = rng.uniform(size=(b, 40, 4))
+    assert np.array_equal(ref * obs_mod.per_axis(scale, d), ref * scale[..., None])
+    assert np.array_equal(obs_mod.row_norm(ref), np.linalg.norm(ref, axis=-1))
+    a = np.unique(rng.integers(0, 300, size=40))
+    for p in (np.unique(rng.integers(0, 300, size=60)), np.zeros(0, dtype=np.int64), a[:1]):
+        assert np.array_equal(rw._member(a, p), np.isin(a, p))
