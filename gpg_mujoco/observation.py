@@ -280,18 +280,24 @@ def free_goal_knn(goals: np.ndarray, nearest: np.ndarray, occupant: np.ndarray,
     n = len(positions)
     taken = nearest <= goal_radius
     free = np.flatnonzero(~taken)
-    idx = np.zeros((n, m), dtype=np.int64)
-    dist = np.full((n, m), np.inf)
     k = min(m, len(free))
-    if k:
-        i, d = PointIndex(goals[free]).query(positions, k)
-        idx[:, :k], dist[:, :k] = free[i], d
+    if k == m:  # the usual case: the query's own arrays are the answer
+        i, dist = PointIndex(goals[free]).query(positions, k)
+        idx = free[i]
+    else:
+        idx = np.zeros((n, m), dtype=np.int64)
+        dist = np.full((n, m), np.inf)
+        if k:
+            i, d = PointIndex(goals[free]).query(positions, k)
+            idx[:, :k], dist[:, :k] = free[i], d
     own = np.flatnonzero(taken)
-    if len(own):  # occupants: their own goal first, the rest shifted right
+    if len(own) and m:  # occupants: their own goal first, the rest shifted right
         robots = occupant[own]
-        idx[robots, 1:], dist[robots, 1:] = idx[robots, :-1], dist[robots, :-1]
-        idx[robots, 0] = own
-        dist[robots, 0] = row_norm(goals[own] - positions[robots])
+        rows_i, rows_d = idx.take(robots, axis=0), dist.take(robots, axis=0)
+        rows_i[:, 1:], rows_d[:, 1:] = rows_i[:, :-1].copy(), rows_d[:, :-1].copy()
+        rows_i[:, 0] = own
+        rows_d[:, 0] = row_norm(goals.take(own, axis=0) - positions.take(robots, axis=0))
+        idx[robots], dist[robots] = rows_i, rows_d
     return idx, dist
 
 

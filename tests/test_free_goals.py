@@ -52,7 +52,10 @@ def test_tree_path_matches_dense_path(monkeypatch):
     np.testing.assert_allclose(dense.goal_dist, tree.goal_dist)
 
 
-def test_empty_slots_are_masked_not_nan():
+@pytest.mark.parametrize("tree", [False, True])
+def test_empty_slots_are_masked_not_nan(monkeypatch, tree):
+    if tree:  # the KD-tree path, where fewer free goals than slots takes its own branch
+        monkeypatch.setattr(observation, "DENSE_MAX", 1)
     n = 3
     goals = np.array([[0.0, 0.0], [1.0, 0.0], [2.0, 0.0]])
     pos = goals + [0.0, 0.01]            # every goal taken; each robot sees only its own
