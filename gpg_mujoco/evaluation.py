@@ -7,6 +7,10 @@ runs episodes batched in one `DiskWorld` and always judges with the unshaped eq.
 
 Per-episode definitions (all collisions are contact *onsets*, robot-robot plus robot-obstacle):
 
+* ``collided_pairs``: distinct robot-robot and robot-obstacle pairs that touched at least
+  once. Two robots jammed against each other touch, part and touch again every few steps;
+  each touch is an onset, so ``collisions`` / ``collided_pairs`` says how much of the count
+  is such re-contact.
 * ``coverage_success``: every goal has a robot within R at the final control step.
 * ``strict_success``: coverage_success AND zero collisions in the episode (the paper's success).
 * ``coverage``: fraction of goals covered at the final step.
@@ -422,8 +426,8 @@ def rollout(controller: Controller, config: WorldConfig, episodes: int = 100, se
             if calls in coverage_at:
                 at[calls] = info["coverage"].copy()
             ending = live & res.done
-            for key in ("all_covered", "coverage", "episode_collisions", "physics_unstable",
-                        "step"):
+            for key in ("all_covered", "coverage", "episode_collisions",
+                        "episode_collided_pairs", "physics_unstable", "step"):
                 final.setdefault(key, np.zeros_like(info[key]))
                 final[key][ending] = info[key][ending]
             finished |= res.done
@@ -444,6 +448,7 @@ def rollout(controller: Controller, config: WorldConfig, episodes: int = 100, se
                 "collisions": collisions,
                 "robot_collisions": int(robot_coll[e]),
                 "obstacle_collisions": int(obst_coll[e]),
+                "collided_pairs": int(final["episode_collided_pairs"][e]),
                 # Share of robots in at least one onset: tells a few jams (many onsets among
                 # a few robots) from contact spread over the whole swarm.
                 "robots_touched": float(touched[e].mean()),
@@ -505,8 +510,10 @@ def summarize(records: list[dict[str, Any]]) -> dict[str, Any]:
         k = sum(bool(r[key]) for r in records)
         out[key] = {"mean": k / n, "ci95": list(wilson(k, n)), "n": n}
     for key in ("coverage", "collisions", "robot_collisions", "obstacle_collisions",
-                "time_to_goals", "interventions", "decision_time", "decision_time_per_episode"):
-        out[key] = _mean_ci(np.array([r[key] for r in records], dtype=np.float64))
+                "collided_pairs", "time_to_goals", "interventions", "decision_time",
+                "decision_time_per_episode"):  # records written before a metric: no mean
+        out[key] = _mean_ci(np.array([r.get(key, math.nan) for r in records],
+                                     dtype=np.float64))
     out["time_to_goals"]["never_covered"] = int(
         sum(math.isnan(r["time_to_goals"]) for r in records))
     out["physics_unstable"] = int(sum(r["physics_unstable"] for r in records))

@@ -38,23 +38,32 @@ def coverage_reward(goals: np.ndarray, positions: np.ndarray, goal_radius: float
     return (nearest_robot_distance(goals, positions) <= goal_radius).sum(axis=1)
 
 
-def robot_onsets(now: np.ndarray | list[np.ndarray], before: np.ndarray | list[np.ndarray],
-                 n_robots: int) -> np.ndarray:
-    """Robot-robot contact onsets per robot (B, N): each new contact counts for both robots.
-
-    Takes the representations of `observation.Neighbourhoods`: upper-triangular bool arrays
-    (B, N, N) or per-episode sorted pair codes i * N + j. Half the row sum is the episode's
-    onset count.
-    """
+def new_contacts(now: np.ndarray | list[np.ndarray], before: np.ndarray | list[np.ndarray]
+                 ) -> np.ndarray | list[np.ndarray]:
+    """The robot pairs in contact now and not before (contact onsets), in the representation
+    of `observation.Neighbourhoods`: upper-triangular bool arrays (B, N, N), or per-episode
+    sorted pair codes i * N + j."""
     if isinstance(now, np.ndarray):
-        new = now & ~before                              # (B, N, N) upper triangular
+        return now & ~before
+    return [a[~_member(a, p)] for a, p in zip(now, before, strict=True)]
+
+
+def onsets_per_robot(new: np.ndarray | list[np.ndarray], n_robots: int) -> np.ndarray:
+    """Contact onsets per robot (B, N) from `new_contacts`: each counts for both robots, so
+    half the row sum is the episode's onset count."""
+    if isinstance(new, np.ndarray):
         return new.sum(axis=2) + new.sum(axis=1)
-    out = np.zeros((len(now), n_robots), dtype=np.int64)
-    for e, (a, p) in enumerate(zip(now, before, strict=True)):
-        codes = a[~_member(a, p)]
+    out = np.zeros((len(new), n_robots), dtype=np.int64)
+    for e, codes in enumerate(new):
         out[e] = (np.bincount(codes // n_robots, minlength=n_robots)
                   + np.bincount(codes % n_robots, minlength=n_robots))
     return out
+
+
+def robot_onsets(now: np.ndarray | list[np.ndarray], before: np.ndarray | list[np.ndarray],
+                 n_robots: int) -> np.ndarray:
+    """Robot-robot contact onsets per robot (B, N) between two contact states."""
+    return onsets_per_robot(new_contacts(now, before), n_robots)
 
 
 def _member(a: np.ndarray, sorted_b: np.ndarray) -> np.ndarray:

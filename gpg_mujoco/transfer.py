@@ -195,6 +195,9 @@ def run_study(policy_path: str | None, formations: list[str], sizes: list[int], 
             "collisions_per_robot": float(np.mean([r["collisions"] for r in records]) / n),
             "robots_touched": float(np.mean([r.get("robots_touched", math.nan)
                                              for r in records])),
+            # Distinct colliding pairs: collisions_per_robot without a jam's re-contacts.
+            "pairs_per_robot": float(np.mean([r.get("collided_pairs", math.nan)
+                                              for r in records]) / n),
             "decision_ms": 1e3 * float(np.mean([r["decision_time"] for r in records])),
             # Share of the robot-steps whose command the VO backup replaced (GPG+VO only).
             "vo_share": float(np.mean([r["interventions"] / (r["steps"] * n)
@@ -218,13 +221,15 @@ def write_outputs(rows: list[dict[str, Any]], out: Path) -> None:
     import matplotlib.pyplot as plt
 
     lines = ["| formation | N | method | coverage (mean / min) | coverage at 2 crossings | "
-             "success | time to 95% (s) | collisions / robot | robots touched | VO share |",
-             "|---|---|---|---|---|---|---|---|---|---|"]
+             "success | time to 95% (s) | collisions / robot | colliding pairs / robot | "
+             "robots touched | VO share |",
+             "|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         lines.append(f"| {r['formation']} | {r['n_robots']} | {r['method']} | "
                      f"{r['coverage']:.3f} / {r['coverage_min']:.3f} | "
                      f"{r.get('coverage_2x', math.nan):.3f} | {r['success']:.2f} | "
                      f"{r['time_to_95']:.1f} | {r['collisions_per_robot']:.3f} | "
+                     f"{_share(r.get('pairs_per_robot', math.nan))} | "
                      f"{r.get('robots_touched', math.nan):.3f} | "
                      f"{_share(r.get('vo_share', math.nan))} |")
     (out / "transfer.md").write_text("\n".join(lines) + "\n")

@@ -69,6 +69,12 @@ class DiskWorld:
         self.obstacles = np.zeros((b, k, d))
         self.steps = np.zeros(b, dtype=np.int64)
         self.episode_collisions = np.zeros(b, dtype=np.int64)
+        # Distinct robot-robot and robot-obstacle pairs that have touched this episode: a pair
+        # jammed against each other re-touches every few steps, which the onset count repeats.
+        self.episode_pairs = np.zeros(b, dtype=np.int64)
+        self._touched_dense = np.zeros((0, n, n), dtype=bool)  # (B, N, N) once dense contacts
+        self._touched_codes: list[set[int]] = [set() for _ in range(b)]  # KD-tree pair codes
+        self._touched_obstacles = np.zeros((b, n, k), dtype=bool)
         self._robot_contacts: np.ndarray | list[np.ndarray] = []
         self._obstacle_contacts = np.zeros((b, n, k), dtype=bool)
         self._unstable = np.zeros(b, dtype=bool)
@@ -138,6 +144,11 @@ class DiskWorld:
             self._place(e)
             self.steps[e] = 0
             self.episode_collisions[e] = 0
+            self.episode_pairs[e] = 0
+            self._touched_obstacles[e] = False
+            self._touched_codes[e] = set()
+            if len(self._touched_dense):
+                self._touched_dense[e] = False
             self._unstable[e] = False
         # No mj_forward here: observations read qpos directly, and the renderer runs the
         # kinematics it needs. Only the reset episodes' observations are recomputed.
@@ -216,6 +227,26 @@ class DiskWorld:
         # Unit-norm saturation: a real actuator caps the magnitude, not each axis.
         return a / per_axis(np.maximum(row_norm(a), 1.0), self.dim)
 
+    def _count_first_touches(self, new_robot: np.ndarray | list[np.ndarray],
+                             new_obstacle: np.ndarray) -> None:
+        """Add to `episode_pairs` the pairs among this step's onsets that never touched before."""
+        first = new_obstacle & ~self._touched_obstacles
+        self._touched_obstacles |= new_obstacle
+        self.episode_pairs += first.sum(axis=(1, 2))
+        if isinstance(new_robot, np.ndarray):  # small episodes: dense (B, N, N) contacts
+            if not len(self._touched_dense):
+                self._touched_dense = np.zeros_like(new_robot)
+            first = new_robot & ~self._touched_dense
+            self._touched_dense |= new_robot
+            self.episode_pairs += first.sum(axis=(1, 2))
+            return
+        for e, codes in enumerate(new_robot):  # large ones: sorted pair codes i * N + j
+            if len(codes):
+                seen = self._touched_codes[e]
+                before = len(seen)
+                seen.update(codes.tolist())
+                self.episode_pairs[e] += len(seen) - before
+
     def step(self, actions: np.ndarray) -> StepResult:
         """Apply normalised actions (B, N, dim) for one control step of every episode."""
         cfg = self.config
@@ -239,8 +270,10 @@ class DiskWorld:
         self._last_pos = pos
 
         nb = neighbourhoods(cfg, pos, self.goals, self.obstacles, self._goal_trees or None)
-        robot_part = rw.robot_onsets(nb.robot_contacts, self._robot_contacts, cfg.n_robots)
+        new_robot = rw.new_contacts(nb.robot_contacts, self._robot_contacts)
+        robot_part = rw.onsets_per_robot(new_robot, cfg.n_robots)
         new_obstacle = nb.obstacle_contacts & ~self._obstacle_contacts      # (B, N, K)
+        self._count_first_touches(new_robot, new_obstacle)
         collisions = robot_part.sum(axis=1) // 2        # each onset counted for both robots
         obstacle_collisions = new_obstacle.sum(axis=(1, 2))
         per_robot = robot_part + new_obstacle.sum(axis=2)
@@ -264,6 +297,7 @@ class DiskWorld:
             "obstacle_collisions": obstacle_collisions,
             "collisions_per_robot": per_robot,  # (B, N) onsets each robot took part in
             "episode_collisions": self.episode_collisions.copy(),
+            "episode_collided_pairs": self.episode_pairs.copy(),
             "success": all_covered & (self.episode_collisions == 0),
             "physics_unstable": self._unstable.copy(),
             "step": self.steps.copy(),

@@ -24,8 +24,8 @@ from gpg_mujoco.policy import PolicyConfig, build_policy, save_policy
 torch.set_num_threads(1)
 
 KEYS = {"method", "task", "n_robots", "seed", "coverage_success", "strict_success",
-        "coverage", "collisions", "robots_touched", "time_to_goals", "decision_time",
-        "code_version"}
+        "coverage", "collisions", "collided_pairs", "robots_touched", "time_to_goals",
+        "decision_time", "code_version"}
 
 
 def small(**over):
@@ -90,6 +90,7 @@ def test_collision_breaks_strict_but_not_coverage():
     assert rec["coverage_success"] and not rec["strict_success"]
     assert rec["collisions"] >= 1 and rec["robot_collisions"] >= 1
     assert rec["robots_touched"] == 1.0  # both robots of the swap took part in an onset
+    assert 1 <= rec["collided_pairs"] <= rec["collisions"]
 
 
 def test_records_are_well_formed_and_summary():
@@ -247,6 +248,11 @@ def test_transfer_horizon_scales_with_crossings():
     assert touched == pytest.approx(round(touched))
     assert (rec["collisions"] == 0) == (round(touched) == 0)
     assert round(touched) <= 2 * rec["collisions"]
+    # Colliding pairs: each a first onset, so never more than the onsets; every touched
+    # robot is in one, and one pair touches at most two robots.
+    assert (rec["collided_pairs"] == 0) == (rec["collisions"] == 0)
+    assert rec["collided_pairs"] <= rec["collisions"]
+    assert round(touched) <= 2 * rec["collided_pairs"]
 
 
 def test_transfer_rows_give_the_vo_share_of_gpg_vo_only(tmp_path):
@@ -267,6 +273,7 @@ def test_transfer_rows_give_the_vo_share_of_gpg_vo_only(tmp_path):
 
     rec = json.loads(cells[0])["record"]
     assert by["gpg_vo"]["vo_share"] == rec["interventions"] / (rec["steps"] * 10)
+    assert by["gpg_vo"]["pairs_per_robot"] == rec["collided_pairs"] / 10
     table = (tmp_path / "transfer.md").read_text().splitlines()
     assert table[0].endswith("| VO share |")
     assert table[2].endswith("| - |") and not table[3].endswith("| - |")

@@ -112,7 +112,9 @@ def test_collisions_per_robot_sum_to_twice_the_onsets(monkeypatch):
     np.testing.assert_array_equal(counts[0], counts[1])
 
 
-def test_collision_onsets_counted_once_per_contact():
+@pytest.mark.parametrize("dense_max", [128, 1])  # dense contacts, then KD-tree pair codes
+def test_collision_onsets_counted_once_per_contact(monkeypatch, dense_max):
+    monkeypatch.setattr(obs_mod, "DENSE_MAX", dense_max)
     goals = np.array([[5.0, 0.0], [-5.0, 0.0], [0.0, 5.0]])
     starts = np.array([[-0.5, 0.0], [0.5, 0.0], [0.0, -3.0]])
     w = DiskWorld(cfg(), goals=goals, starts=starts)
@@ -131,8 +133,20 @@ def test_collision_onsets_counted_once_per_contact():
     for _ in range(10):  # separate, then meet again: a second onset
         w.step(-push)
     for _ in range(20):
-        total += int(w.step(push).info["collisions"][0])
+        res = w.step(push)
+        total += int(res.info["collisions"][0])
     assert total == 2
+    assert res.info["episode_collided_pairs"][0] == 1  # the same pair both times
+    climb = push + np.array([[[0.0, 0.0], [0.0, 0.0], [0.0, 1.0]]])
+    for _ in range(300):  # robot 2 drives up into the pair: its first touches are new pairs
+        res = w.step(climb)
+        if res.info["collisions_per_robot"][0, 2]:
+            break
+    met = int(res.info["collisions_per_robot"][0, 2])
+    assert met >= 1
+    assert res.info["episode_collided_pairs"][0] == 1 + met
+    w.reset()
+    assert w.step(np.zeros((1, 3, 2))).info["episode_collided_pairs"][0] == 0
 
 
 def test_obstacles_block_robots_and_count_contacts():
