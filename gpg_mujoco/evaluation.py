@@ -524,7 +524,7 @@ def format_summary(s: dict[str, Any]) -> str:
     rows = [f"{s['method']} on {s['task']} (N={s['n_robots']}, {s['episodes']} episodes, "
             f"seed {s['seed']}, {s['code_version']})"]
     for key in ("coverage_success", "strict_success", "coverage", "collisions",
-                "time_to_goals", "decision_time"):
+                "collided_pairs", "time_to_goals", "decision_time"):
         v = s[key]
         lo, hi = v["ci95"]
         rows.append(f"  {key:18s} {v['mean']:10.4g}   95% [{lo:.4g}, {hi:.4g}]")
