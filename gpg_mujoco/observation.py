@@ -186,7 +186,7 @@ def _relative(points: np.ndarray, idx: np.ndarray, dist: np.ndarray, origin: np.
 
     An infinite distance marks an empty slot (fewer unoccupied goals than slots)."""
     k, d = idx.shape[2], points.shape[2]
-    rel = _gather(points, idx)
+    rel = gather(points, idx)
     rel -= per_slot(origin, k)
     limit = np.inf if config.sense_range is None else config.sense_range
     valid = np.isfinite(dist) & (dist <= limit)
@@ -214,16 +214,21 @@ def per_slot(origin: np.ndarray, k: int) -> np.ndarray:
     return np.repeat(origin, k, axis=1).reshape(b, q, k, d)
 
 
+def dot_last(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """(x * y).sum(-1) summed axis by axis, the order numpy's reduction uses on a 2-3 long
+    axis (so the same numbers), without that reduction's slow short inner loop."""
+    out = x[..., 0] * y[..., 0]
+    for axis in range(1, x.shape[-1]):
+        out += x[..., axis] * y[..., axis]
+    return out
+
+
 def row_norm(v: np.ndarray) -> np.ndarray:
-    """Euclidean norm over the last axis, summed axis by axis as np.linalg.norm does for
-    d <= 3 (so the same numbers), without its slow reduction over a short axis."""
-    sq = v[..., 0] * v[..., 0]
-    for axis in range(1, v.shape[-1]):
-        sq += v[..., axis] * v[..., axis]
-    return np.sqrt(sq)
+    """Euclidean norm over the last axis: np.linalg.norm's numbers for d <= 3, faster."""
+    return np.sqrt(dot_last(v, v))
 
 
-def _gather(points: np.ndarray, idx: np.ndarray) -> np.ndarray:
+def gather(points: np.ndarray, idx: np.ndarray) -> np.ndarray:
     """points (B,P,d), idx (B,Q,k) -> (B,Q,k,d) (a new array).
 
     One `take` over the flattened episodes: about 8x faster than fancy indexing."""
@@ -415,7 +420,7 @@ def observe(config: WorldConfig, positions: np.ndarray, velocities: np.ndarray,
            "goals_mask": goal_mask, "obstacles": obst, "obstacles_mask": obst_mask,
            "graph": graph}
     if config.sense_robot_velocities:  # v_j - v_i of each sensed robot j, zero where masked
-        rel_vel = _gather(velocities, nb.robot_idx[:, :, :ms])
+        rel_vel = gather(velocities, nb.robot_idx[:, :, :ms])
         rel_vel -= per_slot(velocities, ms)
         rel_vel *= per_axis(rob_mask, velocities.shape[2])
         out["robots_velocity"] = rel_vel

@@ -38,7 +38,7 @@ from typing import Any
 import numpy as np
 
 from gpg_mujoco.baselines.orca import ORCAParams, orca_lines, solve_lines
-from gpg_mujoco.observation import DENSE_MAX, kdtree
+from gpg_mujoco.observation import DENSE_MAX, dot_last, kdtree, row_norm
 
 __all__ = ["VOSafetyLayer", "time_to_collision"]
 
@@ -52,9 +52,9 @@ def time_to_collision(rel_pos: np.ndarray, rel_vel: np.ndarray, radius: np.ndarr
     rel_pos = p_other - p_self, rel_vel = v_self - v_other, arrays (..., 2). Discs that already
     overlap give 0 while approaching and inf while separating.
     """
-    a = (rel_vel * rel_vel).sum(-1)
-    b = (rel_pos * rel_vel).sum(-1)
-    c = (rel_pos * rel_pos).sum(-1) - np.asarray(radius) ** 2
+    a = dot_last(rel_vel, rel_vel)
+    b = dot_last(rel_pos, rel_vel)
+    c = dot_last(rel_pos, rel_pos) - np.asarray(radius) ** 2
     disc = b * b - a * c
     with np.errstate(invalid="ignore", divide="ignore"):
         t = (b - np.sqrt(np.maximum(disc, 0.0))) / a
@@ -94,6 +94,8 @@ class VOSafetyLayer:
             raise ValueError(f"radius_margin must be >= 0, got {radius_margin!r}")
         if penalty < 0:
             raise ValueError(f"penalty must be >= 0, got {penalty!r}")
+        if int(max_passes) < 1:
+            raise ValueError(f"max_passes must be >= 1, got {max_passes!r}")
         self.base = base_controller
         self.horizon = float(horizon)
         self.radius_margin = float(radius_margin)
@@ -143,22 +145,32 @@ class VOSafetyLayer:
         speed = np.linalg.norm(v, axis=-1, keepdims=True)
         return v * np.minimum(1.0, cfg.max_speed / np.maximum(speed, 1e-12))
 
-    def at_risk(self, world: Any, v_cmd: np.ndarray) -> np.ndarray:
-        """(B, N) robots whose discs would touch within the horizon (current or commanded)."""
+    def at_risk(self, world: Any, v_cmd: np.ndarray, pair_cache: dict | None = None,
+                known: np.ndarray | None = None) -> np.ndarray:
+        """(B, N) robots whose discs would touch within the horizon (current or commanded).
+
+        `pair_cache`: a dict shared by calls on one unchanged world state (`filter`'s passes).
+        `known` (B, N): robots already known to be at risk; the answer is its union with the
+        new verdicts, so pairs of two known robots need no test."""
         cfg = world.config
         pos, vel = world.positions, world.velocities
         n = pos.shape[1]
         r = cfg.robot_radius * (1.0 + self.radius_margin)
-        risk = np.zeros(pos.shape[:2], dtype=bool)
+        risk = np.zeros(pos.shape[:2], dtype=bool) if known is None else known.copy()
         if n > DENSE_MAX:
-            risk |= self._robot_risk_sparse(pos, vel, v_cmd, r)
+            risk |= self._robot_risk_sparse(pos, vel, v_cmd, r,
+                                            {} if pair_cache is None else pair_cache, known)
         elif n > 1:
-            rel = pos[:, None, :, :] - pos[:, :, None, :]          # [b, i, j] = p_j - p_i
-            eye = np.eye(n, dtype=bool)[None]
-            for v in (vel, v_cmd):
-                rv = v[:, :, None, :] - v[:, None, :, :]           # v_i - v_j
-                ttc = time_to_collision(rel, rv, 2.0 * r)
-                risk |= ((ttc <= self.horizon) & ~eye).any(axis=2)
+            cache = {} if pair_cache is None else pair_cache
+            if "dense" not in cache:  # the current velocities' verdict: fixed within a call
+                rel = pos[:, None, :, :] - pos[:, :, None, :]      # [b, i, j] = p_j - p_i
+                eye = np.eye(n, dtype=bool)[None]
+                rv = vel[:, :, None, :] - vel[:, None, :, :]       # v_i - v_j
+                now = ((time_to_collision(rel, rv, 2.0 * r) <= self.horizon) & ~eye).any(2)
+                cache["dense"] = (rel, eye, now)
+            rel, eye, now = cache["dense"]
+            rv = v_cmd[:, :, None, :] - v_cmd[:, None, :, :]
+            risk |= now | ((time_to_collision(rel, rv, 2.0 * r) <= self.horizon) & ~eye).any(2)
         if cfg.n_obstacles:
             rel_o = world.obstacles[:, None, :, :] - pos[:, :, None, :]
             r_o = r + cfg.obstacle_radius * (1.0 + self.radius_margin)
@@ -169,25 +181,38 @@ class VOSafetyLayer:
         return risk
 
     def _robot_risk_sparse(self, pos: np.ndarray, vel: np.ndarray, v_cmd: np.ndarray,
-                           r: float) -> np.ndarray:
+                           r: float, cache: dict, known: np.ndarray | None) -> np.ndarray:
         """The robot-robot part of `at_risk` over KD-tree pairs that can meet in the horizon.
 
         Two discs closer than 2r + horizon * (their top speeds) are the only ones that can
-        touch within the horizon, so the dense N x N test is replaced by those pairs.
+        touch within the horizon, so the dense N x N test is replaced by those pairs. Within
+        one `filter` call positions and current velocities do not change, so `cache` keeps
+        the pairs and their verdict under the current velocities for its later passes, and
+        only pairs not yet known to meet, with a robot not yet `known`, are tested again.
         """
         risk = np.zeros(pos.shape[:2], dtype=bool)
         for b in range(pos.shape[0]):
-            top = max(float(np.linalg.norm(vel[b], axis=-1).max()),
-                      float(np.linalg.norm(v_cmd[b], axis=-1).max()))
+            top = max(float(row_norm(vel[b]).max()), float(row_norm(v_cmd[b]).max()))
             reach = 2.0 * r + 2.0 * top * self.horizon + 1e-9
-            pairs = kdtree(pos[b]).query_pairs(reach, output_type="ndarray")
-            if not len(pairs):
+            cached = cache.get(b)
+            if cached is None or cached[0] != reach:
+                pairs = kdtree(pos[b]).query_pairs(reach, output_type="ndarray")
+                i, j = pairs[:, 0], pairs[:, 1]
+                rel = np.take(pos[b], j, axis=0) - np.take(pos[b], i, axis=0)
+                hit_now = time_to_collision(
+                    rel, np.take(vel[b], i, axis=0) - np.take(vel[b], j, axis=0), 2.0 * r
+                ) <= self.horizon
+                cached = cache[b] = (reach, i, j, rel, hit_now)
+            _, i, j, rel, hit_now = cached
+            if not len(i):
                 continue
-            i, j = pairs[:, 0], pairs[:, 1]
-            rel = pos[b, j] - pos[b, i]
-            hit = np.zeros(len(pairs), dtype=bool)
-            for v in (vel[b], v_cmd[b]):
-                hit |= time_to_collision(rel, v[i] - v[j], 2.0 * r) <= self.horizon
+            test = ~hit_now if known is None else ~hit_now & ~(known[b, i] & known[b, j])
+            t = np.flatnonzero(test)
+            hit = hit_now.copy()
+            hit[t] = time_to_collision(
+                np.take(rel, t, axis=0),
+                np.take(v_cmd[b], i[t], axis=0) - np.take(v_cmd[b], j[t], axis=0), 2.0 * r
+            ) <= self.horizon
             risk[b, i[hit]] = True
             risk[b, j[hit]] = True
         return risk
@@ -207,28 +232,33 @@ class VOSafetyLayer:
             self.episode_interventions = np.zeros(b, dtype=np.int64)
         self.episode_interventions[np.asarray(world.steps) == 0] = 0
         v_cmd = self.commanded_velocity(cfg, actions)
-        mask = self.at_risk(world, v_cmd)
+        pairs: dict[int, tuple] = {}  # this call's KD-tree pairs: the positions stay put
+        mask = self.at_risk(world, v_cmd, pairs)
         out = actions.copy()
         if mask.any():
             pos, vel = world.positions, world.velocities
             obstacles = world.obstacles if cfg.n_obstacles else None
             P, D, V, k = orca_lines(pos, vel, cfg.robot_radius, cfg.control_timestep,
                                     self.params, cfg.max_speed, obstacles, cfg.obstacle_radius)
-            for attempt in range(max(1, self.max_passes)):
-                pref = v_cmd[mask]
+            v_new = v_cmd.copy()
+            solved = np.zeros_like(mask)
+            for attempt in range(self.max_passes):
+                # Each robot's LP depends only on its own lines and command, so a pass
+                # solves just the robots that joined since the last one.
+                todo = mask & ~solved
+                pref = v_cmd[todo]
                 if self.symmetry_bias:
                     # Keep-right bias: exactly head-on ORCA only slows both robots down (the
                     # half-plane is perpendicular to their line) and deadlocks; RVO2's
                     # examples perturb the preferred velocity for the same reason.
                     pref = pref + self.symmetry_bias * np.stack([pref[:, 1], -pref[:, 0]], -1)
-                v_safe = solve_lines(P[mask], D[mask], V[mask], k, pref, cfg.max_speed)
-                v_new = v_cmd.copy()
-                v_new[mask] = v_safe
+                v_new[todo] = solve_lines(P[todo], D[todo], V[todo], k, pref, cfg.max_speed)
+                solved |= todo
                 # A robot judged safe against its neighbours' *base* commands may not be
                 # safe against their ORCA velocities: re-test with the final velocities.
                 if attempt == self.max_passes - 1:
                     break
-                grown = mask | self.at_risk(world, v_new)
+                grown = self.at_risk(world, v_new, pairs, known=mask)
                 if (grown == mask).all():
                     break
                 mask = grown

@@ -301,3 +301,30 @@ def test_filter_is_the_layer_without_its_base() -> None:
     assert bare.step_interventions.tolist() == [2]
     with pytest.raises(ValueError, match="no base controller"):
         bare(obs, world)
+
+
+@pytest.mark.parametrize("dense_max", [128, 4])  # dense pair test, then KD-tree pairs
+def test_risk_passes_reuse_pairs_and_skip_known_robots(monkeypatch, dense_max):
+    """`filter`'s later passes share one cache of pairs and test only pairs with a robot not
+    yet known to be at risk: every pass's answer is the full test's, united with `known`."""
+    monkeypatch.setattr("gpg_mujoco.safety.DENSE_MAX", dense_max)
+    rng = np.random.default_rng(1)
+    n = 60
+    pos = rng.uniform(0, 4, size=(2, n, 2))
+    vel = rng.uniform(-1, 1, size=(2, n, 2)) * 0.7
+
+    class FakeWorld:
+        config = WorldConfig(n_robots=n)
+        positions, velocities = pos, vel
+
+    layer = VOSafetyLayer(None)
+    cache: dict = {}
+    for _ in range(3):
+        v = rng.uniform(-1, 1, size=(2, n, 2)) * 0.7
+        known = rng.uniform(size=(2, n)) < 0.5
+        full = layer.at_risk(FakeWorld, v)
+        assert full.any() and not full.all()
+        np.testing.assert_array_equal(layer.at_risk(FakeWorld, v, cache), full)
+        np.testing.assert_array_equal(layer.at_risk(FakeWorld, v, cache, known), full | known)
+    with pytest.raises(ValueError, match="max_passes must be >= 1"):
+        VOSafetyLayer(None, max_passes=0)

@@ -406,7 +406,7 @@ def test_fast_array_helpers_give_numpys_numbers_bit_for_bit(b, d):
     points = rng.normal(size=(b, 50, d)) * 10.0
     idx = rng.integers(0, 50, size=(b, 40, 4))
     ref = points[np.arange(b)[:, None, None], idx]
-    assert np.array_equal(obs_mod._gather(points, idx), ref)
+    assert np.array_equal(obs_mod.gather(points, idx), ref)
     origin = rng.normal(size=(b, 40, d))
     assert np.array_equal(ref - obs_mod.per_slot(origin, 4), ref - origin[:, :, None, :])
     scale = rng.uniform(size=(b, 40, 4))

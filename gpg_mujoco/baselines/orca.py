@@ -29,7 +29,7 @@ from typing import Any
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
-from gpg_mujoco.observation import DENSE_MAX, kdtree, tree_knn
+from gpg_mujoco.observation import DENSE_MAX, dot_last, gather, kdtree, tree_knn
 
 __all__ = ["ORCABaseline", "ORCAParams", "orca_lines", "orca_velocities", "solve_lines"]
 
@@ -66,8 +66,7 @@ def _det(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
 
 
-def _dot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    return (a * b).sum(-1)
+_dot = dot_last  # (a * b).sum(-1), the same numbers, several times faster on 2-D vectors
 
 
 # ------------------------------------------------------------------------------------------
@@ -157,9 +156,8 @@ def orca_lines(positions: np.ndarray, velocities: np.ndarray, radius: float, dt:
     if reach is None:
         reach = 2.0 * max_speed * params.time_horizon + 4.0 * r
     idx, mask = _neighbours(pos, params.max_neighbors, reach)
-    bi = np.arange(b)[:, None, None]
-    rel_pos = pos[bi, idx] - pos[:, :, None, :]
-    rel_vel = vel[:, :, None, :] - vel[bi, idx]
+    rel_pos = gather(pos, idx) - pos[:, :, None, :]
+    rel_vel = vel[:, :, None, :] - gather(vel, idx)
     comb = np.full(idx.shape, 2.0 * r)
     p_rob, d_rob = _lines(rel_pos, rel_vel, vel[:, :, None, :], comb, params.time_horizon, dt,
                           0.5)
