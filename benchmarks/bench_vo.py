@@ -1,0 +1,123 @@
+"""What GPG+VO's safety layer costs: per control step at large N, and per training batch.
+
+Per N, the transfer study's GPG+VO episode (`gpg-mujoco transfer --methods gpg_vo`, word
+formation, robots starting in a block): the 10-robot policy `transfer_free_goals` proposes,
+`VOSafetyLayer.filter` checks and overrides, `DiskWorld.step` advances. After `--warmup`
+steps (the block has started to move and most robots are at risk), the median over `--steps`
+steps of:
+
+- policy: the forward pass for all N robots;
+- vo: the layer's filter (risk test, ORCA lines, linear programs, its extra passes);
+- world: `DiskWorld.step` (physics and sensing);
+
+with the share of robots the layer overrode. Then one training batch of the VO-in-the-loop
+stage (`train/transfer_free_goals_crowd_vo.toml`: 24 episodes of 30 robots, block to word,
+shaped reward) with and without the layer. Best of `--rounds` rounds (shared machines only
+ever add time); one thread throughout.
+
+    python benchmarks/bench_vo.py [--ns 100 300 1000] [--steps 40] [--warmup 300]
+        [--rounds 2] [--json results/bench_vo.json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import sys
+import time
+from pathlib import Path
+
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+import numpy as np  # noqa: E402
+import torch  # noqa: E402
+
+from gpg_mujoco.evaluation import code_version, load_task  # noqa: E402
+from gpg_mujoco.policy import load_policy  # noqa: E402
+from gpg_mujoco.rollouts import collect  # noqa: E402
+from gpg_mujoco.safety import VOSafetyLayer  # noqa: E402
+from gpg_mujoco.transfer import DEFAULT_POLICY, base_config, layout  # noqa: E402
+from gpg_mujoco.world import DiskWorld  # noqa: E402
+
+VO_POLICY = "assets/policies/transfer_free_goals/policy.pt"  # the best policy behind the layer
+
+
+def step_round(n: int, steps: int, warmup: int) -> dict:
+    policy, ckpt = load_policy(VO_POLICY)
+    policy.eval()
+    base = base_config("word", n, ckpt["metadata"])
+    goals, starts = layout("word", n, 0, base)
+    world = DiskWorld(base.replace(episode_steps=10 ** 6), 1, seed=0, goals=goals,
+                      starts=starts)
+    obs = world.reset()
+    layer = VOSafetyLayer(None)
+    t_pol, t_vo, t_world, share = [], [], [], []
+    with torch.inference_mode():
+        for i in range(warmup + steps):
+            t0 = time.perf_counter()
+            proposal = policy.act(torch.from_numpy(obs["features"]),
+                                  torch.from_numpy(obs["graph"]), deterministic=True)
+            t1 = time.perf_counter()
+            actions = layer.filter(proposal.numpy().astype(np.float64), world)
+            t2 = time.perf_counter()
+            obs = world.step(actions).observation
+            t3 = time.perf_counter()
+            if i >= warmup:
+                t_pol.append(t1 - t0)
+                t_vo.append(t2 - t1)
+                t_world.append(t3 - t2)
+                share.append(float(layer.step_interventions[0]) / n)
+    return {"n_robots": n, "policy_ms": 1e3 * float(np.median(t_pol)),
+            "vo_ms": 1e3 * float(np.median(t_vo)), "world_ms": 1e3 * float(np.median(t_world)),
+            "overridden": float(np.mean(share)), "steps": steps, "warmup": warmup}
+
+
+def batch_seconds(safety: dict | None, rounds: int) -> float:
+    policy, _ = load_policy(f"{DEFAULT_POLICY}/policy.pt")
+    cfg = load_task("disks/train_free_block_word_30", reward="shaped", collision_penalty=5.0)
+    world = DiskWorld(cfg, batch_size=24, seed=0)
+    best = float("inf")
+    for r in range(rounds):
+        t = time.perf_counter()
+        collect(policy, world, [0, r], extras=("hold", "robot"), safety=safety)
+        best = min(best, time.perf_counter() - t)
+    return best
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--ns", type=int, nargs="+", default=[100, 300, 1000])
+    p.add_argument("--steps", type=int, default=40, help="timed steps per N")
+    p.add_argument("--warmup", type=int, default=300, help="steps before timing")
+    p.add_argument("--rounds", type=int, default=2, help="rounds; the fastest is kept")
+    p.add_argument("--json", default="results/bench_vo.json")
+    args = p.parse_args(argv)
+    if min(args.ns) < 2 or args.steps < 1 or args.warmup < 0 or args.rounds < 1:
+        p.error("--ns must be >= 2, --steps >= 1, --warmup >= 0, --rounds >= 1")
+    torch.set_num_threads(1)
+    rows = []
+    print(f"{'N':>6} {'policy ms':>9} {'VO ms':>8} {'world ms':>8} {'overridden':>10}")
+    for n in args.ns:
+        r = min((step_round(n, args.steps, args.warmup) for _ in range(args.rounds)),
+                key=lambda x: x["vo_ms"])
+        rows.append(r)
+        print(f"{n:>6} {r['policy_ms']:>9.2f} {r['vo_ms']:>8.2f} {r['world_ms']:>8.2f} "
+              f"{r['overridden']:>10.2f}", flush=True)
+    bare, with_vo = batch_seconds(None, args.rounds), batch_seconds({"penalty": 0.05},
+                                                                    args.rounds)
+    print(f"training batch (24 x 30 robots): {bare:.2f} s bare, {with_vo:.2f} s with the "
+          f"layer ({with_vo / bare:.1f}x)")
+    out = Path(args.json)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps({
+        "rows": rows, "batch_s": {"bare": bare, "vo": with_vo}, "policy": VO_POLICY,
+        "threads": 1, "machine": platform.processor() or platform.machine(),
+        "cores": os.cpu_count(), "code_version": code_version()}, indent=1))
+    print(f"wrote {out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
