@@ -38,7 +38,8 @@ from typing import Any
 import numpy as np
 
 from gpg_mujoco.baselines.orca import ORCAParams, orca_lines, solve_lines
-from gpg_mujoco.observation import DENSE_MAX, dot_last, kdtree, row_norm
+from gpg_mujoco.observation import DENSE_MAX, dot_last, kdtree, per_axis, row_norm
+from gpg_mujoco.world import saturate
 
 __all__ = ["VOSafetyLayer", "time_to_collision"]
 
@@ -137,13 +138,12 @@ class VOSafetyLayer:
     # Control -----------------------------------------------------------------------------
     def commanded_velocity(self, cfg: Any, actions: np.ndarray) -> np.ndarray:
         """Velocity the (saturated) normalised actions ask for, m/s."""
-        norm = np.linalg.norm(actions, axis=-1, keepdims=True)
-        a = actions / np.maximum(norm, 1.0)
+        a = saturate(actions)  # what the world will apply
         if cfg.dynamics == "single_integrator":
             return a * cfg.max_speed
         v = a * cfg.max_accel * cfg.robot_mass / max(cfg.drag, 1e-9)
-        speed = np.linalg.norm(v, axis=-1, keepdims=True)
-        return v * np.minimum(1.0, cfg.max_speed / np.maximum(speed, 1e-12))
+        cap = np.minimum(1.0, cfg.max_speed / np.maximum(row_norm(v), 1e-12))
+        return v * per_axis(cap, v.shape[-1])
 
     def at_risk(self, world: Any, v_cmd: np.ndarray, pair_cache: dict | None = None,
                 known: np.ndarray | None = None) -> np.ndarray:

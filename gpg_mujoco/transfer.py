@@ -209,7 +209,8 @@ def run_study(policy_path: str | None, formations: list[str], sizes: list[int], 
     return rows
 
 
-def _share(x: float) -> str:
+def _or_dash(x: float) -> str:
+    """A share or rate to 3 decimals; '-' where the method has none (NaN)."""
     return "-" if math.isnan(x) else f"{x:.3f}"
 
 
@@ -229,9 +230,9 @@ def write_outputs(rows: list[dict[str, Any]], out: Path) -> None:
                      f"{r['coverage']:.3f} / {r['coverage_min']:.3f} | "
                      f"{r.get('coverage_2x', math.nan):.3f} | {r['success']:.2f} | "
                      f"{r['time_to_95']:.1f} | {r['collisions_per_robot']:.3f} | "
-                     f"{_share(r.get('pairs_per_robot', math.nan))} | "
+                     f"{_or_dash(r.get('pairs_per_robot', math.nan))} | "
                      f"{r.get('robots_touched', math.nan):.3f} | "
-                     f"{_share(r.get('vo_share', math.nan))} |")
+                     f"{_or_dash(r.get('vo_share', math.nan))} |")
     (out / "transfer.md").write_text("\n".join(lines) + "\n")
     formations = list(dict.fromkeys(r["formation"] for r in rows))
     fig, axes = plt.subplots(1, len(formations), figsize=(3.2 * len(formations), 3.6),

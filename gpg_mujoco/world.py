@@ -32,6 +32,12 @@ from gpg_mujoco.scene import compile_scene
 _MAX_OBSTACLE_TRIES = 50
 
 
+def saturate(actions: np.ndarray) -> np.ndarray:
+    """Normalised actions (..., dim) scaled into the unit ball: a real actuator caps the
+    magnitude, not each axis."""
+    return actions / per_axis(np.maximum(row_norm(actions), 1.0), actions.shape[-1])
+
+
 @dataclass
 class StepResult:
     """What one control step of every episode returns (all arrays have leading dim B)."""
@@ -224,8 +230,7 @@ class DiskWorld:
             bad = np.argwhere(~np.isfinite(a))[0]
             raise ValueError(f"actions must be finite; got {a[tuple(bad)]} at index "
                              f"{tuple(int(x) for x in bad)}")
-        # Unit-norm saturation: a real actuator caps the magnitude, not each axis.
-        return a / per_axis(np.maximum(row_norm(a), 1.0), self.dim)
+        return saturate(a)
 
     def _count_first_touches(self, new_robot: np.ndarray | list[np.ndarray],
                              new_obstacle: np.ndarray) -> None:
