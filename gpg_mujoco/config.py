@@ -102,6 +102,12 @@ class WorldConfig:
     collision_tolerance: float = 0.0   # in contact when centres are closer than 2r - tol
     reward: str = "coverage"           # "coverage" (eq. 2) or "shaped" (training only)
     collision_penalty: float = 1.0     # shaped reward: per collision onset
+    # Shaped reward: per robot-step, times how hard the robot drives into the sensed
+    # neighbours within `push_margin` (m) of contact (`reward.push_into_neighbours`). The
+    # onset penalty charges a touch once, so a robot pressed into a jammed neighbour pays
+    # nothing while the contact lasts; this charges the pressing itself.
+    push_penalty: float = 0.0
+    push_margin: float = 0.1
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -147,6 +153,10 @@ class WorldConfig:
                  f"degree must be in [0, n_robots - 1] = [0, {n - 1}], got {self.degree}")
         _require(self.reward in ("coverage", "shaped"),
                  f"reward must be 'coverage' or 'shaped', got {self.reward!r}")
+        _require(math.isfinite(self.push_penalty) and self.push_penalty >= 0,
+                 f"push_penalty must be a finite number >= 0, got {self.push_penalty!r}")
+        _require(math.isfinite(self.push_margin) and self.push_margin > 0,
+                 f"push_margin must be a finite number > 0 (metres), got {self.push_margin!r}")
         if self.arena_size is not None:
             _require(self.arena_size > 4 * self.robot_radius,
                      f"arena_size must be > 4 * robot_radius, got {self.arena_size}")

@@ -2,7 +2,8 @@
 
 - `coverage_reward`: eq. (2), the number of goals with at least one robot within R.
 - `shaped_reward`: a dense training signal (never used in evaluation): minus the mean over
-  goals of the distance to the nearest robot, minus `collision_penalty` per collision onset.
+  goals of the distance to the nearest robot, minus `collision_penalty` per collision onset
+  (and, where `push_penalty` is set, minus it times `push_into_neighbours`).
 - Collisions are counted geometrically, so every method (MuJoCo rollouts, CAPT, ORCA) is judged
   by the same rule: two robots collide when their centres are closer than
   2 * robot_radius - collision_tolerance; a robot hits an obstacle when closer than
@@ -12,6 +13,8 @@
 """
 
 from __future__ import annotations
+
+from typing import Any
 
 import numpy as np
 from scipy.spatial import cKDTree
@@ -134,6 +137,31 @@ def hold_reward(goals: np.ndarray, positions: np.ndarray, reward: str, goal_radi
     if reward == "shaped":
         return -nearest.mean(axis=1)
     return (nearest <= goal_radius).sum(axis=1).astype(np.float64)
+
+
+def push_into_neighbours(observation: dict[str, np.ndarray], actions: np.ndarray,
+                         config: Any) -> np.ndarray:
+    """How hard each robot (B, N) drives into the neighbours it senses near contact.
+
+    Sum over the sensed robots and obstacles j of max(0, a_i . u_ij) * closeness_ij, where
+    a_i is the robot's saturated normalised action, u_ij the unit vector towards j, and
+    closeness_ij = clip(1 - gap_ij / push_margin, 0, 1) for the surface gap gap_ij. Taken from
+    the observation the action was chosen on (what the robot could see), and from the
+    robot's own action only, so under a per-robot credit it answers for its own pushing;
+    sliding past a neighbour (the tangential part) and holding still cost nothing.
+    """
+    out = np.zeros(actions.shape[:2])
+    for block, reach in (("robots", 2 * config.robot_radius),
+                         ("obstacles", config.robot_radius + config.obstacle_radius)):
+        rel = observation[block]                                  # (B, N, M, d)
+        if not rel.shape[2]:
+            continue
+        dist = np.sqrt(np.einsum("bnmd,bnmd->bnm", rel, rel))
+        close = np.clip(1.0 - (dist - reach) / config.push_margin, 0.0, 1.0)
+        close *= observation[block + "_mask"]
+        toward = np.einsum("bnmd,bnd->bnm", rel, actions) / np.maximum(dist, 1e-9)
+        out += (close * np.maximum(toward, 0.0)).sum(axis=2)
+    return out
 
 
 def shaped_reward(nearest: np.ndarray, collisions: np.ndarray, collision_penalty: float

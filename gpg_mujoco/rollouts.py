@@ -106,7 +106,8 @@ def collect(policy: torch.nn.Module, world: DiskWorld, seed: list[int],
     the executed one is the layer's, and every robot-step the layer overrides costs
     `penalty` in the team reward and in that robot's share (the paper trains GPG+VO so,
     that the policy learns not to need the backup). The batch's "interventions" is the mean
-    number of overridden robot-steps per episode.
+    number of overridden robot-steps per episode, its "push" the mean per robot-step of what
+    a `push_penalty` world charges (`reward.push_into_neighbours`; 0 without one).
     """
     unknown = sorted(set(extras) - set(EXTRAS))
     if unknown:
@@ -133,6 +134,7 @@ def collect(policy: torch.nn.Module, world: DiskWorld, seed: list[int],
     robot_rewards = []
     layer = None if safety is None else VOSafetyLayer(None, **safety)
     interventions = np.zeros(b)
+    pushes = []  # per robot-step push into neighbours, where the world charges it
     with torch.no_grad():
         for _ in range(steps):
             f = torch.from_numpy(obs["features"])
@@ -168,10 +170,15 @@ def collect(policy: torch.nn.Module, world: DiskWorld, seed: list[int],
                 coll.append(res.info["crashes"])
             else:
                 coll.append(res.info["collisions"] + res.info["obstacle_collisions"])
+            push = res.info.get("push_per_robot")
+            if push is not None:
+                pushes.append(push.mean())
             if per_robot:  # D_i of the new state, minus each robot's own collision onsets
                 shares.append(share(world.goals, world.positions))
                 robot_rewards.append(shares[-1] - wc.collision_penalty
                                      * res.info["collisions_per_robot"])
+                if push is not None:  # and its own pushing into neighbours
+                    robot_rewards[-1] -= wc.push_penalty * push
                 if layer is not None:
                     robot_rewards[-1] += layer.penalty_per_robot()
             success = res.info["success"]
@@ -191,6 +198,7 @@ def collect(policy: torch.nn.Module, world: DiskWorld, seed: list[int],
         "strict_success": float(np.mean(success)),
         "collisions": float(np.sum(coll) / b),
         "interventions": float(interventions.mean()),
+        "push": float(np.mean(pushes)) if pushes else 0.0,
         "episodes": b,
     }
 
@@ -212,7 +220,7 @@ def merge(batches: list[dict[str, Any]]) -> dict[str, Any]:
         same = all(p is not None and p.shape[2:] == parts[0].shape[2:] for p in parts)
         out[k] = np.concatenate(parts, axis=1) if same else None  # per robot: one N only
     for k in ("final_coverage", "coverage_success", "strict_success", "collisions",
-              "interventions"):
+              "interventions", "push"):
         out[k] = float(np.dot(w, [bt[k] for bt in batches]) / w.sum())
     out["episodes"] = int(w.sum())
     return out

@@ -229,6 +229,11 @@ class TrainConfig:
     entropy_coef: float = 0.0
     reward: str = "shaped"             # "shaped" (dense) or "coverage" (eq. 2)
     collision_penalty: float = 1.0
+    # Per robot-step, times how hard the robot drives into sensed neighbours within
+    # `push_margin` m of contact (WorldConfig.push_penalty): charges pressing into a jam,
+    # which the onset penalty charges only when the pair parts and touches again.
+    push_penalty: float = 0.0
+    push_margin: float = 0.1
     baseline: str = "time"             # "time" (batch mean per step), "hold" or "none"
     credit: str = "team"               # "team" (the paper's), "difference", "free_progress"
     log_std: float | None = None       # reset log_std to this at the start of the stage
@@ -262,6 +267,11 @@ class TrainConfig:
         if self.credit != "team" and self.reward != "shaped":
             raise ValueError(f"credit {self.credit!r} splits the shaped reward; set reward = "
                              "'shaped'")
+        if not (math.isfinite(self.push_penalty) and self.push_penalty >= 0.0):
+            raise ValueError(f"push_penalty must be a finite number >= 0, "
+                             f"got {self.push_penalty!r}")
+        if self.push_penalty and self.reward != "shaped":
+            raise ValueError("push_penalty is part of the shaped reward; set reward = 'shaped'")
         if self.imitation is not None and self.imitation.expert not in EXPERTS:
             raise ValueError(f"unknown expert {self.imitation.expert!r}; "
                              f"choose from {sorted(EXPERTS)}")
@@ -269,6 +279,8 @@ class TrainConfig:
     def world_config(self, task: str | None = None) -> Any:
         overrides = dict(self.task_overrides)
         overrides.update(reward=self.reward, collision_penalty=self.collision_penalty)
+        if self.push_penalty:  # disk worlds only; off, older specs build the same worlds
+            overrides.update(push_penalty=self.push_penalty, push_margin=self.push_margin)
         if self.episode_steps is not None:
             overrides["episode_steps"] = self.episode_steps
         return load_any_task(task or self.task, **overrides)
@@ -574,7 +586,7 @@ class Logger:
 
     FIELDS = ("global_iter", "stage", "phase", "iteration", "wall_s", "return",
               "final_coverage", "coverage_success", "strict_success", "collisions",
-              "entropy", "log_std", "loss", "steps_per_s", "bc_loss", "interventions")
+              "entropy", "log_std", "loss", "steps_per_s", "bc_loss", "interventions", "push")
 
     def __init__(self, out: Path, resume: bool) -> None:
         self.path = out / "log.csv"
@@ -632,6 +644,9 @@ def train(stages: list[TrainConfig], out: str | os.PathLike[str], resume: bool =
                 raise ValueError(f"stage {i} ({st.name}): imitation and bc need a disks task "
                                  f"(the experts drive DiskWorlds); quadrotor stages are GPG "
                                  f"only")
+            if st.push_penalty and not isinstance(wc, WorldConfig):
+                raise ValueError(f"stage {i} ({st.name}): push_penalty is charged by disk "
+                                 f"worlds; quadrotor stages train without it")
             if st.credit != "team" and not supports_robot_credit(wc):
                 raise ValueError(f"stage {i} ({st.name}): credit {st.credit!r} needs a disks "
                                  f"task with the shaped reward and 2..{DENSE_MAX} robots")
@@ -764,13 +779,15 @@ def train(stages: list[TrainConfig], out: str | os.PathLike[str], resume: bool =
                     "loss": loss,
                     "bc_loss": bc_loss,
                     "interventions": batch["interventions"] if cfg.safety else None,
+                    "push": batch["push"] if cfg.push_penalty else None,
                     "steps_per_s": cfg.batch_episodes * steps / dt,
                 }
                 logger.write(row)
                 bar.set_postfix(cov=f"{row['coverage_success']:.2f}",
                                 strict=f"{row['strict_success']:.2f}",
                                 coll=f"{row['collisions']:.2f}",
-                                **({"vo": f"{row['interventions']:.0f}"} if cfg.safety else {}))
+                                **({"vo": f"{row['interventions']:.0f}"} if cfg.safety else {}),
+                                **({"push": f"{row['push']:.3f}"} if cfg.push_penalty else {}))
                 bar.update(1)
                 if pos["iteration"] % cfg.checkpoint_every == 0 or pos["iteration"] == n_iter:
                     checkpoint(optimizer)

@@ -256,6 +256,12 @@ class DiskWorld:
         """Apply normalised actions (B, N, dim) for one control step of every episode."""
         cfg = self.config
         a = self._check_actions(actions)
+        push = None
+        if cfg.reward == "shaped" and cfg.push_penalty > 0:
+            if not self.observation:
+                raise RuntimeError("push_penalty is charged on the last observation: call "
+                                   "reset() before step()")
+            push = rw.push_into_neighbours(self.observation, a, cfg)  # what the robots saw
         limit = cfg.robot_mass * cfg.max_accel if cfg.dynamics == "point_mass" else cfg.max_speed
         self._ctrl[:] = a * limit
         mujoco.mj_step(self.model, self.data, nstep=cfg.control_substeps)
@@ -291,6 +297,8 @@ class DiskWorld:
         if cfg.reward == "shaped":
             reward = rw.shaped_reward(nearest, collisions + obstacle_collisions,
                                       cfg.collision_penalty)
+            if push is not None:
+                reward -= cfg.push_penalty * push.sum(axis=1)
         else:
             reward = n_covered.astype(np.float64)
         done = (self.steps >= cfg.episode_steps) | self._unstable
@@ -307,5 +315,7 @@ class DiskWorld:
             "physics_unstable": self._unstable.copy(),
             "step": self.steps.copy(),
         }
+        if push is not None:
+            info["push_per_robot"] = push  # (B, N) `reward.push_into_neighbours`
         self.observation = observe(cfg, pos, vel, self.goals, self.obstacles, nb)
         return StepResult(self.observation, reward, done, info)

@@ -151,3 +151,26 @@ def test_safety_in_the_loop_keeps_the_proposal_and_charges_each_override():
     gap = free["robot_rewards"] - charged["robot_rewards"]
     np.testing.assert_allclose(gap.sum(), 0.3 * overridden)
     assert set(np.round(np.unique(gap), 12)) <= {0.0, 0.3}
+
+
+def test_push_penalty_charges_each_robot_its_own_push_and_leaves_trajectories_alone():
+    """With push_penalty the episodes are the same (the penalty is reward only); the team
+    reward drops by the penalty times the robots' summed push, each robot's share by its own."""
+    from gpg_mujoco.rollouts import collect
+    from gpg_mujoco.world import DiskWorld
+
+    base = load_task("disks/train_free_block_word_30", episode_steps=20, reward="shaped")
+    policy = small_policy(base)
+    got = {}
+    for penalty in (0.0, 2.0):
+        world = DiskWorld(base.replace(push_penalty=penalty), batch_size=2, seed=0)
+        got[penalty] = collect(policy, world, [3], extras=("robot",))
+    free, charged = got[0.0], got[2.0]
+    assert torch.equal(free["actions"], charged["actions"])
+    assert torch.equal(free["features"], charged["features"])
+    assert free["push"] == 0.0 and charged["push"] > 0  # the block start is crowded
+    team_gap = free["rewards"] - charged["rewards"]           # (T, B)
+    robot_gap = free["robot_rewards"] - charged["robot_rewards"]  # (T, B, N)
+    assert (robot_gap >= -1e-12).all()
+    np.testing.assert_allclose(team_gap, robot_gap.sum(axis=2), atol=1e-9)
+    np.testing.assert_allclose(robot_gap.mean(), 2.0 * charged["push"], rtol=1e-9)

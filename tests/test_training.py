@@ -362,6 +362,33 @@ def test_safety_config_is_validated(tmp_path):
         train(load_spec(quad), tmp_path / "quad", progress=False)
 
 
+def test_push_penalty_stage_trains_logs_push_and_is_validated(tmp_path):
+    import csv
+
+    over = {"task": "disks/single_integrator_5", "baseline": "hold", "credit": "difference",
+            "iterations": 2}
+    bare = weights(train(load_spec(tiny_spec(**over)), tmp_path / "bare", progress=False))
+    pushed = weights(train(load_spec(tiny_spec(**over, push_penalty=50.0, push_margin=0.5)),
+                           tmp_path / "push", progress=False))
+    assert all(torch.isfinite(v).all() for v in pushed.values())
+    assert not all(torch.equal(bare[k], pushed[k]) for k in bare)
+    rows = list(csv.DictReader(open(tmp_path / "push" / "log.csv")))
+    assert len(rows) == 2 and all(float(r["push"]) >= 0 for r in rows)
+    assert TrainConfig(push_penalty=1.0).world_config().push_penalty == 1.0
+    assert TrainConfig().world_config().push_penalty == 0.0
+    with pytest.raises(ValueError, match="push_penalty must be a finite number >= 0"):
+        TrainConfig(push_penalty=float("nan"))
+    with pytest.raises(ValueError, match="push_penalty is part of the shaped reward"):
+        TrainConfig(push_penalty=1.0, reward="coverage")
+    with pytest.raises(ValueError, match="push_margin"):
+        TrainConfig(push_penalty=1.0, push_margin=-0.1).world_config()
+    quad = tiny_spec(task="quadrotors/random_10", push_penalty=1.0,
+                     task_overrides={"n_robots": 3, "sense_robots": 2, "sense_goals": 2,
+                                     "degree": 2})
+    with pytest.raises(ValueError, match="push_penalty is charged by disk worlds"):
+        train(load_spec(quad), tmp_path / "quad", progress=False)
+
+
 def test_resumed_log_keeps_the_columns_it_started_with(tmp_path):
     """A run resumed by newer code appends rows in the old header's columns."""
     import csv

@@ -52,6 +52,53 @@ def test_shaped_reward_definition():
     assert res.info["coverage_reward"][0] == 2.0  # eq. (2) is still reported
 
 
+def test_push_into_neighbours_charges_only_driving_into_a_near_neighbour():
+    # Robot 0 at the origin, robot 1 to its right with a 0.05 m surface gap (radius 0.1),
+    # robot 2 far above. Margin 0.1: closeness to robot 1 is 1 - 0.05 / 0.1 = 0.5.
+    c = cfg(push_margin=0.1)
+    pos = np.array([[[0.0, 0.0], [0.25, 0.0], [0.0, 3.0]]])
+    obs = obs_mod.observe(c, pos, np.zeros_like(pos), pos + 10.0, np.zeros((1, 0, 2)))
+    for action, want in (([1.0, 0.0], 0.5),        # straight at robot 1
+                         ([0.6, 0.8], 0.5 * 0.6),  # partly at it
+                         ([0.0, -1.0], 0.0),       # sliding past
+                         ([-1.0, 0.0], 0.0),       # backing off
+                         ([0.0, 0.0], 0.0)):       # holding still
+        a = np.zeros((1, 3, 2))
+        a[0, 0] = action
+        push = rw.push_into_neighbours(obs, a, c)
+        assert push[0, 0] == pytest.approx(want)
+        assert push[0, 2] == 0.0  # robot 2 sees nobody near
+    # Robot 1 driving back into robot 0 is charged the same; beyond the margin, nothing.
+    a = np.zeros((1, 3, 2))
+    a[0, 1] = [-1.0, 0.0]
+    assert rw.push_into_neighbours(obs, a, c)[0, 1] == pytest.approx(0.5)
+    assert rw.push_into_neighbours(obs, a, cfg(push_margin=0.04))[0, 1] == 0.0
+    # In contact (gap <= 0) the closeness is 1, not more.
+    touching = np.array([[[0.0, 0.0], [0.19, 0.0], [0.0, 3.0]]])
+    obs = obs_mod.observe(c, touching, np.zeros_like(pos), pos + 10.0, np.zeros((1, 0, 2)))
+    assert rw.push_into_neighbours(obs, a, c)[0, 1] == pytest.approx(1.0)
+
+
+def test_world_charges_push_penalty_in_the_shaped_reward():
+    goals = np.array([[0.0, 3.0], [3.0, 3.0], [-3.0, 3.0]])
+    starts = np.array([[0.0, 0.0], [0.25, 0.0], [-2.0, -2.0]])
+    actions = np.zeros((1, 3, 2))
+    actions[0, 0] = [2.0, 0.0]  # saturates to norm 1, straight at robot 1
+    rewards = {}
+    for penalty in (0.0, 3.0):
+        w = DiskWorld(cfg(reward="shaped", push_penalty=penalty), goals=goals, starts=starts)
+        w.reset()
+        res = w.step(actions)
+        rewards[penalty] = res.reward[0]
+        assert ("push_per_robot" in res.info) == (penalty > 0)
+    assert res.info["push_per_robot"][0].tolist() == pytest.approx([0.5, 0.0, 0.0])
+    assert rewards[0.0] - rewards[3.0] == pytest.approx(3.0 * 0.5)
+    # The coverage reward (eq. 2) is never charged.
+    w = DiskWorld(cfg(push_penalty=3.0), goals=goals, starts=starts)
+    w.reset()
+    assert "push_per_robot" not in w.step(actions).info
+
+
 def test_difference_reward_hand_example_and_alignment():
     goals = np.array([[[0.0, 0.0], [4.0, 0.0]]])
     robots = np.array([[[0.0, 1.0], [0.0, 3.0], [4.0, 0.5]]])
@@ -336,6 +383,9 @@ def test_physics_blow_up_ends_episode_with_flag():
     (dict(degree=5), "degree"),
     (dict(sense_obstacles=1), "sense_obstacles"),
     (dict(dynamics="teleport"), "dynamics"),
+    (dict(push_penalty=-1.0), "push_penalty"),
+    (dict(push_penalty=float("nan")), "push_penalty"),
+    (dict(push_margin=0.0), "push_margin"),
     (dict(goals={"name": "spiral"}), "spiral"),
 ])
 def test_bad_config_errors_name_the_parameter(kw, match):
