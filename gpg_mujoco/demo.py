@@ -3,9 +3,10 @@
 `gpg-mujoco demo` (no arguments) picks the shipped policy by this rule:
 
 1. the first of PREFERRED_POLICIES that holds a `policy.pt`:
-   `assets/policies/transfer_free_goals_crowd` (the transfer policy fine-tuned in 30-robot
-   crowds, which bumps 10-100x less in large swarms), then `transfer_free_goals` (trained
-   with 10 robots that see the nearest unoccupied goals);
+   `assets/policies/transfer_free_goals_crowd_push` (the transfer policy fine-tuned in
+   30-robot crowds with a push penalty, which bumps far less in large swarms), then
+   `transfer_free_goals_crowd` (the same without the push penalty), then
+   `transfer_free_goals` (trained with 10 robots that see the nearest unoccupied goals);
 2. otherwise the `assets/policies/single_integrator_*` directory holding a `policy.pt` that was
    trained with the most robots (the number after the last underscore);
 3. otherwise it exits with status 2 and names the missing directory. It never falls back to
@@ -31,7 +32,8 @@ import numpy as np
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
 POLICIES_DIR = REPO_ROOT / "assets" / "policies"
-PREFERRED_POLICIES = ("transfer_free_goals_crowd", "transfer_free_goals")
+PREFERRED_POLICIES = ("transfer_free_goals_crowd_push", "transfer_free_goals_crowd",
+                      "transfer_free_goals")
 POLICY_FAMILY = "single_integrator"
 
 # (task, robots, control steps) rendered by default; block_to_word is the headline demo.

@@ -77,8 +77,8 @@ ROOT = Path(__file__).resolve().parent.parent
 POLICY_DIR = ROOT / "assets" / "policies"
 # The formations (N = 10 ... 100) and planning-time (N up to 10,000) studies need a policy
 # that runs unchanged on any N: the free-goal transfer policy (trained on 10 robots, then
-# fine-tuned in 30-robot crowds).
-DEFAULT_POLICY = "transfer_free_goals_crowd"
+# fine-tuned in 30-robot crowds with a push penalty).
+DEFAULT_POLICY = "transfer_free_goals_crowd_push"
 # Table 1's own policy: trained on the 30-robot line -> circle layout (train/table1_*.toml).
 TABLE1_POLICY = "table1_line_to_circle"
 STUDIES = ("table1", "formations", "planning", "km")

@@ -9,7 +9,7 @@ finishes, resumed on a re-run, run as Ray tasks with ``--ray``. GPG+VO rows also
 *VO share*: the fraction of robot-steps whose command the safety backup replaced, i.e. how
 much of the driving the backup, rather than the policy, did.
 
-    python -m gpg_mujoco.transfer --policy assets/policies/transfer_free_goals_crowd \
+    python -m gpg_mujoco.transfer --policy assets/policies/transfer_free_goals_crowd_push \
         --out results/transfer
 """
 

@@ -226,6 +226,9 @@ def test_demo_policy_rule(tmp_path, capsys):
     (root / "transfer_free_goals_crowd").mkdir()
     (root / "transfer_free_goals_crowd" / "policy.pt").write_bytes(b"")
     assert demo.find_policy(root).name == "transfer_free_goals_crowd"
+    (root / "transfer_free_goals_crowd_push").mkdir()
+    (root / "transfer_free_goals_crowd_push" / "policy.pt").write_bytes(b"")
+    assert demo.find_policy(root).name == "transfer_free_goals_crowd_push"
     args = argparse.Namespace(policy_dir=str(tmp_path / "nowhere"), out_dir=str(tmp_path),
                               tasks=None, width=64, height=64, stride=3, no_gif=True,
                               quiet=True)

@@ -44,7 +44,7 @@ def test_missing_policy_fails_with_the_file_name(tmp_path: Path) -> None:
             fn(tmp_path / "out", policy=missing, progress=False, **kw)
     assert not (tmp_path / "out" / "table1.md").exists()
     assert studies.policy_path().as_posix().endswith(
-        "assets/policies/transfer_free_goals_crowd/policy.pt")
+        "assets/policies/transfer_free_goals_crowd_push/policy.pt")
     assert studies.policy_path(studies.TABLE1_POLICY).is_file()  # shipped
     # The CLI reports it and exits non-zero instead of substituting a method.
     rc = studies.main(["--out", str(tmp_path / "cli"), "--quick", "--study", "table1",
