@@ -148,6 +148,30 @@ def transfer_cell(cell: dict[str, Any]) -> dict[str, Any]:
     return record
 
 
+def summarize_cell(formation: str, n: int, method: str, records: list[dict[str, Any]]
+                   ) -> dict[str, Any]:
+    """One table row from the seeds' episode records of a (formation, N, method) cell."""
+    return {
+        "formation": formation, "n_robots": n, "method": method, "seeds": len(records),
+        "coverage": float(np.mean([r["coverage"] for r in records])),
+        "coverage_min": float(np.min([r["coverage"] for r in records])),
+        "coverage_2x": float(np.mean([r["coverage_2x"] for r in records])),
+        "success": float(np.mean([r["strict_success"] for r in records])),
+        "time_to_95": float(np.nanmean([r["time_to_95"] for r in records]))
+        if any(np.isfinite(r["time_to_95"]) for r in records) else math.nan,
+        "collisions_per_robot": float(np.mean([r["collisions"] for r in records]) / n),
+        "robots_touched": float(np.mean([r.get("robots_touched", math.nan)
+                                         for r in records])),
+        # Distinct colliding pairs: collisions_per_robot without a jam's re-contacts.
+        "pairs_per_robot": float(np.mean([r.get("collided_pairs", math.nan)
+                                          for r in records]) / n),
+        "decision_ms": 1e3 * float(np.mean([r["decision_time"] for r in records])),
+        # Share of the robot-steps whose command the VO backup replaced (GPG+VO only).
+        "vo_share": float(np.mean([r["interventions"] / (r["steps"] * n)
+                                   for r in records])) if method == "gpg_vo" else math.nan,
+    }
+
+
 def run_study(policy_path: str | None, formations: list[str], sizes: list[int], seeds: int,
               methods: list[str], out: Path, progress: bool = True,
               backend: str = "inprocess", greedy_max_n: int = GREEDY_MAX_N,
@@ -184,25 +208,7 @@ def run_study(policy_path: str | None, formations: list[str], sizes: list[int], 
     rows: list[dict[str, Any]] = []
     for formation, n, method in groups:
         records = [next(results) for _ in range(seeds)]
-        rows.append({
-            "formation": formation, "n_robots": n, "method": method, "seeds": seeds,
-            "coverage": float(np.mean([r["coverage"] for r in records])),
-            "coverage_min": float(np.min([r["coverage"] for r in records])),
-            "coverage_2x": float(np.mean([r["coverage_2x"] for r in records])),
-            "success": float(np.mean([r["strict_success"] for r in records])),
-            "time_to_95": float(np.nanmean([r["time_to_95"] for r in records]))
-            if any(np.isfinite(r["time_to_95"]) for r in records) else math.nan,
-            "collisions_per_robot": float(np.mean([r["collisions"] for r in records]) / n),
-            "robots_touched": float(np.mean([r.get("robots_touched", math.nan)
-                                             for r in records])),
-            # Distinct colliding pairs: collisions_per_robot without a jam's re-contacts.
-            "pairs_per_robot": float(np.mean([r.get("collided_pairs", math.nan)
-                                              for r in records]) / n),
-            "decision_ms": 1e3 * float(np.mean([r["decision_time"] for r in records])),
-            # Share of the robot-steps whose command the VO backup replaced (GPG+VO only).
-            "vo_share": float(np.mean([r["interventions"] / (r["steps"] * n)
-                                       for r in records])) if method == "gpg_vo" else math.nan,
-        })
+        rows.append(summarize_cell(formation, n, method, records))
     (out / "transfer.json").write_text(json.dumps({"rows": rows, "policy": policy_path,
                                                    "crossings": crossings}, indent=1))
     write_outputs(rows, out)
