@@ -19,7 +19,7 @@ from typing import Any
 import numpy as np
 from scipy.spatial import cKDTree
 
-from gpg_mujoco.observation import DENSE_MAX, taken_by_others
+from gpg_mujoco.observation import DENSE_MAX, sensed_surfaces, taken_by_others
 
 
 def goal_robot_sq(goals: np.ndarray, positions: np.ndarray) -> np.ndarray:
@@ -151,14 +151,8 @@ def push_into_neighbours(observation: dict[str, np.ndarray], actions: np.ndarray
     sliding past a neighbour (the tangential part) and holding still cost nothing.
     """
     out = np.zeros(actions.shape[:2])
-    for block, reach in (("robots", 2 * config.robot_radius),
-                         ("obstacles", config.robot_radius + config.obstacle_radius)):
-        rel = observation[block]                                  # (B, N, M, d)
-        if not rel.shape[2]:
-            continue
-        dist = np.sqrt(np.einsum("bnmd,bnmd->bnm", rel, rel))
-        close = np.clip(1.0 - (dist - reach) / config.push_margin, 0.0, 1.0)
-        close *= observation[block + "_mask"]
+    for rel, dist, gap, mask in sensed_surfaces(observation, config):
+        close = np.clip(1.0 - gap / config.push_margin, 0.0, 1.0) * mask
         toward = np.einsum("bnmd,bnd->bnm", rel, actions) / np.maximum(dist, 1e-9)
         out += (close * np.maximum(toward, 0.0)).sum(axis=2)
     return out

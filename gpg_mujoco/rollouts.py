@@ -30,7 +30,7 @@ from gpg_mujoco.evaluation import (
     local_greedy_controller,
     local_greedy_vo_expert,
 )
-from gpg_mujoco.observation import DENSE_MAX
+from gpg_mujoco.observation import DENSE_MAX, sensed_surfaces
 from gpg_mujoco.safety import VOSafetyLayer
 from gpg_mujoco.tasks import sensing_world
 from gpg_mujoco.world import DiskWorld
@@ -74,11 +74,8 @@ def clearance(obs: dict[str, np.ndarray], config: WorldConfig) -> np.ndarray:
     robot could see; it marks the near-contact states where the expert's safety term acts.
     """
     gaps = [np.full(obs["velocity"].shape[:2], np.inf)]
-    for block, reach in (("robots", 2 * config.robot_radius),
-                         ("obstacles", config.robot_radius + config.obstacle_radius)):
-        if obs[block].shape[2]:
-            d = np.linalg.norm(obs[block], axis=-1) - reach
-            gaps.append(np.where(obs[block + "_mask"] > 0, d, np.inf).min(axis=2))
+    for _, _, gap, mask in sensed_surfaces(obs, config):
+        gaps.append(np.where(mask > 0, gap, np.inf).min(axis=2))
     return np.minimum.reduce(gaps)
 
 
