@@ -108,6 +108,11 @@ class WorldConfig:
     # nothing while the contact lasts; this charges the pressing itself.
     push_penalty: float = 0.0
     push_margin: float = 0.1
+    # Seconds: the margin grows by this times the speed at which the commanded velocity
+    # closes on the neighbour (single integrator, whose action is a velocity, and sensed
+    # robot velocities, so the charge stays within what the robot sees).
+    push_headway: float = 0.0
+    push_moving_speed: float = 0.0  # m/s: the headway charges only neighbours this fast
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -157,6 +162,18 @@ class WorldConfig:
                  f"push_penalty must be a finite number >= 0, got {self.push_penalty!r}")
         _require(math.isfinite(self.push_margin) and self.push_margin > 0,
                  f"push_margin must be a finite number > 0 (metres), got {self.push_margin!r}")
+        _require(math.isfinite(self.push_headway) and self.push_headway >= 0,
+                 f"push_headway must be a finite number >= 0 (seconds), "
+                 f"got {self.push_headway!r}")
+        _require(math.isfinite(self.push_moving_speed) and self.push_moving_speed >= 0,
+                 f"push_moving_speed must be a finite number >= 0 (m/s), "
+                 f"got {self.push_moving_speed!r}")
+        _require(self.push_headway == 0 or self.dynamics == "single_integrator",
+                 f"push_headway reads the action as a velocity: it needs dynamics "
+                 f"'single_integrator', got {self.dynamics!r}")
+        _require(self.push_headway == 0 or self.sense_robot_velocities,
+                 "push_headway needs the neighbours' velocities: set "
+                 "sense_robot_velocities = true")
         if self.arena_size is not None:
             _require(self.arena_size > 4 * self.robot_radius,
                      f"arena_size must be > 4 * robot_radius, got {self.arena_size}")

@@ -396,17 +396,17 @@ def neighbourhoods(config: WorldConfig, positions: np.ndarray, goals: np.ndarray
 
 
 def sensed_surfaces(observation: dict[str, np.ndarray], config: WorldConfig
-                    ) -> list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]]:
-    """For each sensed block with slots (robots, obstacles): the relative vectors (B,N,M,d),
-    their centre distances and surface gaps (distance minus both radii), and the mask, all
-    (B,N,M). What a robot can tell about how near it is to touching something."""
-    out = []
+                    ) -> dict[str, tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]]:
+    """For each sensed block with slots ("robots", "obstacles"): the relative vectors
+    (B,N,M,d), their centre distances and surface gaps (distance minus both radii), and the
+    mask, all (B,N,M). What a robot can tell about how near it is to touching something."""
+    out = {}
     for block, reach in (("robots", 2 * config.robot_radius),
                          ("obstacles", config.robot_radius + config.obstacle_radius)):
         rel = observation[block]
         if rel.shape[2]:
             dist = np.linalg.norm(rel, axis=-1)
-            out.append((rel, dist, dist - reach, observation[block + "_mask"]))
+            out[block] = (rel, dist, dist - reach, observation[block + "_mask"])
     return out
 
 

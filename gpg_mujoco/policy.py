@@ -48,6 +48,7 @@ __all__ = [
     "build_policy",
     "load_policy",
     "save_policy",
+    "widen_inputs",
 ]
 
 KINDS = ("gnn", "mlp")
@@ -502,6 +503,28 @@ def build_policy(config: PolicyConfig, obs_dim: int, action_dim: int) -> nn.Modu
         log_std_init=config.log_std_init,
         squash=config.squash,
     )
+
+
+def widen_inputs(policy: nn.Module, config: PolicyConfig, extra: int) -> nn.Module:
+    """A copy of `policy` (built from `config`) that takes `extra` more input features,
+    appended after its own, with zero weights on them: its actions are those of `policy` on
+    the old features, whatever the new ones hold. Lets a trained policy be fine-tuned on a
+    layout that adds a trailing block (sensed robot velocities) instead of from scratch."""
+    if isinstance(extra, bool) or not isinstance(extra, int) or extra < 1:
+        raise ValueError(f"extra must be an integer >= 1 (input features), got {extra!r}")
+    if getattr(policy, "kind", None) != config.kind:
+        raise ValueError(f"policy is of kind {getattr(policy, 'kind', None)!r} but "
+                         f"config.kind is {config.kind!r}")
+    old = policy.obs_dim
+    widened = build_policy(config, old + extra, policy.action_dim)
+    key = "layers.0.linear.weight" if config.kind == "gnn" else "net.0.weight"
+    taps = config.taps if config.kind == "gnn" else 1
+    state = {k: v.detach().clone() for k, v in policy.state_dict().items()}
+    weight = state[key].view(-1, taps, old)  # per tap: [out, in] blocks side by side
+    state[key] = torch.cat([weight, weight.new_zeros(weight.shape[0], taps, extra)],
+                           dim=2).reshape(weight.shape[0], taps * (old + extra))
+    widened.load_state_dict(state, strict=True)
+    return widened
 
 
 # --------------------------------------------------------------------------------------------

@@ -149,13 +149,47 @@ def push_into_neighbours(observation: dict[str, np.ndarray], actions: np.ndarray
     the observation the action was chosen on (what the robot could see), and from the
     robot's own action only, so under a per-robot credit it answers for its own pushing;
     sliding past a neighbour (the tangential part) and holding still cost nothing.
+
+    With push_headway = tau > 0, closeness to a sensed robot j moving at least
+    push_moving_speed is at least clip(1 - t_ij / tau, 0, 1), where t_ij is the time until i
+    touches j if i moves at its commanded velocity and j keeps its current one (v_j from the
+    sensed relative velocities), infinite off a collision course: a robot closing fast on a
+    slower one ahead is charged while there is room to brake, one passing a neighbour with
+    room to spare, or moving with the crowd around it, is not (the commanded velocity inside
+    the neighbour's velocity obstacle). Measured to make robots too timid to pass seated
+    neighbours (train/transfer_free_goals_crowd_push.toml), so no shipped recipe uses it.
     """
     out = np.zeros(actions.shape[:2])
-    for rel, dist, gap, mask in sensed_surfaces(observation, config):
-        close = np.clip(1.0 - gap / config.push_margin, 0.0, 1.0) * mask
+    headway = config.push_headway
+    for block, (rel, dist, gap, mask) in sensed_surfaces(observation, config).items():
         toward = np.einsum("bnmd,bnd->bnm", rel, actions) / np.maximum(dist, 1e-9)
-        out += (close * np.maximum(toward, 0.0)).sum(axis=2)
+        close = np.clip(1.0 - gap / config.push_margin, 0.0, 1.0)
+        if headway and block == "robots":
+            v_other = observation["robots_velocity"] + observation["velocity"][:, :, None]
+            w = config.max_speed * actions[:, :, None, :] - v_other  # relative to j
+            ttc = time_to_contact(rel, w, dist - gap)
+            moving = np.linalg.norm(v_other, axis=-1) >= config.push_moving_speed
+            soon = np.where(moving, np.clip(1.0 - ttc / headway, 0.0, 1.0), 0.0)
+            close = np.maximum(close, soon)
+        out += (close * mask * np.maximum(toward, 0.0)).sum(axis=2)
     return out
+
+
+def time_to_contact(rel: np.ndarray, closing: np.ndarray, radius: np.ndarray | float
+                    ) -> np.ndarray:
+    """Seconds until two disks touch (..., M): `rel` the vector from a robot to each other
+    body, `closing` the robot's velocity relative to it, `radius` the sum of their radii.
+    0 when they already overlap, inf when the relative motion misses (|rel - closing t| > radius
+    for all t >= 0)."""
+    pw = np.einsum("...d,...d->...", rel, closing)
+    ww = np.einsum("...d,...d->...", closing, closing)
+    pp = np.einsum("...d,...d->...", rel, rel)
+    disc = pw * pw - ww * (pp - np.square(radius))
+    hit = (pw > 0) & (disc >= 0) & (ww > 0)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        t = np.where(hit, (pw - np.sqrt(np.maximum(disc, 0.0))) / np.where(ww > 0, ww, 1.0),
+                     np.inf)
+    return np.where(pp <= np.square(radius), 0.0, t)
 
 
 def shaped_reward(nearest: np.ndarray, collisions: np.ndarray, collision_penalty: float

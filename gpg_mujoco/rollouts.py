@@ -74,7 +74,7 @@ def clearance(obs: dict[str, np.ndarray], config: WorldConfig) -> np.ndarray:
     robot could see; it marks the near-contact states where the expert's safety term acts.
     """
     gaps = [np.full(obs["velocity"].shape[:2], np.inf)]
-    for _, _, gap, mask in sensed_surfaces(obs, config):
+    for _, _, gap, mask in sensed_surfaces(obs, config).values():
         gaps.append(np.where(mask > 0, gap, np.inf).min(axis=2))
     return np.minimum.reduce(gaps)
 

@@ -234,6 +234,8 @@ class TrainConfig:
     # which the onset penalty charges only when the pair parts and touches again.
     push_penalty: float = 0.0
     push_margin: float = 0.1
+    push_headway: float = 0.0          # s: time-to-contact horizon (reward.push_into_neighbours)
+    push_moving_speed: float = 0.0     # m/s: ... charged only towards neighbours this fast
     baseline: str = "time"             # "time" (batch mean per step), "hold" or "none"
     credit: str = "team"               # "team" (the paper's), "difference", "free_progress"
     log_std: float | None = None       # reset log_std to this at the start of the stage
@@ -281,6 +283,9 @@ class TrainConfig:
         overrides.update(reward=self.reward, collision_penalty=self.collision_penalty)
         if self.push_penalty:  # disk worlds only; off, older specs build the same worlds
             overrides.update(push_penalty=self.push_penalty, push_margin=self.push_margin)
+            if self.push_headway:
+                overrides["push_headway"] = self.push_headway
+                overrides["push_moving_speed"] = self.push_moving_speed
         if self.episode_steps is not None:
             overrides["episode_steps"] = self.episode_steps
         return load_any_task(task or self.task, **overrides)

@@ -15,6 +15,7 @@ from gpg_mujoco.policy import (
     build_policy,
     load_policy,
     save_policy,
+    widen_inputs,
 )
 
 torch.set_num_threads(1)
@@ -369,3 +370,28 @@ def test_load_errors(tmp_path) -> None:
         load_policy(path, expected_layout={**LAYOUT, "sense_obstacles": 1})
     with pytest.raises(ValueError, match="kind"):
         save_policy(tmp_path / "x.pt", policy, PolicyConfig(kind="mlp"), {})
+
+
+@pytest.mark.parametrize("kind", ["gnn", "mlp"])
+def test_widen_inputs_keeps_the_actions_whatever_the_new_features_hold(kind):
+    torch.manual_seed(0)
+    config = PolicyConfig(kind=kind, hidden=(16, 8), taps=3)
+    policy = build_policy(config, obs_dim=5, action_dim=2)
+    wide = widen_inputs(policy, config, extra=3)
+    assert wide.obs_dim == 8
+    x = torch.randn(2, 6, 5)
+    nbrs = torch.randint(0, 6, (2, 6, 3))
+    extra = torch.randn(2, 6, 3) * 10.0
+    with torch.no_grad():
+        want = policy(x, nbrs)[0]
+        got = wide(torch.cat([x, extra], dim=2), nbrs)[0]
+    torch.testing.assert_close(got, want, rtol=1e-6, atol=1e-6)
+    # The new weights are trainable: a gradient reaches them.
+    out = wide(torch.cat([x, extra], dim=2), nbrs)[0].sum()
+    out.backward()
+    first = wide.layers[0].linear.weight if kind == "gnn" else wide.net[0].weight
+    assert first.grad.view(first.shape[0], -1, 8)[..., 5:].abs().sum() > 0
+    with pytest.raises(ValueError, match="extra must be an integer >= 1"):
+        widen_inputs(policy, config, extra=0)
+    with pytest.raises(ValueError, match="config.kind"):
+        widen_inputs(policy, PolicyConfig(kind="mlp" if kind == "gnn" else "gnn"), extra=1)

@@ -376,6 +376,8 @@ def test_push_penalty_stage_trains_logs_push_and_is_validated(tmp_path):
     assert len(rows) == 2 and all(float(r["push"]) >= 0 for r in rows)
     assert TrainConfig(push_penalty=1.0).world_config().push_penalty == 1.0
     assert TrainConfig().world_config().push_penalty == 0.0
+    assert TrainConfig(push_penalty=1.0, push_headway=0.2, task_overrides={
+        "sense_robot_velocities": True}).world_config().push_headway == 0.2
     with pytest.raises(ValueError, match="push_penalty must be a finite number >= 0"):
         TrainConfig(push_penalty=float("nan"))
     with pytest.raises(ValueError, match="push_penalty is part of the shaped reward"):

@@ -79,6 +79,58 @@ def test_push_into_neighbours_charges_only_driving_into_a_near_neighbour():
     assert rw.push_into_neighbours(obs, a, c)[0, 1] == pytest.approx(1.0)
 
 
+def test_push_headway_charges_a_collision_course_by_its_time_to_contact():
+    # Robot 1 sits 0.05 m (surface gap) right of robot 0. A fixed 0.05 m margin charges
+    # nothing there; a 0.1 s headway charges 1 - t / 0.1 for a contact t seconds ahead.
+    pos = np.array([[[0.0, 0.0], [0.25, 0.0], [0.0, 3.0]]])
+    fixed = cfg(push_margin=0.05, sense_robot_velocities=True)
+    timed = fixed.replace(push_headway=0.1)
+
+    def push(action, vel_1=(0.0, 0.0), c=timed):
+        vel = np.zeros_like(pos)
+        vel[0, 1] = vel_1
+        obs = obs_mod.observe(c, pos, vel, pos + 10.0, np.zeros((1, 0, 2)))
+        a = np.zeros((1, 3, 2))
+        a[0, 0] = action
+        return rw.push_into_neighbours(obs, a, c)[0, 0]
+
+    assert timed.max_speed == 1.0
+    assert push([1.0, 0.0]) == pytest.approx(0.5)            # contact in 0.05 s
+    assert push([1.0, 0.0], c=fixed) == pytest.approx(0.0, abs=1e-12)
+    assert push([0.5, 0.0]) == pytest.approx(0.0, abs=1e-12)  # in 0.1 s: at the horizon
+    assert push([0.0, 1.0]) == 0.0                            # passing by
+    assert push([0.6, 0.8]) == pytest.approx(0.0, abs=1e-12)  # grazing it, 0.15 s ahead
+    assert push([-1.0, 0.0]) == 0.0                           # backing off
+    # Robot 1 moving away as fast as robot 0 follows: never closer, nothing charged.
+    assert push([1.0, 0.0], vel_1=(1.0, 0.0)) == pytest.approx(0.0, abs=1e-12)
+    # Robot 1 coming head on at 0.5 m/s: closing at 1.5 m/s, contact in 1/30 s.
+    assert push([1.0, 0.0], vel_1=(-0.5, 0.0)) == pytest.approx(1.0 - 1.0 / 3.0)
+    # push_moving_speed: only neighbours at least that fast are charged by the headway.
+    moving_only = timed.replace(push_moving_speed=0.2)
+    assert push([1.0, 0.0], c=moving_only) == pytest.approx(0.0, abs=1e-12)  # robot 1 rests
+    assert push([1.0, 0.0], vel_1=(-0.5, 0.0), c=moving_only) == pytest.approx(2.0 / 3.0)
+    with pytest.raises(ConfigError, match="push_moving_speed must be a finite number >= 0"):
+        cfg(push_moving_speed=float("nan"))
+    with pytest.raises(ConfigError, match="push_headway must be a finite number >= 0"):
+        cfg(push_headway=-0.1, sense_robot_velocities=True)
+    with pytest.raises(ConfigError, match="push_headway reads the action as a velocity"):
+        cfg(push_headway=0.1, sense_robot_velocities=True, dynamics="point_mass")
+    with pytest.raises(ConfigError, match="push_headway needs the neighbours' velocities"):
+        cfg(push_headway=0.1)
+
+
+def test_time_to_contact_of_two_disks():
+    rel = np.array([[1.0, 0.0], [1.0, 0.0], [1.0, 0.0], [0.1, 0.0], [1.0, 0.0]])
+    closing = np.array([[2.0, 0.0], [0.0, 1.0], [-1.0, 0.0], [0.0, 0.0], [1.0, 1.0]])
+    t = rw.time_to_contact(rel, closing, 0.2)
+    assert t[0] == pytest.approx(0.4)     # head on: (1 - 0.2) / 2
+    assert t[1] == np.inf                 # sideways: the gap never closes
+    assert t[2] == np.inf                 # moving apart
+    assert t[3] == 0.0                    # already overlapping
+    # At 45 degrees the closest approach is 1 / sqrt(2) > 0.2: a miss.
+    assert t[4] == np.inf
+
+
 def test_world_charges_push_penalty_in_the_shaped_reward():
     goals = np.array([[0.0, 3.0], [3.0, 3.0], [-3.0, 3.0]])
     starts = np.array([[0.0, 0.0], [0.25, 0.0], [-2.0, -2.0]])
