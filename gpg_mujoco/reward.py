@@ -156,8 +156,8 @@ def push_into_neighbours(observation: dict[str, np.ndarray], actions: np.ndarray
     sensed relative velocities), infinite off a collision course: a robot closing fast on a
     slower one ahead is charged while there is room to brake, one passing a neighbour with
     room to spare, or moving with the crowd around it, is not (the commanded velocity inside
-    the neighbour's velocity obstacle). Measured to make robots too timid to pass seated
-    neighbours (train/transfer_free_goals_crowd_push.toml), so no shipped recipe uses it.
+    the neighbour's velocity obstacle). Headways of 0.5 s and more were measured to stall
+    robots behind seated rows (train/transfer_free_goals_crowd_ttc.toml uses 0.25 s).
     """
     out = np.zeros(actions.shape[:2])
     headway = config.push_headway
