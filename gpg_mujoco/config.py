@@ -108,9 +108,9 @@ class WorldConfig:
     # nothing while the contact lasts; this charges the pressing itself.
     push_penalty: float = 0.0
     push_margin: float = 0.1
-    # Seconds: the margin grows by this times the speed at which the commanded velocity
-    # closes on the neighbour (single integrator, whose action is a velocity, and sensed
-    # robot velocities, so the charge stays within what the robot sees).
+    # Seconds: also charge a commanded velocity that would touch a sensed robot within this
+    # time (single integrator, whose action is a velocity, and sensed robot velocities, so
+    # the charge stays within what the robot sees).
     push_headway: float = 0.0
     push_moving_speed: float = 0.0  # m/s: the headway charges only neighbours this fast
     seed: int = 0

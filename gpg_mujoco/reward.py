@@ -167,9 +167,9 @@ def push_into_neighbours(observation: dict[str, np.ndarray], actions: np.ndarray
         if headway and block == "robots":
             v_other = observation["robots_velocity"] + observation["velocity"][:, :, None]
             w = config.max_speed * actions[:, :, None, :] - v_other  # relative to j
-            ttc = time_to_contact(rel, w, dist - gap)
-            moving = np.linalg.norm(v_other, axis=-1) >= config.push_moving_speed
-            soon = np.where(moving, np.clip(1.0 - ttc / headway, 0.0, 1.0), 0.0)
+            soon = np.clip(1.0 - time_to_contact(rel, w, dist - gap) / headway, 0.0, 1.0)
+            if config.push_moving_speed:  # seated robots exempt
+                soon[np.linalg.norm(v_other, axis=-1) < config.push_moving_speed] = 0.0
             close = np.maximum(close, soon)
         out += (close * mask * np.maximum(toward, 0.0)).sum(axis=2)
     return out
@@ -186,9 +186,7 @@ def time_to_contact(rel: np.ndarray, closing: np.ndarray, radius: np.ndarray | f
     pp = np.einsum("...d,...d->...", rel, rel)
     disc = pw * pw - ww * (pp - np.square(radius))
     hit = (pw > 0) & (disc >= 0) & (ww > 0)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        t = np.where(hit, (pw - np.sqrt(np.maximum(disc, 0.0))) / np.where(ww > 0, ww, 1.0),
-                     np.inf)
+    t = np.where(hit, (pw - np.sqrt(np.maximum(disc, 0.0))) / np.where(ww > 0, ww, 1.0), np.inf)
     return np.where(pp <= np.square(radius), 0.0, t)
 
 

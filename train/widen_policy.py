@@ -12,10 +12,12 @@ starts from the trained behaviour rather than from scratch.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 from pathlib import Path
 
 from gpg_mujoco.observation import ObservationLayout
 from gpg_mujoco.policy import PolicyConfig, load_policy, save_policy, widen_inputs
+from gpg_mujoco.tasks import trained_world
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -26,17 +28,14 @@ def main(argv: list[str] | None = None) -> int:
     src = args.src / "policy.pt" if args.src.is_dir() else args.src
     policy, ckpt = load_policy(src)
     meta = dict(ckpt["metadata"])
-    saved = dict(meta.get("observation_layout") or {})
-    if not saved or saved.get("robot_velocities"):
-        raise SystemExit(f"{src}: needs a saved observation layout without robot velocities, "
-                         f"got {saved or None}")
-    old = ObservationLayout(saved["dim"], saved["sense_robots"], saved["sense_goals"],
-                            saved["sense_obstacles"], bool(saved.get("free_goals")))
+    old = ObservationLayout.from_config(trained_world(meta))  # the sensing it was trained on
+    if old.robot_velocities:
+        raise SystemExit(f"{src}: needs a policy trained without robot velocities, "
+                         f"got layout {old.to_dict()}")
     if old.size != policy.obs_dim:
-        raise SystemExit(f"{src}: layout {saved} has {old.size} features, the policy "
+        raise SystemExit(f"{src}: layout {old.to_dict()} has {old.size} features, the policy "
                          f"takes {policy.obs_dim}")
-    new = ObservationLayout(old.dim, old.sense_robots, old.sense_goals, old.sense_obstacles,
-                            old.free_goals, robot_velocities=True)
+    new = dataclasses.replace(old, robot_velocities=True)
     config = PolicyConfig.from_dict(ckpt["policy_config"])
     wide = widen_inputs(policy, config, new.size - old.size)
     meta["observation_layout"] = new.to_dict()
