@@ -27,6 +27,7 @@ normal approximation (mean +- 1.96 s / sqrt(n)) for the other metrics.
 from __future__ import annotations
 
 import argparse
+import inspect
 import json
 import math
 import time
@@ -42,7 +43,7 @@ from gpg_mujoco.baselines.capt import CAPTController, assign, plan_capt
 from gpg_mujoco.baselines.experts import goal_seeking_action, greedy_assignment
 from gpg_mujoco.config import WorldConfig
 from gpg_mujoco.observation import PointIndex, free_goal_knn, kdtree
-from gpg_mujoco.world import DiskWorld
+from gpg_mujoco.world import DiskWorld, saturate
 
 Controller = Callable[[dict[str, np.ndarray], DiskWorld], np.ndarray]
 METHODS = ("gpg", "gpg_vo", "capt", "orca", "hungarian", "greedy", "capt_replan",
@@ -236,7 +237,7 @@ def local_greedy_controller(world: DiskWorld, tau: float = 0.15, robot_margin: f
 
 
 def local_greedy_vo_expert(world: DiskWorld, horizon: float = 1.0, radius_margin: float = 0.1,
-                           **greedy_kwargs: Any) -> np.ndarray:
+                           lag_compensation: bool = True, **greedy_kwargs: Any) -> np.ndarray:
     """`local_greedy_controller` behind the VO safety layer (GPG+VO's backup, `safety.py`).
 
     The nearest-free-goal rule alone jams in crowds (at N = 100 on the transfer study's
@@ -245,12 +246,18 @@ def local_greedy_vo_expert(world: DiskWorld, horizon: float = 1.0, radius_margin
     robot's nearby robots and their velocities (`sense_robot_velocities` shows a policy
     those of the robots it senses), so it is a DAgger expert a student can see enough to
     follow (how far that carries to large N: train/transfer_free_goals_vo*.toml).
+    `lag_compensation=False` is the layer before it allowed for the servo's lag, which the
+    shipped students were taught by.
     """
     from gpg_mujoco.safety import VOSafetyLayer
 
     layer = VOSafetyLayer(lambda obs, w: local_greedy_controller(w, **greedy_kwargs),
-                          horizon=horizon, radius_margin=radius_margin)
-    return layer({}, world)
+                          horizon=horizon, radius_margin=radius_margin,
+                          lag_compensation=lag_compensation)
+    labels = layer({}, world)
+    # Labels as the world applies them: a lag-compensated command may exceed the unit disc
+    # (the uncompensated layer's never do, and stay bit-for-bit as they were).
+    return saturate(labels) if lag_compensation else labels
 
 
 def capt_replan_expert(world: DiskWorld, tau: float = 0.5, speed_fraction: float = 1.0,
@@ -323,8 +330,22 @@ class CAPTBaseline:
 
 
 def make_controller(method: str, policy: torch.nn.Module | None = None,
-                    deterministic: bool = True) -> Controller:
-    """Controller for a method name (see METHODS); "gpg" needs a policy."""
+                    deterministic: bool = True, vo: dict[str, Any] | None = None
+                    ) -> Controller:
+    """Controller for a method name (see METHODS); "gpg" needs a policy. `vo`: keyword
+    arguments of the VO safety layer for "gpg_vo" and "local_greedy_vo" (e.g.
+    {"lag_compensation": False}); the other methods refuse them."""
+    vo = dict(vo or {})
+    if vo:
+        from gpg_mujoco.safety import VOSafetyLayer
+
+        if method not in ("gpg_vo", "local_greedy_vo"):
+            raise ValueError(f"vo options {sorted(vo)} apply to methods gpg_vo and "
+                             f"local_greedy_vo, not {method!r}")
+        allowed = sorted(set(inspect.signature(VOSafetyLayer).parameters) - {"base_controller"})
+        unknown = sorted(set(vo) - set(allowed))
+        if unknown:
+            raise ValueError(f"unknown vo option(s) {unknown}; allowed {allowed}")
     if method == "gpg":
         if policy is None:
             raise ValueError("method 'gpg' needs --policy")
@@ -334,7 +355,7 @@ def make_controller(method: str, policy: torch.nn.Module | None = None,
 
         if policy is None:
             raise ValueError("method 'gpg_vo' needs --policy")
-        return VOSafetyLayer(policy_controller(policy, deterministic=deterministic))
+        return VOSafetyLayer(policy_controller(policy, deterministic=deterministic), **vo)
     if method == "orca":
         from gpg_mujoco.baselines.orca import ORCABaseline
 
@@ -354,6 +375,10 @@ def make_controller(method: str, policy: torch.nn.Module | None = None,
     if method == "local_greedy":
         return lambda obs, world: local_greedy_controller(world)
     if method == "local_greedy_vo":
+        if vo:
+            from gpg_mujoco.safety import VOSafetyLayer
+
+            return VOSafetyLayer(lambda obs, w: local_greedy_controller(w), **vo)
         return lambda obs, world: local_greedy_vo_expert(world)
     raise ValueError(f"unknown method {method!r}; choose from {METHODS}")
 

@@ -18,6 +18,12 @@ when a collision is imminent. `VOSafetyLayer` does exactly that, for a whole bat
    Point mass: the safe velocity becomes ``a = (drag v_safe + k (v_safe - v)) / max_accel``
    (the drag feed-forward term is what makes v_safe the steady state under the world's
    joint damping; set ``drag_feedforward=False`` for the bare ``k (v_safe - v) / max_accel``).
+   Single integrator: ORCA's velocity is meant to hold over the next step, but the robot is
+   a velocity servo that spends about a third of a control step still at its old velocity
+   (`world.servo_lag`). So the layer commands ``(v_safe - alpha v) / (1 - alpha)``, whose
+   mean over the step is v_safe, or as near as the speed limit allows
+   (``lag_compensation=False``: command v_safe itself, as before; in dense crowds that let
+   robots under ORCA graze each other by a millimetre).
 
 The pair test is symmetric, so both robots of a risky pair switch to ORCA and the reciprocal
 half-responsibility assumption holds between them.
@@ -39,7 +45,7 @@ import numpy as np
 
 from gpg_mujoco.baselines.orca import ORCAParams, orca_lines, solve_lines
 from gpg_mujoco.observation import DENSE_MAX, dot_last, kdtree, per_axis, row_norm
-from gpg_mujoco.world import saturate
+from gpg_mujoco.world import saturate, servo_lag
 
 __all__ = ["VOSafetyLayer", "time_to_collision"]
 
@@ -82,13 +88,15 @@ class VOSafetyLayer:
             (by this fraction of its speed), which breaks the symmetric head-on deadlock.
         max_passes: after ORCA, robots put at risk by their neighbours' new velocities join
             and ORCA is solved again, up to this many times.
+        lag_compensation: single integrator: command the velocity whose mean over the next
+            control step is ORCA's, allowing for the servo's lag (`world.servo_lag`).
     """
 
     def __init__(self, base_controller: Controller | None, horizon: float = 1.0,
                  radius_margin: float = 0.1, orca_params: ORCAParams | None = None,
                  penalty: float = 0.0, gain: float = 4.0, drag_feedforward: bool = True,
                  max_neighbors: int = 10, symmetry_bias: float = 0.2,
-                 max_passes: int = 4) -> None:
+                 max_passes: int = 4, lag_compensation: bool = True) -> None:
         if not horizon > 0:
             raise ValueError(f"horizon must be > 0, got {horizon!r}")
         if radius_margin < 0:
@@ -109,6 +117,7 @@ class VOSafetyLayer:
         self.drag_feedforward = drag_feedforward
         self.symmetry_bias = float(symmetry_bias)
         self.max_passes = int(max_passes)
+        self.lag_compensation = bool(lag_compensation)
         self.step_interventions = np.zeros(0, dtype=np.int64)
         self.episode_interventions = np.zeros(0, dtype=np.int64)
         self.last_mask = np.zeros((0, 0), dtype=bool)
@@ -263,7 +272,14 @@ class VOSafetyLayer:
                     break
                 mask = grown
             if cfg.dynamics == "single_integrator":
-                out[mask] = v_new[mask] / cfg.max_speed
+                v_out = v_new[mask]
+                if self.lag_compensation:
+                    # May exceed the speed limit; the world's saturation keeps its direction,
+                    # which gives the reachable mean velocity nearest v_safe (the reachable
+                    # ones form a disc around alpha v).
+                    alpha = servo_lag(cfg)
+                    v_out = (v_out - alpha * vel[mask]) / (1.0 - alpha)
+                out[mask] = v_out / cfg.max_speed
             else:
                 ff = cfg.drag / cfg.robot_mass if self.drag_feedforward else 0.0
                 out[mask] = (ff * v_new[mask] + self.gain * (v_new[mask] - vel[mask])

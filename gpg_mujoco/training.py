@@ -180,6 +180,7 @@ class SafetyConfig:
     symmetry_bias: float = 0.2
     max_passes: int = 4
     max_neighbors: int = 10
+    lag_compensation: bool = True
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.penalty) and self.penalty >= 0.0):

@@ -18,6 +18,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import tomllib
 from pathlib import Path
 from typing import Any
 
@@ -136,7 +137,8 @@ def transfer_cell(cell: dict[str, Any]) -> dict[str, Any]:
     goals, starts = layout(formation, n, seed, base)
     crossings = float(cell.get("crossings", 2.0))
     cfg = base.replace(episode_steps=episode_steps(goals, starts, base, crossings))
-    controller = make_controller(method, policy if method in POLICY_METHODS else None)
+    controller = make_controller(method, policy if method in POLICY_METHODS else None,
+                                 vo=cell.get("vo"))
     every = max(1, round(TRACE_SECONDS / cfg.control_timestep))
     # Coverage after 2 crossings: the horizon of earlier versions of this study.
     short = episode_steps(goals, starts, base, min(2.0, crossings))
@@ -175,10 +177,12 @@ def summarize_cell(formation: str, n: int, method: str, records: list[dict[str, 
 def run_study(policy_path: str | None, formations: list[str], sizes: list[int], seeds: int,
               methods: list[str], out: Path, progress: bool = True,
               backend: str = "inprocess", greedy_max_n: int = GREEDY_MAX_N,
-              crossings: float = CROSSINGS) -> list[dict[str, Any]]:
+              crossings: float = CROSSINGS, vo: dict[str, Any] | None = None
+              ) -> list[dict[str, Any]]:
     """One sweep cell per (formation, N, method, seed) episode, kept in
     ``<out>/cells.jsonl`` as each finishes (a re-run with the same `out` resumes); `backend`
     "ray" runs them as Ray tasks. Rows, transfer.json/.md and the plot come from the records.
+    `vo`: VO safety layer options for the gpg_vo and local_greedy_vo cells.
     """
     torch.set_num_threads(1)
     out = Path(out)
@@ -199,8 +203,15 @@ def run_study(policy_path: str | None, formations: list[str], sizes: list[int], 
     groups = [(f, n, m) for f in formations for n in sizes for m in methods
               if not (m == "capt" and n > CAPT_MAX_N)
               and not (m == "greedy" and n > greedy_max_n)]
+    vo_methods = ("gpg_vo", "local_greedy_vo")
+    if vo:
+        if not set(methods) & set(vo_methods):
+            raise ValueError(f"vo options {sorted(vo)} need a method among {vo_methods}")
+        for m in set(methods) & set(vo_methods):  # fail now on an unknown option
+            make_controller(m, _policy(path)[0] if m in POLICY_METHODS else None, vo=vo)
     cells = [{"study": "transfer", "formation": f, "n_robots": n, "method": m, "seed": seed,
-              "crossings": crossings, "code": code_version(), **policy_fields}
+              "crossings": crossings, "code": code_version(), **policy_fields,
+              **({"vo": dict(vo)} if vo and m in vo_methods else {})}
              for f, n, m in groups for seed in range(seeds)]
     out.mkdir(parents=True, exist_ok=True)
     results = iter(run_sweep(cells, transfer_cell, out / "cells.jsonl", backend=backend,
@@ -210,7 +221,8 @@ def run_study(policy_path: str | None, formations: list[str], sizes: list[int], 
         records = [next(results) for _ in range(seeds)]
         rows.append(summarize_cell(formation, n, method, records))
     (out / "transfer.json").write_text(json.dumps({"rows": rows, "policy": policy_path,
-                                                   "crossings": crossings}, indent=1))
+                                                   "crossings": crossings, "vo": vo or {}},
+                                                  indent=1))
     write_outputs(rows, out)
     return rows
 
@@ -285,7 +297,25 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--crossings", type=float, default=CROSSINGS,
                    help="episode horizon: times the whole layout could be crossed at top "
                         "speed (+ 10 s)")
+    p.add_argument("--vo", nargs="+", default=[], metavar="KEY=VALUE",
+                   help="VO safety layer options for gpg_vo / local_greedy_vo, values in "
+                        "TOML (e.g. lag_compensation=false horizon=0.5)")
     p.add_argument("--no-progress", action="store_true")
+
+
+def parse_options(pairs: list[str]) -> dict[str, Any]:
+    """KEY=VALUE strings -> dict, each value read as TOML (false, 0.5, "text")."""
+    out: dict[str, Any] = {}
+    for pair in pairs:
+        key, sep, value = pair.partition("=")
+        if not sep or not key.strip():
+            raise ValueError(f"expected KEY=VALUE, got {pair!r}")
+        try:
+            out[key.strip()] = tomllib.loads(f"v = {value}")["v"]
+        except tomllib.TOMLDecodeError as e:
+            raise ValueError(f"option {key.strip()}: {value!r} is not a TOML value "
+                             f"(true, false, a number or a quoted string)") from e
+    return out
 
 
 def run(args: argparse.Namespace) -> int:
@@ -293,7 +323,7 @@ def run(args: argparse.Namespace) -> int:
     run_study(args.policy if uses_policy else None, args.formations, args.sizes, args.seeds,
               args.methods, Path(args.out), progress=not args.no_progress,
               backend="ray" if args.ray else "inprocess", greedy_max_n=args.greedy_max_n,
-              crossings=args.crossings)
+              crossings=args.crossings, vo=parse_options(args.vo))
     print(Path(args.out, "transfer.md").read_text())
     return 0
 

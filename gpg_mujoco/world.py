@@ -38,6 +38,21 @@ def saturate(actions: np.ndarray) -> np.ndarray:
     return actions / per_axis(np.maximum(row_norm(actions), 1.0), actions.shape[-1])
 
 
+def servo_lag(config: WorldConfig) -> float:
+    """Weight alpha of the current velocity in a single-integrator robot's mean velocity over
+    the next control step: mean = alpha * v_now + (1 - alpha) * v_commanded, free of contact.
+
+    The robot is a velocity servo (kv = velocity_gain * mass) that MuJoCo's implicit-fast
+    integrator steps as v' = (v + h g c) / (1 + h g) per physics step h, so after substep j
+    v = c + (v_now - c) rho^j with rho = 1 / (1 + h g). At the defaults (g = 50/s, h = 10 ms,
+    5 substeps) alpha = 0.347: a third of the step is still driven at the old velocity,
+    which is what a controller that plans the next step's motion must allow for.
+    """
+    rho = 1.0 / (1.0 + config.physics_timestep * config.velocity_gain)
+    n = config.control_substeps
+    return rho * (1.0 - rho ** n) / (n * (1.0 - rho))
+
+
 @dataclass
 class StepResult:
     """What one control step of every episode returns (all arrays have leading dim B)."""

@@ -277,3 +277,40 @@ def test_transfer_rows_give_the_vo_share_of_gpg_vo_only(tmp_path):
     table = (tmp_path / "transfer.md").read_text().splitlines()
     assert table[0].endswith("| VO share |")
     assert table[2].endswith("| - |") and not table[3].endswith("| - |")
+
+
+def test_vo_options_reach_the_layer_and_bad_ones_are_refused(tmp_path):
+    """`gpg-mujoco transfer --vo KEY=VALUE`: TOML values, passed to the safety layer of the
+    gpg_vo cells only; unknown options and options for methods without a layer fail early."""
+    import json
+
+    from gpg_mujoco import transfer
+    from gpg_mujoco.evaluation import make_controller
+    from gpg_mujoco.safety import VOSafetyLayer
+
+    assert transfer.parse_options(["lag_compensation=false", "horizon=0.5"]) == {
+        "lag_compensation": False, "horizon": 0.5}
+    with pytest.raises(ValueError, match="KEY=VALUE"):
+        transfer.parse_options(["horizon"])
+    with pytest.raises(ValueError, match="not a TOML value"):
+        transfer.parse_options(["horizon=fast"])
+    layer = make_controller("local_greedy_vo", vo={"lag_compensation": False, "horizon": 0.5})
+    assert isinstance(layer, VOSafetyLayer)
+    assert layer.lag_compensation is False and layer.horizon == 0.5
+    with pytest.raises(ValueError, match=r"unknown vo option\(s\) \['horizn'\]"):
+        make_controller("local_greedy_vo", vo={"horizn": 0.5})
+    with pytest.raises(ValueError, match="apply to methods gpg_vo and local_greedy_vo"):
+        make_controller("greedy", vo={"horizon": 0.5})
+    policy = f"{transfer.DEFAULT_POLICY}/policy.pt"
+    with pytest.raises(ValueError, match="unknown vo option"):
+        transfer.run_study(policy, ["word"], [10], 1, ["gpg_vo"], tmp_path / "bad",
+                           progress=False, vo={"horizn": 0.5})
+    with pytest.raises(ValueError, match="need a method among"):
+        transfer.run_study(policy, ["word"], [10], 1, ["gpg"], tmp_path / "bad",
+                           progress=False, vo={"horizon": 0.5})
+    transfer.run_study(policy, ["word"], [10], 1, ["gpg", "gpg_vo"], tmp_path, progress=False,
+                       crossings=1.0, vo={"lag_compensation": False})
+    cells = [json.loads(line)["cell"] for line in
+             (tmp_path / "cells.jsonl").read_text().splitlines()]
+    assert {c["method"]: c.get("vo") for c in cells} == {
+        "gpg": None, "gpg_vo": {"lag_compensation": False}}

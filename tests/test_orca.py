@@ -186,6 +186,34 @@ def test_safety_layer_prevents_swap_collisions(scene: str) -> None:
     assert layer.episode_interventions[0] == layer.total_interventions
 
 
+@pytest.mark.parametrize("lag_compensation", [False, True])
+def test_safety_layer_allows_for_servo_lag(lag_compensation: bool) -> None:
+    """Two robots closing at 2 m/s are handed to the layer 4 cm apart. ORCA's velocities
+    stop them in time only if the servo's lag is allowed for: commanded as is, a third of
+    the next step is still driven at the old velocity and the discs touch."""
+    s, g = head_on()
+    world = DiskWorld(WorldConfig(n_robots=2, sense_robots=1, degree=1, episode_steps=200),
+                      starts=s, goals=g)
+    obs = world.reset()
+    layer = VOSafetyLayer(naive, lag_compensation=lag_compensation)
+
+    def gap() -> float:
+        return float(np.linalg.norm(world.positions[0, 0] - world.positions[0, 1]) - 2 * R)
+
+    while gap() > 0.1:
+        obs = world.step(naive(obs, world)).observation
+    assert world.episode_collisions[0] == 0 and gap() > 0.0
+    gaps = []
+    for _ in range(40):
+        obs = world.step(layer(obs, world)).observation
+        gaps.append(gap())
+    if lag_compensation:
+        assert world.episode_collisions[0] == 0
+        assert min(gaps) > 0.015, min(gaps)  # the 10 % radius margin is kept, near enough
+    else:
+        assert world.episode_collisions[0] == 1 and min(gaps) < 0.0
+
+
 def test_safety_layer_point_mass_head_on() -> None:
     s, g = head_on()
     assert swap(s, g, naive, dynamics="point_mass")["collisions"] > 0

@@ -8,7 +8,7 @@ import pytest
 from gpg_mujoco import observation as obs_mod
 from gpg_mujoco import reward as rw
 from gpg_mujoco.config import ConfigError, WorldConfig
-from gpg_mujoco.world import DiskWorld
+from gpg_mujoco.world import DiskWorld, servo_lag
 
 
 def cfg(**kw) -> WorldConfig:
@@ -275,6 +275,23 @@ def test_dynamics_limits():
     for _ in range(5):
         w.step(np.tile([[0.6, 0.8]], (1, 3, 1)) * 0.5)
     assert np.allclose(w.velocities[0], [0.24, 0.32], atol=0.01)
+
+
+@pytest.mark.parametrize("gain, substeps", [(50.0, 5), (20.0, 3)])
+def test_servo_lag_is_the_single_integrators_one_step_response(gain, substeps):
+    """Mean velocity over a control step = alpha v_now + (1 - alpha) v_commanded, free of
+    contact: the VO layer's lag compensation rests on it."""
+    c = cfg(dynamics="single_integrator", velocity_gain=gain, control_substeps=substeps)
+    w = DiskWorld(c)
+    w.reset()
+    alpha = servo_lag(c)
+    assert 0.0 < alpha < 1.0
+    for command in ([0.5, 0.0], [0.5, 0.0], [-0.3, 0.4], [0.0, 0.0]):
+        v_now, before = w.velocities[0].copy(), w.positions[0].copy()
+        w.step(np.tile([command], (1, 3, 1)))
+        mean = (w.positions[0] - before) / c.control_timestep
+        np.testing.assert_allclose(mean, alpha * v_now + (1 - alpha) * np.array(command)
+                                   * c.max_speed, atol=1e-9)
 
 
 def test_observation_is_relative_and_graph_has_self_and_nearest():

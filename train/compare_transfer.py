@@ -1,6 +1,6 @@
 """Side by side: two or more policies' transfer studies, as one table and one plot.
 
-    python train/compare_transfer.py NAME=TRANSFER_MD [NAME=TRANSFER_MD ...] --out DIR
+    python train/compare_transfer.py NAME=TRANSFER_MD[@METHOD] [NAME=...] --out DIR
         [--title TEXT] [--note LINE ...] [--md NAME]
 
 Each TRANSFER_MD is a `transfer.md` written by `gpg-mujoco transfer` (the shipped tables are
@@ -8,7 +8,8 @@ kept as markdown, so that is what this reads). Writes DIR/NAME (default compare.
 time to 95 %, onsets and colliding pairs per robot, the policies' values separated by " / ")
 and
 DIR/collisions_vs_n.png (onsets per robot against N, one panel per formation: whether
-collisions grow with N is the question the plot answers). Only the GPG rows are compared.
+collisions grow with N is the question the plot answers). Each table gives its rows of one
+method: `gpg` unless the path ends in @METHOD (e.g. `vo=results/t/transfer.md@gpg_vo`).
 """
 
 from __future__ import annotations
@@ -21,8 +22,8 @@ COLUMNS = {"coverage": "coverage (mean / min)", "time_to_95": "time to 95% (s)",
            "onsets": "collisions / robot", "pairs": "colliding pairs / robot"}
 
 
-def read_table(path: Path) -> dict[tuple[str, int], dict[str, float]]:
-    """(formation, N) -> the compared columns, from a `transfer.md` table's gpg rows."""
+def read_table(path: Path, method: str = "gpg") -> dict[tuple[str, int], dict[str, float]]:
+    """(formation, N) -> the compared columns, from a `transfer.md` table's `method` rows."""
     lines = [ln for ln in path.read_text().splitlines() if ln.startswith("|")]
     if len(lines) < 2:
         raise ValueError(f"{path}: no markdown table found")
@@ -31,13 +32,15 @@ def read_table(path: Path) -> dict[tuple[str, int], dict[str, float]]:
                if name not in header]
     if missing:
         raise ValueError(f"{path}: not a transfer table, missing columns {missing}")
-    out = {}
+    out: dict[tuple[str, int], dict[str, float]] = {}
     for ln in lines[2:]:
         cells = dict(zip(header, (c.strip() for c in ln.strip("|").split("|")), strict=True))
-        if cells["method"] != "gpg":
+        if cells["method"] != method:
             continue
         out[(cells["formation"], int(cells["N"]))] = {
             key: _number(cells[col].split("/")[0]) for key, col in COLUMNS.items()}
+    if not out:
+        raise ValueError(f"{path}: no {method!r} rows")
     return out
 
 
@@ -50,22 +53,23 @@ def _fmt(values: list[float], digits: int) -> str:
     return " / ".join("-" if math.isnan(v) else f"{v:.{digits}f}" for v in values)
 
 
-def main() -> None:
+def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("tables", nargs="+", help="NAME=path/to/transfer.md")
+    ap.add_argument("tables", nargs="+", help="NAME=path/to/transfer.md[@METHOD]")
     ap.add_argument("--out", required=True)
-    ap.add_argument("--title", default="Transfer studies side by side (raw GPG)")
+    ap.add_argument("--title", default="Transfer studies side by side")
     ap.add_argument("--md", default="compare.md", help="name of the table file in --out")
     ap.add_argument("--note", nargs="*", default=[],
                     help="lines printed under the title, e.g. the commands that made the tables")
-    args = ap.parse_args()
+    args = ap.parse_args(argv)
     names, tables = [], []
     for spec in args.tables:
         name, sep, path = spec.partition("=")
         if not sep:
             raise SystemExit(f"expected NAME=TRANSFER_MD, got {spec!r}")
+        path, at, method = path.partition("@")
         names.append(name)
-        tables.append(read_table(Path(path)))
+        tables.append(read_table(Path(path), method if at else "gpg"))
     cells = [c for c in tables[0] if all(c in t for t in tables[1:])]
     if not cells:
         raise SystemExit("the tables share no (formation, N) cell")
