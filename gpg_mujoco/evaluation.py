@@ -46,6 +46,7 @@ from gpg_mujoco.observation import PointIndex, free_goal_knn, kdtree
 from gpg_mujoco.world import DiskWorld, saturate
 
 Controller = Callable[[dict[str, np.ndarray], DiskWorld], np.ndarray]
+VO_METHODS = ("gpg_vo", "local_greedy_vo")  # methods behind the VO safety layer (`vo` options)
 METHODS = ("gpg", "gpg_vo", "capt", "orca", "hungarian", "greedy", "capt_replan",
            "safe_hungarian", "safe_greedy", "local_greedy", "local_greedy_vo")
 
@@ -339,7 +340,7 @@ def make_controller(method: str, policy: torch.nn.Module | None = None,
     if vo:
         from gpg_mujoco.safety import VOSafetyLayer
 
-        if method not in ("gpg_vo", "local_greedy_vo"):
+        if method not in VO_METHODS:
             raise ValueError(f"vo options {sorted(vo)} apply to methods gpg_vo and "
                              f"local_greedy_vo, not {method!r}")
         allowed = sorted(set(inspect.signature(VOSafetyLayer).parameters) - {"base_controller"})

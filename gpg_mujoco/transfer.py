@@ -26,7 +26,7 @@ import numpy as np
 import torch
 
 from gpg_mujoco.config import FormationSpec, WorldConfig
-from gpg_mujoco.evaluation import code_version, make_controller, rollout
+from gpg_mujoco.evaluation import VO_METHODS, code_version, make_controller, rollout
 from gpg_mujoco.formations import sample_formation
 from gpg_mujoco.observation import ObservationLayout
 from gpg_mujoco.policy import load_policy
@@ -203,15 +203,14 @@ def run_study(policy_path: str | None, formations: list[str], sizes: list[int], 
     groups = [(f, n, m) for f in formations for n in sizes for m in methods
               if not (m == "capt" and n > CAPT_MAX_N)
               and not (m == "greedy" and n > greedy_max_n)]
-    vo_methods = ("gpg_vo", "local_greedy_vo")
     if vo:
-        if not set(methods) & set(vo_methods):
-            raise ValueError(f"vo options {sorted(vo)} need a method among {vo_methods}")
-        for m in set(methods) & set(vo_methods):  # fail now on an unknown option
+        if not set(methods) & set(VO_METHODS):
+            raise ValueError(f"vo options {sorted(vo)} need a method among {VO_METHODS}")
+        for m in set(methods) & set(VO_METHODS):  # fail now on an unknown option
             make_controller(m, _policy(path)[0] if m in POLICY_METHODS else None, vo=vo)
     cells = [{"study": "transfer", "formation": f, "n_robots": n, "method": m, "seed": seed,
               "crossings": crossings, "code": code_version(), **policy_fields,
-              **({"vo": dict(vo)} if vo and m in vo_methods else {})}
+              **({"vo": dict(vo)} if vo and m in VO_METHODS else {})}
              for f, n, m in groups for seed in range(seeds)]
     out.mkdir(parents=True, exist_ok=True)
     results = iter(run_sweep(cells, transfer_cell, out / "cells.jsonl", backend=backend,
