@@ -10,18 +10,22 @@ steps of:
 - vo: the layer's filter (risk test, ORCA lines, linear programs, its extra passes);
 - world: `DiskWorld.step` (physics and sensing);
 
-with the share of robots the layer overrode. Then one training batch of the VO-in-the-loop
+with the share of robots the layer overrode. `--compare KEY=VALUE ...` also times, on the
+same world state each step, a second layer with those options (e.g. `max_neighbors=20`), so
+the ratio of the two is measured side by side; the default layer still drives. Then one
+training batch of the VO-in-the-loop
 stage (`train/transfer_free_goals_crowd_vo.toml`: 24 episodes of 30 robots, block to word,
 shaped reward) with and without the layer. Best of `--rounds` rounds (shared machines only
 ever add time); one thread throughout.
 
     python benchmarks/bench_vo.py [--ns 100 300 1000] [--steps 40] [--warmup 300]
-        [--rounds 2] [--json results/bench_vo.json]
+        [--rounds 2] [--compare max_neighbors=20] [--json results/bench_vo.json]
 """
 
 from __future__ import annotations
 
 import argparse
+import inspect
 import json
 import os
 import platform
@@ -38,13 +42,13 @@ from gpg_mujoco.evaluation import code_version, load_task  # noqa: E402
 from gpg_mujoco.policy import load_policy  # noqa: E402
 from gpg_mujoco.rollouts import collect  # noqa: E402
 from gpg_mujoco.safety import VOSafetyLayer  # noqa: E402
-from gpg_mujoco.transfer import DEFAULT_POLICY, base_config, layout  # noqa: E402
+from gpg_mujoco.transfer import DEFAULT_POLICY, base_config, layout, parse_options  # noqa: E402
 from gpg_mujoco.world import DiskWorld  # noqa: E402
 
 VO_POLICY = "assets/policies/transfer_free_goals/policy.pt"  # the best policy behind the layer
 
 
-def step_round(n: int, steps: int, warmup: int) -> dict:
+def step_round(n: int, steps: int, warmup: int, compare: dict | None = None) -> dict:
     policy, ckpt = load_policy(VO_POLICY)
     policy.eval()
     base = base_config("word", n, ckpt["metadata"])
@@ -53,7 +57,8 @@ def step_round(n: int, steps: int, warmup: int) -> dict:
                       starts=starts)
     obs = world.reset()
     layer = VOSafetyLayer(None)
-    t_pol, t_vo, t_world, share = [], [], [], []
+    other = VOSafetyLayer(None, **compare) if compare else None
+    t_pol, t_vo, t_world, share, t_other, share_other = [], [], [], [], [], []
     with torch.inference_mode():
         for i in range(warmup + steps):
             t0 = time.perf_counter()
@@ -62,16 +67,25 @@ def step_round(n: int, steps: int, warmup: int) -> dict:
             t1 = time.perf_counter()
             actions = layer.filter(proposal.numpy().astype(np.float64), world)
             t2 = time.perf_counter()
+            if other is not None and i >= warmup:  # the same state the default layer saw
+                other.filter(proposal.numpy().astype(np.float64), world)
+                t_other.append(time.perf_counter() - t2)
+                share_other.append(float(other.step_interventions[0]) / n)
+            t2b = time.perf_counter()
             obs = world.step(actions).observation
             t3 = time.perf_counter()
             if i >= warmup:
                 t_pol.append(t1 - t0)
                 t_vo.append(t2 - t1)
-                t_world.append(t3 - t2)
+                t_world.append(t3 - t2b)
                 share.append(float(layer.step_interventions[0]) / n)
-    return {"n_robots": n, "policy_ms": 1e3 * float(np.median(t_pol)),
-            "vo_ms": 1e3 * float(np.median(t_vo)), "world_ms": 1e3 * float(np.median(t_world)),
-            "overridden": float(np.mean(share)), "steps": steps, "warmup": warmup}
+    row = {"n_robots": n, "policy_ms": 1e3 * float(np.median(t_pol)),
+           "vo_ms": 1e3 * float(np.median(t_vo)), "world_ms": 1e3 * float(np.median(t_world)),
+           "overridden": float(np.mean(share)), "steps": steps, "warmup": warmup}
+    if other is not None:
+        row |= {"compare_vo_ms": 1e3 * float(np.median(t_other)),
+                "compare_overridden": float(np.mean(share_other))}
+    return row
 
 
 def batch_seconds(safety: dict | None, rounds: int) -> float:
@@ -92,27 +106,44 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--steps", type=int, default=40, help="timed steps per N")
     p.add_argument("--warmup", type=int, default=300, help="steps before timing")
     p.add_argument("--rounds", type=int, default=2, help="rounds; the fastest is kept")
+    p.add_argument("--compare", nargs="+", default=[], metavar="KEY=VALUE",
+                   help="also time a layer with these options (TOML values), side by side")
+    p.add_argument("--no-batch", action="store_true", help="skip the training-batch timing")
     p.add_argument("--json", default="results/bench_vo.json")
     args = p.parse_args(argv)
     if min(args.ns) < 2 or args.steps < 1 or args.warmup < 0 or args.rounds < 1:
         p.error("--ns must be >= 2, --steps >= 1, --warmup >= 0, --rounds >= 1")
     torch.set_num_threads(1)
+    try:
+        compare = parse_options(args.compare)
+    except ValueError as e:
+        p.error(f"--compare: {e}")
+    allowed = set(inspect.signature(VOSafetyLayer).parameters) - {"base_controller"}
+    if set(compare) - allowed:
+        p.error(f"--compare: unknown option(s) {sorted(set(compare) - allowed)}; "
+                f"allowed {sorted(allowed)}")
     rows = []
-    print(f"{'N':>6} {'policy ms':>9} {'VO ms':>8} {'world ms':>8} {'overridden':>10}")
+    extra = f" {'compare VO ms':>13} {'ratio':>6} {'overridden':>10}" if compare else ""
+    print(f"{'N':>6} {'policy ms':>9} {'VO ms':>8} {'world ms':>8} {'overridden':>10}{extra}")
     for n in args.ns:
-        r = min((step_round(n, args.steps, args.warmup) for _ in range(args.rounds)),
+        r = min((step_round(n, args.steps, args.warmup, compare) for _ in range(args.rounds)),
                 key=lambda x: x["vo_ms"])
         rows.append(r)
+        extra = (f" {r['compare_vo_ms']:>13.2f} {r['compare_vo_ms'] / r['vo_ms']:>6.2f} "
+                 f"{r['compare_overridden']:>10.2f}") if compare else ""
         print(f"{n:>6} {r['policy_ms']:>9.2f} {r['vo_ms']:>8.2f} {r['world_ms']:>8.2f} "
-              f"{r['overridden']:>10.2f}", flush=True)
-    bare, with_vo = batch_seconds(None, args.rounds), batch_seconds({"penalty": 0.05},
-                                                                    args.rounds)
-    print(f"training batch (24 x 30 robots): {bare:.2f} s bare, {with_vo:.2f} s with the "
-          f"layer ({with_vo / bare:.1f}x)")
+              f"{r['overridden']:>10.2f}{extra}", flush=True)
+    batch = None
+    if not args.no_batch:
+        bare = batch_seconds(None, args.rounds)
+        with_vo = batch_seconds({"penalty": 0.05}, args.rounds)
+        batch = {"bare": bare, "vo": with_vo}
+        print(f"training batch (24 x 30 robots): {bare:.2f} s bare, {with_vo:.2f} s with the "
+              f"layer ({with_vo / bare:.1f}x)")
     out = Path(args.json)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps({
-        "rows": rows, "batch_s": {"bare": bare, "vo": with_vo}, "policy": VO_POLICY,
+        "rows": rows, "batch_s": batch, "compare": compare, "policy": VO_POLICY,
         "threads": 1, "machine": platform.processor() or platform.machine(),
         "cores": os.cpu_count(), "code_version": code_version()}, indent=1))
     print(f"wrote {out}")

@@ -31,6 +31,9 @@ half-responsibility assumption holds between them.
 Bookkeeping for evaluation and training (all per episode of the batch):
 ``step_interventions`` (B,) robots overridden at the last call, ``episode_interventions`` (B,)
 their sum since the episode's reset (zeroed when ``world.steps[b] == 0``), ``last_mask`` (B, N),
+``last_infeasible`` (B, N) the overridden robots whose ORCA program had no solution within the
+speed limit at the last call (RVO2's least-violation fallback chose their velocity: the one
+place the layer can still command a contact),
 ``total_interventions`` over the layer's life, and ``penalty_reward()`` / ``penalty_per_robot()``
 = ``-penalty`` per intervention, to add to a training reward so the policy does not lean on
 the backup (the paper penalises every intervention during training).
@@ -121,6 +124,7 @@ class VOSafetyLayer:
         self.step_interventions = np.zeros(0, dtype=np.int64)
         self.episode_interventions = np.zeros(0, dtype=np.int64)
         self.last_mask = np.zeros((0, 0), dtype=bool)
+        self.last_infeasible = np.zeros((0, 0), dtype=bool)
         self.total_interventions = 0
         self.calls = 0
 
@@ -129,6 +133,7 @@ class VOSafetyLayer:
         self.step_interventions = np.zeros(0, dtype=np.int64)
         self.episode_interventions = np.zeros(0, dtype=np.int64)
         self.last_mask = np.zeros((0, 0), dtype=bool)
+        self.last_infeasible = np.zeros((0, 0), dtype=bool)
         self.total_interventions = 0
         self.calls = 0
 
@@ -244,6 +249,7 @@ class VOSafetyLayer:
         pairs: dict[int, tuple] = {}  # this call's KD-tree pairs: the positions stay put
         mask = self.at_risk(world, v_cmd, pairs)
         out = actions.copy()
+        infeasible = np.zeros_like(mask)
         if mask.any():
             pos, vel = world.positions, world.velocities
             obstacles = world.obstacles if cfg.n_obstacles else None
@@ -261,7 +267,8 @@ class VOSafetyLayer:
                     # half-plane is perpendicular to their line) and deadlocks; RVO2's
                     # examples perturb the preferred velocity for the same reason.
                     pref = pref + self.symmetry_bias * np.stack([pref[:, 1], -pref[:, 0]], -1)
-                v_new[todo] = solve_lines(P[todo], D[todo], V[todo], k, pref, cfg.max_speed)
+                v_new[todo], infeasible[todo] = solve_lines(P[todo], D[todo], V[todo], k, pref,
+                                                            cfg.max_speed, return_infeasible=True)
                 solved |= todo
                 # A robot judged safe against its neighbours' *base* commands may not be
                 # safe against their ORCA velocities: re-test with the final velocities.
@@ -285,6 +292,7 @@ class VOSafetyLayer:
                 out[mask] = (ff * v_new[mask] + self.gain * (v_new[mask] - vel[mask])
                              ) / cfg.max_accel
         self.last_mask = mask
+        self.last_infeasible = infeasible
         self.step_interventions = mask.sum(axis=1).astype(np.int64)
         self.episode_interventions += self.step_interventions
         self.total_interventions += int(self.step_interventions.sum())

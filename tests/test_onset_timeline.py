@@ -5,6 +5,7 @@ import importlib.util
 import json
 from pathlib import Path
 
+import pytest
 import torch
 
 from gpg_mujoco.transfer import transfer_cell
@@ -28,3 +29,30 @@ def test_timeline_matches_the_transfer_cell(tmp_path):
     assert sum(r["onsets"] for r in rows) == cell["robot_collisions"] > 0
     assert all(r["on_goal"] + r["off_goal"] == 2 * r["onsets"] for r in rows)
     assert (tmp_path / "peak.png").stat().st_size > 0
+
+
+def test_vo_timeline_matches_the_transfer_cell(tmp_path):
+    """Behind the VO layer with no radius margin (so that robots do touch), the timeline's
+    onsets are the transfer cell's with the same layer options, and every robot-onset it puts
+    under the layer, or down to an infeasible ORCA program, is one it counted."""
+    policy = ROOT / "assets/policies/transfer_free_goals"
+    assert onset_timeline.main(["--policy", str(policy), "--method", "gpg_vo", "--vo",
+                                "radius_margin=0.0", "--formation", "clusters", "--n", "30",
+                                "--seed", "0", "--out", str(tmp_path)]) == 0
+    saved = json.loads((tmp_path / "timeline.json").read_text())
+    rows = saved["rows"]
+    assert saved["method"] == "gpg_vo" and saved["vo"] == {"radius_margin": 0.0}
+    cell = transfer_cell({"formation": "clusters", "n_robots": 30, "method": "gpg_vo",
+                          "seed": 0, "policy": str(policy / "policy.pt"), "crossings": 4.0,
+                          "vo": {"radius_margin": 0.0}})
+    assert len(rows) == cell["steps"]
+    assert sum(r["onsets"] for r in rows) == cell["robot_collisions"] > 0
+    assert all(r["infeasible"] <= r["under_layer"] <= 2 * r["onsets"] for r in rows)
+    assert sum(r["under_layer"] for r in rows) > 0
+
+
+def test_timeline_refuses_vo_options_without_the_layer(tmp_path, capsys):
+    with pytest.raises(SystemExit):
+        onset_timeline.main(["--policy", str(ROOT / POLICY), "--vo", "horizon=0.5",
+                             "--formation", "clusters", "--n", "30", "--out", str(tmp_path)])
+    assert "gpg_vo" in capsys.readouterr().err

@@ -356,3 +356,38 @@ def test_risk_passes_reuse_pairs_and_skip_known_robots(monkeypatch, dense_max):
         np.testing.assert_array_equal(layer.at_risk(FakeWorld, v, cache, known), full | known)
     with pytest.raises(ValueError, match="max_passes must be >= 1"):
         VOSafetyLayer(None, max_passes=0)
+
+
+def test_solve_lines_flags_infeasible_programs() -> None:
+    """A robot whose inflated disc overlaps neighbours on both sides must move away from
+    both within one step: no velocity does, so its program is flagged infeasible (and solved
+    by the least-violation fallback); its neighbours, squeezed on one side only, are not.
+    The flag changes none of the velocities."""
+    from gpg_mujoco.baselines.orca import solve_lines
+
+    params = ORCAParams(radius_margin=0.1)  # combined inflated radius 0.22 m
+    pos = np.array([[[0.0, 0.0], [0.21, 0.0], [-0.21, 0.0], [5.0, 5.0]]])
+    vel = np.zeros_like(pos)
+    P, D, V, k = orca_lines(pos, vel, R, 0.05, params, 1.0)
+    pref = np.array([[[0.0, 0.5], [0.3, 0.0], [-0.3, 0.0], [0.5, 0.0]]])
+    v, infeasible = solve_lines(P, D, V, k, pref, 1.0, return_infeasible=True)
+    assert infeasible.tolist() == [[True, False, False, False]]
+    np.testing.assert_array_equal(v, solve_lines(P, D, V, k, pref, 1.0))
+
+
+def test_safety_layer_reports_infeasible_programs() -> None:
+    """`last_infeasible` marks the overridden robots whose ORCA program had no solution: the
+    middle robot of a tight row, whose inflated disc (50 % margin) overlaps both neighbours
+    as they drive at it from either side."""
+    starts = np.array([[-0.27, 0.0], [0.0, 0.0], [0.27, 0.0]])
+    cfg = WorldConfig(n_robots=3, sense_robots=2, degree=2)
+    goals = np.array([[3.0, 0.0], [0.0, 3.0], [-3.0, 0.0]])
+    world = DiskWorld(cfg, starts=starts, goals=goals)
+    obs = world.reset()
+    layer = VOSafetyLayer(naive, radius_margin=0.5)
+    layer(obs, world)
+    assert layer.last_mask.tolist() == [[True, True, True]]
+    assert layer.last_infeasible.tolist() == [[False, True, False]]
+    far = DiskWorld(cfg, starts=10 * starts, goals=10 * starts + np.array([0.0, 3.0]))
+    layer(far.reset(), far)
+    assert not layer.last_mask.any() and not layer.last_infeasible.any()

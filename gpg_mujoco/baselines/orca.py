@@ -271,8 +271,14 @@ def _lp3(P: np.ndarray, D: np.ndarray, V: np.ndarray, n_obst: int, begin: np.nda
 
 
 def solve_lines(points: np.ndarray, directions: np.ndarray, valid: np.ndarray, n_obst: int,
-                pref_velocities: np.ndarray, max_speed: float | np.ndarray) -> np.ndarray:
-    """New velocities (..., 2) from ORCA lines (..., L, 2), as RVO2 computes them."""
+                pref_velocities: np.ndarray, max_speed: float | np.ndarray,
+                return_infeasible: bool = False
+                ) -> np.ndarray | tuple[np.ndarray, np.ndarray]:
+    """New velocities (..., 2) from ORCA lines (..., L, 2), as RVO2 computes them.
+
+    `return_infeasible`: also return a bool array (...) marking the rows whose lines leave no
+    velocity within the speed limit, which the least-violation fallback solved instead. In a
+    packed crowd that is where ORCA stops guaranteeing anything."""
     shape = pref_velocities.shape
     n_lines = points.shape[-2]
     P = points.reshape(-1, n_lines, 2)
@@ -286,6 +292,8 @@ def solve_lines(points: np.ndarray, directions: np.ndarray, valid: np.ndarray, n
         rows = np.flatnonzero(bad)
         result[rows] = _lp3(P[rows], D[rows], V[rows], n_obst, fail[rows], radius[rows],
                             result[rows])
+    if return_infeasible:
+        return result.reshape(shape), bad.reshape(shape[:-1])
     return result.reshape(shape)
 
 
