@@ -25,7 +25,6 @@ ever add time); one thread throughout.
 from __future__ import annotations
 
 import argparse
-import inspect
 import json
 import os
 import platform
@@ -41,7 +40,7 @@ import torch  # noqa: E402
 from gpg_mujoco.evaluation import code_version, load_task  # noqa: E402
 from gpg_mujoco.policy import load_policy  # noqa: E402
 from gpg_mujoco.rollouts import collect  # noqa: E402
-from gpg_mujoco.safety import VOSafetyLayer  # noqa: E402
+from gpg_mujoco.safety import VOSafetyLayer, check_layer_options  # noqa: E402
 from gpg_mujoco.transfer import DEFAULT_POLICY, base_config, layout, parse_options  # noqa: E402
 from gpg_mujoco.world import DiskWorld  # noqa: E402
 
@@ -116,12 +115,9 @@ def main(argv: list[str] | None = None) -> int:
     torch.set_num_threads(1)
     try:
         compare = parse_options(args.compare)
+        check_layer_options(compare)
     except ValueError as e:
         p.error(f"--compare: {e}")
-    allowed = set(inspect.signature(VOSafetyLayer).parameters) - {"base_controller"}
-    if set(compare) - allowed:
-        p.error(f"--compare: unknown option(s) {sorted(set(compare) - allowed)}; "
-                f"allowed {sorted(allowed)}")
     rows = []
     extra = f" {'compare VO ms':>13} {'ratio':>6} {'overridden':>10}" if compare else ""
     print(f"{'N':>6} {'policy ms':>9} {'VO ms':>8} {'world ms':>8} {'overridden':>10}{extra}")

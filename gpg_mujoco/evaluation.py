@@ -27,7 +27,6 @@ normal approximation (mean +- 1.96 s / sqrt(n)) for the other metrics.
 from __future__ import annotations
 
 import argparse
-import inspect
 import json
 import math
 import time
@@ -338,15 +337,12 @@ def make_controller(method: str, policy: torch.nn.Module | None = None,
     {"lag_compensation": False}); the other methods refuse them."""
     vo = dict(vo or {})
     if vo:
-        from gpg_mujoco.safety import VOSafetyLayer
+        from gpg_mujoco.safety import check_layer_options
 
         if method not in VO_METHODS:
             raise ValueError(f"vo options {sorted(vo)} apply to methods gpg_vo and "
                              f"local_greedy_vo, not {method!r}")
-        allowed = sorted(set(inspect.signature(VOSafetyLayer).parameters) - {"base_controller"})
-        unknown = sorted(set(vo) - set(allowed))
-        if unknown:
-            raise ValueError(f"unknown vo option(s) {unknown}; allowed {allowed}")
+        check_layer_options(vo)
     if method == "gpg":
         if policy is None:
             raise ValueError("method 'gpg' needs --policy")

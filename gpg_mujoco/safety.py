@@ -41,6 +41,7 @@ the backup (the paper penalises every intervention during training).
 
 from __future__ import annotations
 
+import inspect
 from collections.abc import Callable
 from typing import Any
 
@@ -50,7 +51,7 @@ from gpg_mujoco.baselines.orca import ORCAParams, orca_lines, solve_lines
 from gpg_mujoco.observation import DENSE_MAX, dot_last, kdtree, per_axis, row_norm
 from gpg_mujoco.world import saturate, servo_lag
 
-__all__ = ["VOSafetyLayer", "time_to_collision"]
+__all__ = ["VOSafetyLayer", "check_layer_options", "time_to_collision"]
 
 Controller = Callable[[dict[str, np.ndarray], Any], np.ndarray]
 
@@ -71,6 +72,15 @@ def time_to_collision(rel_pos: np.ndarray, rel_vel: np.ndarray, radius: np.ndarr
     ahead = (b > 0.0) & (disc >= 0.0) & (a > 0.0)
     t = np.where(ahead, np.maximum(t, 0.0), np.inf)
     return np.where(c <= 0.0, np.where(b > 0.0, 0.0, np.inf), t)
+
+
+def check_layer_options(options: dict[str, Any]) -> None:
+    """Raise ValueError naming the allowed keywords if `options` holds one that
+    `VOSafetyLayer` does not take (command-line `--vo` / `--compare` options)."""
+    allowed = sorted(set(inspect.signature(VOSafetyLayer).parameters) - {"base_controller"})
+    unknown = sorted(set(options) - set(allowed))
+    if unknown:
+        raise ValueError(f"unknown vo option(s) {unknown}; allowed {allowed}")
 
 
 class VOSafetyLayer:
