@@ -32,8 +32,8 @@ Bookkeeping for evaluation and training (all per episode of the batch):
 ``step_interventions`` (B,) robots overridden at the last call, ``episode_interventions`` (B,)
 their sum since the episode's reset (zeroed when ``world.steps[b] == 0``), ``last_mask`` (B, N),
 ``last_infeasible`` (B, N) the overridden robots whose ORCA program had no solution within the
-speed limit at the last call (RVO2's least-violation fallback chose their velocity: the one
-place the layer can still command a contact),
+speed limit at the last call (RVO2's least-violation fallback chose their velocity; in the
+transfer study every contact left behind the layer came from such robots),
 ``total_interventions`` over the layer's life, and ``penalty_reward()`` / ``penalty_per_robot()``
 = ``-penalty`` per intervention, to add to a training reward so the policy does not lean on
 the backup (the paper penalises every intervention during training).
