@@ -64,19 +64,20 @@ def step_round(n: int, steps: int, warmup: int, compare: dict | None = None) -> 
             proposal = policy.act(torch.from_numpy(obs["features"]),
                                   torch.from_numpy(obs["graph"]), deterministic=True)
             t1 = time.perf_counter()
-            actions = layer.filter(proposal.numpy().astype(np.float64), world)
+            proposed = proposal.numpy().astype(np.float64)
+            actions = layer.filter(proposed, world)
             t2 = time.perf_counter()
             if other is not None and i >= warmup:  # the same state the default layer saw
-                other.filter(proposal.numpy().astype(np.float64), world)
+                other.filter(proposed, world)
                 t_other.append(time.perf_counter() - t2)
                 share_other.append(float(other.step_interventions[0]) / n)
-            t2b = time.perf_counter()
-            obs = world.step(actions).observation
             t3 = time.perf_counter()
+            obs = world.step(actions).observation
+            t4 = time.perf_counter()
             if i >= warmup:
                 t_pol.append(t1 - t0)
                 t_vo.append(t2 - t1)
-                t_world.append(t3 - t2b)
+                t_world.append(t4 - t3)
                 share.append(float(layer.step_interventions[0]) / n)
     row = {"n_robots": n, "policy_ms": 1e3 * float(np.median(t_pol)),
            "vo_ms": 1e3 * float(np.median(t_vo)), "world_ms": 1e3 * float(np.median(t_world)),

@@ -67,8 +67,7 @@ def main(argv: list[str] | None = None) -> int:
     obs = world.reset()
     rows, peak = [], (-1, None)
     for _ in tqdm(range(cfg.episode_steps), desc=f"{args.formation} N={args.n}", unit="step"):
-        actions = control(obs, world)
-        res = world.step(actions)
+        res = world.step(control(obs, world))
         obs, info = res.observation, res.info
         pos, vel = world.positions[0], world.velocities[0]
         on_goal = tree.query(pos)[0] <= cfg.goal_radius
@@ -102,8 +101,8 @@ def main(argv: list[str] | None = None) -> int:
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "timeline.json").write_text(json.dumps(
         {"policy": args.policy, "method": args.method, "vo": vo, "formation": args.formation,
-         "n_robots": args.n,
-         "seed": args.seed, "control_timestep": cfg.control_timestep, "rows": rows}))
+         "n_robots": args.n, "seed": args.seed, "control_timestep": cfg.control_timestep,
+         "rows": rows}))
     step, pos, hit = peak[1]
     fig, ax = plt.subplots(figsize=(12, 7))
     ax.scatter(goals[:, 0], goals[:, 1], s=3, c="lightgray", label="goals")
