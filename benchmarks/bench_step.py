@@ -65,7 +65,6 @@ def bench_round(n: int, policy_path: str, steps: int, warmup: int) -> dict:
     compile_s = time.perf_counter() - t0
     obs = world.reset()
     t_phys, t_sense, t_pol, t_total = [], [], [], []
-    data = mujoco.MjData(world.model)  # scratch state for timing physics alone
     with torch.inference_mode():
         for i in range(warmup + steps):
             start = time.perf_counter()
@@ -74,10 +73,9 @@ def bench_round(n: int, policy_path: str, steps: int, warmup: int) -> dict:
             mid = time.perf_counter()
             obs = world.step(action).observation
             end = time.perf_counter()
-            # Physics alone, on a copy of the state, so the episode itself is not disturbed.
-            mujoco.mj_copyData(data, world.model, world.data)
+            # Physics alone: the same step again from the new state, not committed.
             p0 = time.perf_counter()
-            mujoco.mj_step(world.model, data, nstep=cfg.control_substeps)
+            world.simulate()
             p1 = time.perf_counter()
             if i >= warmup:
                 t_pol.append(mid - start)

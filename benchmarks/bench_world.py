@@ -1,7 +1,8 @@
 """World throughput: robot-control-steps per second, end to end vs pure physics.
 
 For each B x N it measures, in the same run and on the same compiled scene:
-- physics: `mj_step(nstep=control_substeps)` alone;
+- physics: `DiskWorld.simulate()` alone (one `mujoco.rollout` of every episode's
+  control_substeps physics steps);
 - end to end: `DiskWorld.step` (actions -> physics -> contacts, reward, kNN observations,
   graph) plus the resets of finished episodes, in two patterns: episodes staggered so about
   B / 200 of them reset at every step (auto-reset), and all B resetting together every 200
@@ -56,7 +57,7 @@ def bench(batch: int, n: int, min_time: float) -> dict:
     actions = rng.uniform(-1, 1, (batch, n, 2))
 
     def physics() -> None:
-        mujoco.mj_step(world.model, world.data, nstep=cfg.control_substeps)
+        world.simulate()
 
     def end_to_end() -> None:
         res = world.step(actions)
@@ -77,7 +78,7 @@ def bench(batch: int, n: int, min_time: float) -> dict:
             "physics_rate": robots / t_phys, "end_to_end_rate": robots / t_e2e,
             "ratio": t_phys / t_e2e, "us_per_robot": 1e6 * t_e2e / robots,
             "end_to_end_sync_rate": robots / t_sync, "ratio_sync": t_phys / t_sync,
-            "memory_arena_mb": world.model.narena / 1e6}
+            "memory_arena_mb": world.model.narena / 1e6}  # one scratch MjData per world
 
 
 def main() -> None:

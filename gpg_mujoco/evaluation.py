@@ -104,12 +104,32 @@ def load_task(task: str, **overrides: Any) -> WorldConfig:
 
 def policy_controller(policy: torch.nn.Module, deterministic: bool = True,
                       generator: torch.Generator | None = None) -> Controller:
-    """Wrap a GraphPolicy/MLPPolicy as a controller (mean action when deterministic)."""
+    """Wrap a GraphPolicy/MLPPolicy as a controller (mean action when deterministic).
+
+    Sampled actions draw each episode's noise from a generator seeded by the world's
+    `episode_seed` when the episode starts, so a stochastic evaluation is reproducible and
+    episode i's actions do not depend on the batch; `generator` instead draws all noise from
+    one stream (training batches, whose seeds are per chunk)."""
+    streams: dict[int, tuple[int, torch.Generator]] = {}
+
+    def episode_noise(world: DiskWorld, shape: torch.Size) -> torch.Tensor:
+        noise = torch.empty(shape, dtype=torch.float32)
+        for e in range(shape[0]):
+            seed = int(world.episode_seed[e])
+            if world.steps[e] == 0 or streams.get(e, (None,))[0] != seed:
+                streams[e] = (seed, torch.Generator().manual_seed(seed))
+            noise[e] = torch.randn(shape[1:], generator=streams[e][1])
+        return noise
 
     def control(obs: dict[str, np.ndarray], world: DiskWorld) -> np.ndarray:
         feats = torch.from_numpy(obs["features"])
         graph = torch.from_numpy(obs["graph"])
-        a = policy.act(feats, graph, deterministic=deterministic, generator=generator)
+        if deterministic or generator is not None:
+            a = policy.act(feats, graph, deterministic=deterministic, generator=generator)
+        else:
+            mean = policy.act(feats, graph, deterministic=True)
+            with torch.no_grad():
+                a = mean + episode_noise(world, mean.shape).to(mean.dtype) * policy.log_std.exp()
         return a.numpy().astype(np.float64)
 
     return control
@@ -307,7 +327,13 @@ def greedy_controller(world: DiskWorld, tau: float | None = None) -> np.ndarray:
 
 
 class CAPTBaseline:
-    """The CAPT oracle: one plan per episode from its start, tracked open-loop in time."""
+    """The CAPT oracle: one plan per episode from its start, tracked open-loop in time.
+
+    Planned at the robots' own limits, as the learned policies run: single integrators at
+    max_speed; point masses to the actuator's max_accel, drag included (`final_time`). The
+    tracking loop has no headroom left, so a robot that lags its plan saturates: CAPT's time
+    is what the simulated robots achieve (`time_to_goals`), not the plan's t_f.
+    """
 
     def __init__(self) -> None:
         self.plans: dict[int, CAPTController] = {}
@@ -319,9 +345,10 @@ class CAPTBaseline:
         point_mass = cfg.dynamics == "point_mass"
         for b in range(world.batch_size):
             if world.steps[b] == 0 or b not in self.plans:
-                plan = plan_capt(pos[b], world.goals[b], v_max=0.9 * cfg.max_speed,
-                                 a_max=0.5 * cfg.max_accel if point_mass else None,
-                                 profile="cubic" if point_mass else "linear")
+                plan = plan_capt(pos[b], world.goals[b], v_max=cfg.max_speed,
+                                 a_max=cfg.max_accel if point_mass else None,
+                                 profile="cubic" if point_mass else "linear",
+                                 drag=cfg.drag / cfg.robot_mass if point_mass else 0.0)
                 self.plans[b] = CAPTController.from_config(plan, cfg.replace(
                     damping=cfg.drag) if point_mass else cfg)
             t = world.steps[b] * cfg.control_timestep
@@ -392,8 +419,10 @@ def rollout(controller: Controller, config: WorldConfig, episodes: int = 100, se
             coverage_at: tuple[int, ...] = ()) -> list[dict[str, Any]]:
     """Run `episodes` episodes of `config` (unshaped reward) and return one record each.
 
-    Episodes are run in chunks of `batch_size` in one DiskWorld; chunk c resets from the RNG
-    seeded with (seed, c), so the same seed gives every method the same start/goal layouts.
+    Episodes are run in chunks of `batch_size` in one DiskWorld seeded with `seed`, so episode
+    i is laid out from (seed, i) whatever the batch size, every method meets the same layouts,
+    and `suite.load(..., task_kwargs={"seed": seed})` or a gymnasium `reset(seed=seed)` starts
+    with episode 0. Episodes never share physics, so each record is the same for any batch size.
     With `trace_every` = k > 0 each record also holds "coverage_trace", the fraction of goals
     covered after every k-th control step (coverage over time), and with `coverage_at` (control
     steps) "coverage_at", the [step, coverage] pairs at exactly those steps.
@@ -410,7 +439,6 @@ def rollout(controller: Controller, config: WorldConfig, episodes: int = 100, se
     bar = tqdm(total=episodes, desc=f"evaluate {method}", disable=not progress, leave=False)
     chunk = 0
     while len(records) < episodes:
-        world.rng = np.random.default_rng([seed, chunk])
         obs = world.reset()
         b = batch_size
         first_cover = np.full(b, np.nan)

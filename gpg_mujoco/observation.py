@@ -239,11 +239,8 @@ def gather(points: np.ndarray, idx: np.ndarray) -> np.ndarray:
 
 @dataclass
 class Neighbourhoods:
-    """Every proximity query one control step needs, computed once from positions.
-
-    Robot contacts are a dense upper-triangular bool array (B,N,N) for small episodes and, for
-    large ones, per-episode sorted pair codes i * N + j (i < j); `reward.robot_onsets` takes either.
-    """
+    """Every proximity query one control step's observation needs, computed once from
+    positions (contacts are counted at every physics step, in `contacts.py`)."""
 
     robot_idx: np.ndarray       # (B,N,k) nearest other robots, k = max(sense_robots, degree)
     robot_dist: np.ndarray
@@ -252,8 +249,6 @@ class Neighbourhoods:
     obstacle_idx: np.ndarray    # (B,N,sense_obstacles)
     obstacle_dist: np.ndarray
     goal_nearest_robot: np.ndarray  # (B,G) distance from each goal to its nearest robot
-    robot_contacts: np.ndarray | list[np.ndarray]
-    obstacle_contacts: np.ndarray   # (B,N,K) bool
 
 
 def kdtree(points: np.ndarray) -> cKDTree:
@@ -306,32 +301,6 @@ def free_goal_knn(goals: np.ndarray, nearest: np.ndarray, occupant: np.ndarray,
     return idx, dist
 
 
-def _contact_codes(positions: np.ndarray, r_idx: np.ndarray, r_dist: np.ndarray,
-                   contact: float) -> np.ndarray:
-    """Sorted codes i * N + j (i < j) of robot pairs closer than `contact`, from the kNN.
-
-    Exact, and the same test as the dense path (squared distance summed axis by axis, below
-    contact^2): a robot whose farthest kNN entry may be in contact may touch more robots than
-    the kNN holds, and then every candidate pair is asked of a KD-tree instead.
-    """
-    n = len(positions)
-    reach = contact * (1.0 + 1e-9)  # candidates: a sqrt may round a contact up to `contact`
-    if r_idx.shape[1] == 0 or (r_dist[:, -1] <= reach).any():
-        pairs = kdtree(positions).query_pairs(reach, output_type="ndarray")
-        pairs = pairs.astype(np.int64).reshape(-1, 2)
-        lo, hi = pairs.min(1), pairs.max(1)
-    else:
-        close = r_dist <= reach
-        rows, cols = np.nonzero(close)[0], r_idx[close]
-        lo, hi = np.minimum(rows, cols), np.maximum(rows, cols)
-    d2 = np.zeros(len(lo))
-    for axis in range(positions.shape[1]):  # as pairwise_sq, so the verdicts agree bit for bit
-        diff = positions[lo, axis] - positions[hi, axis]
-        d2 += diff * diff
-    keep = d2 < contact * contact
-    return np.unique(lo[keep] * n + hi[keep])
-
-
 def neighbourhoods(config: WorldConfig, positions: np.ndarray, goals: np.ndarray,
                    obstacles: np.ndarray, goal_trees: list[PointIndex] | None = None
                    ) -> Neighbourhoods:
@@ -342,16 +311,12 @@ def neighbourhoods(config: WorldConfig, positions: np.ndarray, goals: np.ndarray
 
     Large episodes compute only what the step needs: `goal_nearest_robot` is exact within
     `goal_radius` (coverage and occupancy) and, unless the reward is the shaped one (which
-    needs every distance), inf beyond it; robot contacts come from the robots' kNN, with an
-    all-pairs query only when some robot touches more robots than its kNN holds.
+    needs every distance), inf beyond it.
     """
     b, n = positions.shape[:2]
     k_rob = max(config.sense_robots, config.degree)
-    contact = 2 * config.robot_radius - config.collision_tolerance
     if n <= DENSE_MAX:
         rr = pairwise_sq(positions, positions)
-        contacts = rr < contact * contact
-        contacts &= np.triu(np.ones((n, n), dtype=bool), k=1)
         rr[:, np.arange(n), np.arange(n)] = np.inf
         r_idx, r_dist = _select(rr, k_rob)
         rg = pairwise_sq(positions, goals)
@@ -367,7 +332,6 @@ def neighbourhoods(config: WorldConfig, positions: np.ndarray, goals: np.ndarray
         g_idx = np.empty((b, n, config.sense_goals), dtype=np.int64)
         g_dist = np.empty((b, n, config.sense_goals))
         nearest = np.empty(goals.shape[:2])
-        contacts = []
         bound = None if config.reward == "shaped" else config.goal_radius
         for e in range(b):
             robots = PointIndex(positions[e])
@@ -381,18 +345,13 @@ def neighbourhoods(config: WorldConfig, positions: np.ndarray, goals: np.ndarray
             else:
                 goal_tree = PointIndex(goals[e]) if goal_trees is None else goal_trees[e]
                 g_idx[e], g_dist[e] = goal_tree.query(positions[e], config.sense_goals)
-            contacts.append(_contact_codes(positions[e], r_idx[e], r_dist[e], contact))
     k = obstacles.shape[1]
     if k:
         ro = pairwise_sq(positions, obstacles)
         o_idx, o_dist = _select(ro, config.sense_obstacles)
-        thr = config.robot_radius + config.obstacle_radius - config.collision_tolerance
-        o_contacts = ro < thr * thr
     else:
         o_idx, o_dist = _select(np.zeros((b, n, 0)), 0)
-        o_contacts = np.zeros((b, n, 0), dtype=bool)
-    return Neighbourhoods(r_idx, r_dist, g_idx, g_dist, o_idx, o_dist, nearest, contacts,
-                          o_contacts)
+    return Neighbourhoods(r_idx, r_dist, g_idx, g_dist, o_idx, o_dist, nearest)
 
 
 def sensed_surfaces(observation: dict[str, np.ndarray], config: WorldConfig

@@ -2,11 +2,11 @@
 
 `DiskRenderer` wraps one `mujoco.Renderer` for a whole video. It renders a *private copy* of the
 world's compiled model (the world's own model is cached and shared between worlds, so it is
-never touched): on that copy it colours each goal by whether a robot covers it, hides the other
-arenas of a batched world, sizes the offscreen buffer to the frame and lightens the scene for
-software rendering. The camera looks straight down and frames the robots, goals and obstacles
-of one episode at its start; the caption (task, N, simulated time, coverage) is drawn into the
-pixels with Pillow (a dependency of matplotlib).
+never touched) with a private MjData into which the world writes the episode's state: on that
+copy it places and colours each goal by whether a robot covers it, sizes the offscreen buffer
+to the frame and lightens the scene for software rendering. The camera looks straight down and
+frames the robots, goals and obstacles of one episode at its start; the caption (task, N,
+simulated time, coverage) is drawn into the pixels with Pillow (a dependency of matplotlib).
 
 Frame sizes must be multiples of 16 (libx264 with yuv420p wants even sizes and ffmpeg's macro
 blocks are 16 px): other sizes are refused with a ValueError naming the nearest valid ones,
@@ -57,7 +57,6 @@ GOAL_COVERED_RGBA = (0.25, 0.78, 0.35, 1.0)     # green: a robot is within goal_
 ROBOT_DRAW_RGBA = ROBOT_RGBA
 TRAIL_SEGMENT_BUDGET = 20_000   # trail segments per frame, shared by all robots
 MAX_FRAME_SIDE = 4096
-_HIDDEN_GROUP = 5               # geom group of the arenas not being rendered
 _BAND_LINES = 2                 # caption lines
 
 
@@ -168,8 +167,7 @@ class DiskRenderer:
         self.camera.type = mujoco.mjtCamera.mjCAMERA_FREE
         self.option = mujoco.MjvOption()
         self._framed_episode: int | None = None
-        self._arena_of_geom = self._geom_arenas()
-        self._shown_arena: int | None = None
+        self._data = mujoco.MjData(self.model)
         self._font_size, self._font = self._caption_font() if self.caption else (0, None)
         try:
             self._renderer = mujoco.Renderer(self.model, self.height, self.width,
@@ -202,30 +200,9 @@ class DiskRenderer:
         if m.nlight:
             m.light_diffuse[:] = 0.45
             m.light_specular[:] = 0.08
-        m.geom_rgba[self.layout.robot_geoms.ravel()] = ROBOT_DRAW_RGBA
-        m.geom_rgba[self.layout.goal_geoms.ravel()] = GOAL_UNCOVERED_RGBA
+        m.geom_rgba[self.layout.robot_geoms] = ROBOT_DRAW_RGBA
+        m.geom_rgba[self.layout.goal_geoms] = GOAL_UNCOVERED_RGBA
         return m
-
-    def _geom_arenas(self) -> np.ndarray:
-        """Arena index of every geom (-1 for shared ones such as the floor)."""
-        arena = np.full(self.model.ngeom, -1, dtype=np.int64)
-        if self.world.batch_size == 1:
-            return arena
-        for g in range(self.model.ngeom):
-            name = mujoco.mj_id2name(self.model, mujoco.mjtObj.mjOBJ_GEOM, g) or ""
-            parts = name.split("_")
-            if len(parts) >= 3 and parts[0] in ("robot", "goal", "obstacle", "wall"):
-                arena[g] = int(parts[1])
-        return arena
-
-    def _show_arena(self, e: int) -> None:
-        if self._shown_arena == e or self.world.batch_size == 1:
-            return
-        base = self.world.model.geom_group
-        self.model.geom_group[:] = np.where((self._arena_of_geom >= 0)
-                                            & (self._arena_of_geom != e), _HIDDEN_GROUP, base)
-        self.option.geomgroup[_HIDDEN_GROUP] = 0
-        self._shown_arena = e
 
     # Camera --------------------------------------------------------------------------
     def _band_fraction(self) -> float:
@@ -280,9 +257,8 @@ class DiskRenderer:
         band = self._band_fraction()
         tan = math.tan(math.radians(self.model.vis.global_.fovy) / 2)
         aspect = self.width / self.height
-        off = self.layout.arena_offsets[e]
         centre = np.zeros(3)
-        centre[:d] = (lo + hi) / 2 + off[:d]
+        centre[:d] = (lo + hi) / 2
         if d == 2:
             view_h = 2 * half[1] / (1 - band)                   # content sits below the caption
             distance = max(view_h / 2 / tan, half[0] / (tan * aspect))
@@ -312,7 +288,7 @@ class DiskRenderer:
         xK" so the picture is never mistaken for true scale.
         """
         scale = max(1.0, self.min_marker_px / max(radius_px, 1e-9))
-        ids = np.concatenate([self.layout.robot_geoms[e], self.layout.goal_geoms[e]])
+        ids = np.concatenate([self.layout.robot_geoms, self.layout.goal_geoms])
         self.model.geom_size[ids, 0] = self._base_size[ids, 0] * scale
         self.marker_scale = scale
 
@@ -337,10 +313,9 @@ class DiskRenderer:
         if len(self._trail) < 2:
             return
         scene = self._renderer.scene
-        off = self.layout.arena_offsets[e]
         d = self._trail[0].shape[1]
         hist = np.zeros((len(self._trail), self._trail[0].shape[0], 3))
-        hist[..., :d] = np.stack(self._trail) + off[:d]         # (L, N, 3)
+        hist[..., :d] = np.stack(self._trail)                   # (L, N, 3)
         if d == 2:
             hist[..., 2] = 0.001                                # on the floor, under the goals
         floor = np.array([0.93, 0.93, 0.9])
@@ -407,19 +382,19 @@ class DiskRenderer:
         e = self._check_episode(episode)
         if self._framed_episode != e or self.world.steps[e] == 0 and self._trail_step != 0:
             self.reframe(e)
-        self._show_arena(e)
         covered = self.coverage(e)
         rgba = np.where(covered[:, None], GOAL_COVERED_RGBA, GOAL_UNCOVERED_RGBA)
         if getattr(self.world, "dim", 2) == 3:
             rgba[:, 3] = 0.35                  # goals are spheres robots fly into: see-through
-        self.model.geom_rgba[self.layout.goal_geoms[e]] = rgba
-        # Body, light and camera poses from the current qpos and mocap (the world does not
-        # run them on reset, and mj_step leaves them one substep behind); no collisions.
-        m, d = self.world.model, self.world.data
+        goal_ids = self.layout.goal_geoms
+        self.model.geom_rgba[goal_ids] = rgba
+        self.model.geom_pos[goal_ids, :self.world.goals.shape[2]] = self.world.goals[e]
+        # Body, light and camera poses of the episode's state; no collisions.
+        m, d = self.model, self.world.load_state(e, self._data)
         mujoco.mj_kinematics(m, d)
         mujoco.mj_comPos(m, d)
         mujoco.mj_camlight(m, d)
-        self._renderer.update_scene(self.world.data, self.camera, scene_option=self.option)
+        self._renderer.update_scene(d, self.camera, scene_option=self.option)
         self._set_flags()
         if self.trails:
             self._add_trails(e)

@@ -4,12 +4,7 @@
 - `shaped_reward`: a dense training signal (never used in evaluation): minus the mean over
   goals of the distance to the nearest robot, minus `collision_penalty` per collision onset
   (and, where `push_penalty` is set, minus it times `push_into_neighbours`).
-- Collisions are counted geometrically, so every method (MuJoCo rollouts, CAPT, ORCA) is judged
-  by the same rule: two robots collide when their centres are closer than
-  2 * robot_radius - collision_tolerance; a robot hits an obstacle when closer than
-  robot_radius + obstacle_radius - collision_tolerance. The tolerance absorbs robots resting
-  exactly in contact. A *collision* is the onset of such a contact (a pair not in contact at
-  the previous control step and in contact now).
+- Collisions (contact onsets at every physics step) are defined and counted in `contacts.py`.
 """
 
 from __future__ import annotations
@@ -39,43 +34,6 @@ def nearest_robot_distance(goals: np.ndarray, positions: np.ndarray) -> np.ndarr
 def coverage_reward(goals: np.ndarray, positions: np.ndarray, goal_radius: float) -> np.ndarray:
     """Eq. (2): number of goals with a robot within `goal_radius`, per episode (B,)."""
     return (nearest_robot_distance(goals, positions) <= goal_radius).sum(axis=1)
-
-
-def new_contacts(now: np.ndarray | list[np.ndarray], before: np.ndarray | list[np.ndarray]
-                 ) -> np.ndarray | list[np.ndarray]:
-    """The robot pairs in contact now and not before (contact onsets), in the representation
-    of `observation.Neighbourhoods`: upper-triangular bool arrays (B, N, N), or per-episode
-    sorted pair codes i * N + j."""
-    if isinstance(now, np.ndarray):
-        return now & ~before
-    return [a[~_member(a, p)] for a, p in zip(now, before, strict=True)]
-
-
-def onsets_per_robot(new: np.ndarray | list[np.ndarray], n_robots: int) -> np.ndarray:
-    """Contact onsets per robot (B, N) from `new_contacts`: each counts for both robots, so
-    half the row sum is the episode's onset count."""
-    if isinstance(new, np.ndarray):
-        return new.sum(axis=2) + new.sum(axis=1)
-    out = np.zeros((len(new), n_robots), dtype=np.int64)
-    for e, codes in enumerate(new):
-        out[e] = (np.bincount(codes // n_robots, minlength=n_robots)
-                  + np.bincount(codes % n_robots, minlength=n_robots))
-    return out
-
-
-def robot_onsets(now: np.ndarray | list[np.ndarray], before: np.ndarray | list[np.ndarray],
-                 n_robots: int) -> np.ndarray:
-    """Robot-robot contact onsets per robot (B, N) between two contact states."""
-    return onsets_per_robot(new_contacts(now, before), n_robots)
-
-
-def _member(a: np.ndarray, sorted_b: np.ndarray) -> np.ndarray:
-    """Which entries of `a` occur in the sorted array `sorted_b` (np.isin's answer; a binary
-    search is ~4x faster than np.isin on the handful of contacts a step holds)."""
-    if len(sorted_b) == 0:
-        return np.zeros(len(a), dtype=bool)
-    at = np.minimum(np.searchsorted(sorted_b, a), len(sorted_b) - 1)
-    return sorted_b[at] == a
 
 
 def difference_reward(goals: np.ndarray, positions: np.ndarray) -> np.ndarray:

@@ -109,7 +109,7 @@ def collect(policy: torch.nn.Module, world: DiskWorld, seed: list[int],
     unknown = sorted(set(extras) - set(EXTRAS))
     if unknown:
         raise ValueError(f"unknown extras {unknown}; choose from {list(EXTRAS)}")
-    world.rng = np.random.default_rng(seed)
+    world.seed_episodes(seed)
     gen = torch.Generator().manual_seed(int(np.random.SeedSequence(seed).generate_state(1)[0]))
     obs = world.reset()
     steps = world.config.episode_steps

@@ -1,20 +1,28 @@
-"""The batched disk-robot world: B independent episodes of N robots stepped as one MuJoCo model.
+"""The batched disk-robot world: B independent episodes of N robots on one compiled model.
 
 Data flows one way: formation -> scene -> physics -> observation/graph -> (policy) -> action ->
 physics. This class owns the physics state and the per-episode bookkeeping (goals, obstacles,
-contacts, step counters); observation and reward are pure functions of positions in
-`observation.py` and `reward.py`. Every environment interface in the suite is this world with
-B = 1; training uses it with B = hundreds.
+contacts, step counters); observation, reward and contact counting are pure functions of
+positions in `observation.py`, `reward.py` and `contacts.py`. Every environment interface in
+the suite is this world with B = 1; training uses it with B = hundreds.
+
+Each episode has its own state vector, and a control step of all of them is one
+`mujoco.rollout` call (C, no Python per episode or per physics step) that returns the state
+after every physics step. So an episode's trajectory does not depend on which episodes share
+its batch (a test checks bit-identity through contacts), and contacts are counted at every
+physics step. The rollout starts each control step from (qpos, qvel) with a fresh solver warm
+start, so that pair *is* the whole state: an episode restored from it continues bit for bit.
 """
 
 from __future__ import annotations
 
-import copy
 from dataclasses import dataclass
 
 import mujoco
+import mujoco.rollout
 import numpy as np
 
+from gpg_mujoco import contacts as ct
 from gpg_mujoco import reward as rw
 from gpg_mujoco.config import ConfigError, WorldConfig
 from gpg_mujoco.formations import sample_formation, validate_positions
@@ -30,6 +38,7 @@ from gpg_mujoco.observation import (
 from gpg_mujoco.scene import compile_scene
 
 _MAX_OBSTACLE_TRIES = 50
+_STATE = mujoco.mjtState.mjSTATE_FULLPHYSICS  # time, qpos, qvel: all a disk world carries
 
 
 def saturate(actions: np.ndarray) -> np.ndarray:
@@ -68,42 +77,73 @@ class DiskWorld:
 
     `goals` / `starts`, when given, are fixed (N, dim) layouts used at every reset instead of the
     configured formations (validated like the formations are).
+
+    Episodes are numbered in the order they are reset (all B at once count in slot order),
+    and episode k draws its layout from its own generator seeded with (seed, k): so an
+    episode depends on (seed, k) alone, not on the batch size or the slot it lands in.
+    `seed_episodes` restarts the numbering from a new seed.
     """
 
     def __init__(self, config: WorldConfig, batch_size: int = 1, seed: int | None = None,
                  goals: np.ndarray | None = None, starts: np.ndarray | None = None) -> None:
+        if isinstance(batch_size, bool) or not isinstance(batch_size, int | np.integer) or (
+                batch_size < 1):
+            raise ValueError(f"batch_size must be an integer >= 1, got {batch_size!r}")
         self.config = config
-        self.batch_size = batch_size
-        shared, self.scene = compile_scene(config, batch_size)
-        self.model = copy.copy(shared)  # private: goals and obstacles move via geom_pos
-        self.data = mujoco.MjData(self.model)
+        self.batch_size = b = int(batch_size)
+        self.model, self.scene = compile_scene(config)  # shared and read-only
         self.layout = ObservationLayout.from_config(config)
-        self.rng = np.random.default_rng(config.seed if seed is None else seed)
+        self.seed_episodes(config.seed if seed is None else seed)
         n = config.n_robots
         d = self.dim = config.dim
         self._fixed_goals = None if goals is None else validate_positions(
             goals, n, config.goal_separation, name="goals", dim=d)
         self._fixed_starts = None if starts is None else validate_positions(
             starts, n, config.start_separation, name="starts", dim=d)
-        b, k = batch_size, config.n_obstacles
+        k = config.n_obstacles
         self.goals = np.zeros((b, n, d))
         self.obstacles = np.zeros((b, k, d))
         self.steps = np.zeros(b, dtype=np.int64)
+        # Per episode, a seed for whatever else must be random in it (a stochastic policy's
+        # noise), drawn from the episode's own generator after its layout.
+        self.episode_seed = np.zeros(b, dtype=np.int64)
         self.episode_collisions = np.zeros(b, dtype=np.int64)
         # Distinct robot-robot and robot-obstacle pairs that have touched this episode: a pair
         # jammed against each other re-touches every few steps, which the onset count repeats.
         self.episode_pairs = np.zeros(b, dtype=np.int64)
-        self._touched_dense = np.zeros((0, n, n), dtype=bool)  # (B, N, N) once dense contacts
-        self._touched_codes: list[set[int]] = [set() for _ in range(b)]  # KD-tree pair codes
+        # Pair codes i * N + j that touched: (B, N * N) bool for small episodes, sets for large.
+        self._touched_dense = np.zeros((b, n * n if n <= DENSE_MAX else 0), dtype=bool)
+        self._touched_codes: list[set[int]] = [set() for _ in range(b)]
         self._touched_obstacles = np.zeros((b, n, k), dtype=bool)
-        self._robot_contacts: np.ndarray | list[np.ndarray] = []
-        self._obstacle_contacts = np.zeros((b, n, k), dtype=bool)
         self._unstable = np.zeros(b, dtype=bool)
-        self._qpos = self.data.qpos.reshape(b, n, d)
-        self._qvel = self.data.qvel.reshape(b, n, d)
-        self._ctrl = self.data.ctrl.reshape(b, n, d)
+        # Per-episode physics state (time, qpos, qvel) and the rollout's buffers.
+        nq = n * d
+        self._state = np.zeros((b, mujoco.mj_stateSize(self.model, _STATE)))
+        self._qpos = self._state[:, 1:1 + nq].reshape(b, n, d)
+        self._qvel = self._state[:, 1 + nq:1 + 2 * nq].reshape(b, n, d)
+        self._ctrl = np.zeros((b, n, d))
+        spec = mujoco.mjtState.mjSTATE_CTRL
+        if k:  # obstacle poses travel with each episode's controls
+            spec |= mujoco.mjtState.mjSTATE_MOCAP_POS
+        self._control_spec = int(spec)
+        substeps = config.control_substeps
+        self._control = np.zeros((b, substeps, mujoco.mj_stateSize(self.model, spec)))
+        self._path = np.zeros((b, substeps, self._state.shape[1]))
+        self._models = [self.model] * b
+        self._rollout = mujoco.rollout.Rollout(nthread=0)  # on the calling thread
+        self._scratch = [mujoco.MjData(self.model)]
         self.observation: dict[str, np.ndarray] = {}
         self._goal_trees: list = []   # per-episode PointIndex of the (static) goals, large N
+
+    def seed_episodes(self, seed: int | list[int] | tuple[int, ...]) -> None:
+        """Number the episodes reset from now on 0, 1, ... under `seed` (an int >= 0 or a
+        sequence of them): episode k is laid out from the generator seeded (*seed, k)."""
+        values = list(seed) if isinstance(seed, list | tuple | np.ndarray) else [seed]
+        if not values or not all(isinstance(v, int | np.integer) and not isinstance(v, bool)
+                                 and v >= 0 for v in values):
+            raise ValueError(f"seed must be an integer >= 0 or a sequence of them, got {seed!r}")
+        self._seed = [int(v) for v in values]
+        self._episodes_started = 0
 
     # State views ---------------------------------------------------------------------
     @property
@@ -116,7 +156,8 @@ class DiskWorld:
         return self._qvel.copy()
 
     # Episodes ------------------------------------------------------------------------
-    def _sample_obstacles(self, goals: np.ndarray, starts: np.ndarray) -> np.ndarray:
+    def _sample_obstacles(self, goals: np.ndarray, starts: np.ndarray,
+                          rng: np.random.Generator) -> np.ndarray:
         """Obstacles uniform in the arena, clear of goals, starts and each other."""
         cfg = self.config
         k = cfg.n_obstacles
@@ -128,7 +169,7 @@ class DiskWorld:
         placed: list[np.ndarray] = []
         fixed = np.concatenate([goals, starts])
         for _ in range(_MAX_OBSTACLE_TRIES):
-            cand = self.rng.uniform(-half, half, size=(4 * k, 2))
+            cand = rng.uniform(-half, half, size=(4 * k, 2))
             for c in cand:
                 if np.min(np.linalg.norm(fixed - c, axis=1)) < clear:
                     continue
@@ -147,20 +188,23 @@ class DiskWorld:
         cfg, n = self.config, self.config.n_robots
         idx = range(self.batch_size) if episodes is None else np.asarray(episodes).ravel()
         for e in idx:
+            rng = np.random.default_rng([*self._seed, self._episodes_started])
+            self._episodes_started += 1
             goals = self._fixed_goals if self._fixed_goals is not None else sample_formation(
-                cfg.goals, n, rng=self.rng, min_separation=cfg.goal_separation,
+                cfg.goals, n, rng=rng, min_separation=cfg.goal_separation,
                 default_scale=cfg.default_scale, dim=self.dim)
             starts = self._fixed_starts if self._fixed_starts is not None else sample_formation(
-                cfg.starts, n, rng=self.rng, min_separation=cfg.start_separation,
+                cfg.starts, n, rng=rng, min_separation=cfg.start_separation,
                 default_scale=cfg.default_scale, dim=self.dim)
             if goals.shape[1] != self.dim or starts.shape[1] != self.dim:
                 raise ConfigError(f"formations must be {self.dim}-D for dim={self.dim}: goals "
                                   f"{cfg.goals.name!r} and starts {cfg.starts.name!r} gave "
                                   f"{goals.shape[1]}-D and {starts.shape[1]}-D points")
             self.goals[e] = goals
-            self.obstacles[e] = self._sample_obstacles(goals, starts)
+            self.obstacles[e] = self._sample_obstacles(goals, starts, rng)
+            self.episode_seed[e] = rng.integers(2 ** 62)
+            self._state[e] = 0.0
             self._qpos[e] = starts
-            self._qvel[e] = 0.0
             self._ctrl[e] = 0.0
             self._place(e)
             self.steps[e] = 0
@@ -168,19 +212,14 @@ class DiskWorld:
             self.episode_pairs[e] = 0
             self._touched_obstacles[e] = False
             self._touched_codes[e] = set()
-            if len(self._touched_dense):
-                self._touched_dense[e] = False
+            self._touched_dense[e] = False
             self._unstable[e] = False
-        # No mj_forward here: observations read qpos directly, and the renderer runs the
-        # kinematics it needs. Only the reset episodes' observations are recomputed.
+        # Only the reset episodes' observations are recomputed.
         if episodes is None or not self.observation:
             rows = np.arange(self.batch_size)
         else:
             rows = np.unique(np.asarray(list(idx), dtype=np.int64))
         pos = self._qpos[rows].copy()
-        if not self.observation:
-            self._last_pos = self._qpos.copy()
-        self._last_pos[rows] = pos
         if cfg.n_robots > DENSE_MAX:
             if len(self._goal_trees) != self.batch_size:
                 self._goal_trees = [None] * self.batch_size
@@ -190,28 +229,21 @@ class DiskWorld:
         nb = neighbourhoods(cfg, pos, self.goals[rows], self.obstacles[rows], trees)
         obs = observe(cfg, pos, self._qvel[rows].copy(), self.goals[rows], self.obstacles[rows],
                       nb)
-        # Robots spawned in contact are not collisions: only later onsets count.
         if len(rows) == self.batch_size:
-            self._robot_contacts, self._obstacle_contacts = nb.robot_contacts, nb.obstacle_contacts
             self.observation = obs
         else:
-            self._obstacle_contacts[rows] = nb.obstacle_contacts
-            if isinstance(self._robot_contacts, np.ndarray):
-                self._robot_contacts[rows] = nb.robot_contacts
-            else:
-                for j, e in enumerate(rows):
-                    self._robot_contacts[e] = nb.robot_contacts[j]
             for key, value in obs.items():
                 self.observation[key][rows] = value
         return self.observation
 
     def _place(self, e: int) -> None:
-        """Move episode e's goal markers and obstacles (static world geoms) into place."""
-        off = self.scene.arena_offsets[e]
-        d = self.dim
-        self.model.geom_pos[self.scene.goal_geoms[e], :d] = self.goals[e] + off[:d]
+        """Put episode e's obstacle poses into its controls (mocap bodies, z at the disks')."""
         if self.config.n_obstacles:
-            self.model.geom_pos[self.scene.obstacle_geoms[e], :2] = self.obstacles[e] + off[:2]
+            mocap = self._control[e, :, self.model.nu:].reshape(
+                self.config.control_substeps, self.config.n_obstacles, 3)
+            ids = self.scene.obstacle_mocap
+            mocap[:, ids, :2] = self.obstacles[e]
+            mocap[:, ids, 2] = self.config.robot_radius
 
     def set_obstacles(self, episode: int, obstacles: np.ndarray) -> None:
         """Place episode `episode`'s obstacles by hand (K, 2), e.g. for hand-made scenes."""
@@ -224,13 +256,24 @@ class DiskWorld:
         self.reset_contacts()
 
     def reset_contacts(self) -> None:
-        """Recompute contact state and observations from the current positions."""
+        """Recompute observations from the current positions (after moving things by hand).
+
+        Contact state needs no recomputing: each step compares its physics steps with the
+        positions it starts from."""
         pos = self._qpos.copy()
         nb = neighbourhoods(self.config, pos, self.goals, self.obstacles,
                             self._goal_trees or None)
-        self._robot_contacts, self._obstacle_contacts = nb.robot_contacts, nb.obstacle_contacts
         self.observation = observe(self.config, pos, self._qvel.copy(), self.goals,
                                    self.obstacles, nb)
+
+    def load_state(self, episode: int, data: mujoco.MjData) -> mujoco.MjData:
+        """Write episode `episode`'s state (qpos, qvel, obstacle poses) into `data`, an MjData
+        of this world's model (or a copy of it), for a renderer or a probe; returns `data`."""
+        mujoco.mj_setState(self.model, data, self._state[episode], _STATE)
+        if self.config.n_obstacles:
+            data.mocap_pos[self.scene.obstacle_mocap] = self._control[
+                episode, 0, self.model.nu:].reshape(-1, 3)
+        return data
 
     def _check_actions(self, actions: np.ndarray) -> np.ndarray:
         a = np.asarray(actions, dtype=np.float64)
@@ -247,25 +290,31 @@ class DiskWorld:
                              f"{tuple(int(x) for x in bad)}")
         return saturate(a)
 
-    def _count_first_touches(self, new_robot: np.ndarray | list[np.ndarray],
-                             new_obstacle: np.ndarray) -> None:
-        """Add to `episode_pairs` the pairs among this step's onsets that never touched before."""
-        first = new_obstacle & ~self._touched_obstacles
-        self._touched_obstacles |= new_obstacle
+    def _count_first_touches(self, contacts: ct.StepContacts) -> None:
+        """Add to `episode_pairs` the pairs with an onset this step that never touched before."""
+        first = contacts.obstacle_pairs & ~self._touched_obstacles
+        self._touched_obstacles |= contacts.obstacle_pairs
         self.episode_pairs += first.sum(axis=(1, 2))
-        if isinstance(new_robot, np.ndarray):  # small episodes: dense (B, N, N) contacts
-            if not len(self._touched_dense):
-                self._touched_dense = np.zeros_like(new_robot)
-            first = new_robot & ~self._touched_dense
-            self._touched_dense |= new_robot
-            self.episode_pairs += first.sum(axis=(1, 2))
+        if isinstance(contacts.robot_pairs, np.ndarray):
+            first = contacts.robot_pairs & ~self._touched_dense
+            self._touched_dense |= contacts.robot_pairs
+            self.episode_pairs += first.sum(axis=1)
             return
-        for e, codes in enumerate(new_robot):  # large ones: sorted pair codes i * N + j
+        for e, codes in enumerate(contacts.robot_pairs):
             if len(codes):
                 seen = self._touched_codes[e]
                 before = len(seen)
                 seen.update(codes.tolist())
                 self.episode_pairs[e] += len(seen) - before
+
+    def simulate(self) -> np.ndarray:
+        """The physics of one control step from the current state and controls, without
+        committing it: (B, control_substeps, nstate) states after each physics step. `step`
+        calls it; benchmarks time it alone."""
+        self._rollout.rollout(self._models, self._scratch, self._state, self._control,
+                              control_spec=self._control_spec, skip_checks=True,
+                              nstep=self.config.control_substeps, state=self._path)
+        return self._path
 
     def step(self, actions: np.ndarray) -> StepResult:
         """Apply normalised actions (B, N, dim) for one control step of every episode."""
@@ -278,34 +327,38 @@ class DiskWorld:
                                    "reset() before step()")
             push = rw.push_into_neighbours(self.observation, a, cfg)  # what the robots saw
         limit = cfg.robot_mass * cfg.max_accel if cfg.dynamics == "point_mass" else cfg.max_speed
+        b, n, d = self._qpos.shape
         self._ctrl[:] = a * limit
-        mujoco.mj_step(self.model, self.data, nstep=cfg.control_substeps)
+        nu = self.model.nu
+        self._control[:, :, :nu] = self._ctrl.reshape(b, 1, nu)
+        start = self._qpos.copy()
+        self.simulate()
+        self._state[:] = self._path[:, -1]
         self.steps += 1
 
+        path = np.empty((b, cfg.control_substeps + 1, n, d))
+        path[:, 0] = start
+        path[:, 1:] = self._path[:, :, 1:1 + n * d].reshape(b, -1, n, d)
         pos, vel = self._qpos.copy(), self._qvel.copy()
-        unstable = ~(np.isfinite(pos).all(axis=(1, 2)) & np.isfinite(vel).all(axis=(1, 2)))
-        unstable |= np.abs(pos).max(axis=(1, 2), initial=0.0) > 1e6
+        unstable = ~(np.isfinite(self._path).all(axis=(1, 2)))
+        unstable |= np.abs(path).max(axis=(1, 2, 3), initial=0.0) > 1e6
         if unstable.any():
-            # Park the episode at its last finite state so NaNs neither reach observations
-            # nor spread through the shared solver; it ends flagged and waits for a reset.
-            self._qpos[unstable] = self._last_pos[unstable]
+            # Park the episode where the step began; it ends flagged and waits for a reset.
+            self._qpos[unstable] = start[unstable]
             self._qvel[unstable] = 0.0
             self._ctrl[unstable] = 0.0
-            pos[unstable], vel[unstable] = self._last_pos[unstable], 0.0
+            path[unstable] = start[unstable][:, None]
+            pos[unstable], vel[unstable] = start[unstable], 0.0
         self._unstable |= unstable
-        self._last_pos = pos
 
-        nb = neighbourhoods(cfg, pos, self.goals, self.obstacles, self._goal_trees or None)
-        new_robot = rw.new_contacts(nb.robot_contacts, self._robot_contacts)
-        robot_part = rw.onsets_per_robot(new_robot, cfg.n_robots)
-        new_obstacle = nb.obstacle_contacts & ~self._obstacle_contacts      # (B, N, K)
-        self._count_first_touches(new_robot, new_obstacle)
-        collisions = robot_part.sum(axis=1) // 2        # each onset counted for both robots
-        obstacle_collisions = new_obstacle.sum(axis=(1, 2))
-        per_robot = robot_part + new_obstacle.sum(axis=2)
-        self._robot_contacts, self._obstacle_contacts = nb.robot_contacts, nb.obstacle_contacts
+        contacts = ct.count_step(cfg, path, self.obstacles)
+        self._count_first_touches(contacts)
+        collisions = contacts.robot_onsets
+        obstacle_collisions = contacts.obstacle_onsets
+        per_robot = contacts.per_robot
         self.episode_collisions += collisions + obstacle_collisions
 
+        nb = neighbourhoods(cfg, pos, self.goals, self.obstacles, self._goal_trees or None)
         nearest = nb.goal_nearest_robot
         n_covered = (nearest <= cfg.goal_radius).sum(axis=1)
         all_covered = n_covered == cfg.n_robots

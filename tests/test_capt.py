@@ -19,6 +19,7 @@ from gpg_mujoco.baselines.capt import (
     CAPTSeparationWarning,
     assign,
     check_separation,
+    final_time,
     make_plan,
     plan_capt,
     register_solver,
@@ -220,6 +221,47 @@ def test_cubic_plan_respects_limits(v_max: float, a_max: float) -> None:
     fd_a = (plan.velocity(tm + h) - plan.velocity(tm - h)) / (2 * h)
     np.testing.assert_allclose(plan.velocity(tm), fd_v, rtol=1e-6, atol=1e-9)
     np.testing.assert_allclose(plan.acceleration(tm), fd_a, rtol=1e-5, atol=1e-8)
+
+
+@pytest.mark.parametrize("drag, a_max", [(2.0, 2.0), (0.5, 2.0), (2.0, 20.0)])
+def test_cubic_plan_with_drag_uses_the_whole_actuator(drag: float, a_max: float) -> None:
+    # A linearly damped robot's actuator supplies a + drag * v: the plan keeps that within
+    # a_max along the longest path and touches it (t_f is the smallest such time).
+    rng = np.random.default_rng(5)
+    s, g = rng.uniform(0, 4, size=(8, 2)), rng.uniform(0, 4, size=(8, 2))
+    plan = plan_capt(s, g, v_max=1.0, a_max=a_max, profile="cubic", drag=drag)
+    t = np.linspace(0.0, plan.t_f, 20001)
+    k = int(np.argmax(np.linalg.norm(plan.goals_assigned - plan.starts, axis=1)))
+    direction = (plan.goals_assigned[k] - plan.starts[k]) / np.linalg.norm(
+        plan.goals_assigned[k] - plan.starts[k])
+    a = plan.acceleration(t)[:, k] @ direction
+    v = plan.velocity(t)[:, k] @ direction
+    demand = np.abs(a + drag * v)
+    assert demand.max() <= a_max * (1 + 1e-9)
+    assert demand.max() == pytest.approx(a_max, rel=1e-6) or v.max() == pytest.approx(1.0)
+    plain = plan_capt(s, g, v_max=1.0, a_max=a_max, profile="cubic")
+    assert plan.t_f >= plain.t_f
+
+
+def test_capt_baseline_plans_at_the_robots_own_limits() -> None:
+    from gpg_mujoco.evaluation import CAPTBaseline, load_task
+    from gpg_mujoco.world import DiskWorld
+
+    for task in ("disks/line_to_circle", "disks/point_mass_5"):
+        cfg = load_task(task)
+        world = DiskWorld(cfg, seed=3)
+        world.reset()
+        capt = CAPTBaseline()
+        capt(world.observation, world)
+        plan = capt.plans[0]
+        longest = float(np.linalg.norm(plan.plan.goals_assigned - plan.plan.starts, axis=1).max())
+        if cfg.dynamics == "single_integrator":
+            assert plan.plan.t_f == pytest.approx(longest / cfg.max_speed, rel=1e-12)
+        else:
+            assert plan.plan.a_max == cfg.max_accel and plan.plan.v_max == cfg.max_speed
+            drag = cfg.drag / cfg.robot_mass
+            assert plan.plan.t_f == pytest.approx(
+                final_time(longest, cfg.max_speed, cfg.max_accel, "cubic", drag), rel=1e-12)
 
 
 def test_degenerate_plan_already_at_goals() -> None:

@@ -314,3 +314,67 @@ def test_vo_options_reach_the_layer_and_bad_ones_are_refused(tmp_path):
              (tmp_path / "cells.jsonl").read_text().splitlines()]
     assert {c["method"]: c.get("vo") for c in cells} == {
         "gpg": None, "gpg_vo": {"lag_compensation": False}}
+
+
+_TIMING = ("decision_time", "decision_time_per_episode", "chunk")
+
+
+def _outcomes(records: list[dict]) -> list[str]:
+    """Records less their timings, as JSON (so NaN equals NaN)."""
+    return [json.dumps({k: v for k, v in r.items() if k not in _TIMING}, sort_keys=True)
+            for r in records]
+
+
+@pytest.mark.parametrize("method, stochastic", [("gpg", False), ("gpg", True), ("capt", False),
+                                                ("orca", False), ("gpg_vo", False)])
+def test_an_evaluation_episode_is_the_same_in_any_batch(method, stochastic):
+    # Episode i depends on (seed, i) alone: its layout, its physics (through contacts: the
+    # obstacles task, 5 robots) and, sampled, its policy noise.
+    from gpg_mujoco.policy import load_policy
+
+    policy, ckpt = load_policy("assets/policies/obstacles_5/policy.pt")
+    config = load_task("disks/obstacles_5", **ckpt["metadata"].get("task_overrides", {}))
+    config = config.replace(episode_steps=80)
+    runs = {}
+    for batch in (1, 2, 5):
+        controller = make_controller(method, policy, deterministic=not stochastic)
+        records = rollout(controller, config, episodes=5, seed=31, batch_size=batch,
+                          method=method)
+        runs[batch] = records
+    assert _outcomes(runs[1]) == _outcomes(runs[2]) == _outcomes(runs[5])
+    outcomes = {(r["coverage"], r["time_to_95"], r["time_to_goals"]) for r in runs[1]}
+    assert len(outcomes) > 1  # five different layouts
+
+
+def test_stochastic_evaluation_is_reproducible_and_differs_from_the_mean():
+    from gpg_mujoco.policy import load_policy
+
+    policy, ckpt = load_policy("assets/policies/single_integrator_5/policy.pt")
+    config = load_task("disks/single_integrator_5", episode_steps=60,
+                       **ckpt["metadata"]["task_overrides"])
+    a, b, mean = (rollout(make_controller("gpg", policy, deterministic=d), config, episodes=3,
+                          seed=5, batch_size=3) for d in (False, False, True))
+    assert _outcomes(a) == _outcomes(b)
+    assert _outcomes(a) != _outcomes(mean)
+
+
+def test_suite_gymnasium_and_evaluate_start_the_same_episode_from_a_seed():
+    import gymnasium as gym
+
+    from gpg_mujoco import suite
+    from gpg_mujoco.envs.gymnasium_env import register_all
+    from gpg_mujoco.world import DiskWorld
+
+    config = load_task("disks/obstacles_5")
+    evaluated = DiskWorld(config, batch_size=4, seed=77)  # what `evaluate --seed 77` resets
+    evaluated.reset()
+    env = suite.load("disks", "obstacles_5", task_kwargs={"seed": 77})
+    env.reset()
+    register_all()
+    gym_env = gym.make("gpg_mujoco/disks-obstacles_5-v0")
+    gym_env.reset(seed=77)
+    for world in (env.physics, gym_env.unwrapped.world):
+        np.testing.assert_array_equal(world.goals[0], evaluated.goals[0])
+        np.testing.assert_array_equal(world.positions[0], evaluated.positions[0])
+        np.testing.assert_array_equal(world.obstacles[0], evaluated.obstacles[0])
+    assert not np.array_equal(evaluated.goals[0], evaluated.goals[1])

@@ -59,7 +59,7 @@ def test_frames_show_goals_and_covered_goals_change_colour():
             frames[covered] = r.render()
             assert r.coverage().sum() == covered
         # The world's shared (cached) model is never recoloured.
-        np.testing.assert_allclose(world.model.geom_rgba[world.scene.goal_geoms[0]],
+        np.testing.assert_allclose(world.model.geom_rgba[world.scene.goal_geoms],
                                    np.tile(GOAL_RGBA, (10, 1)), atol=1e-6)
     for f in frames.values():
         assert f.shape == (SIDE, SIDE, 3) and f.dtype == np.uint8
@@ -121,15 +121,23 @@ def test_trails_and_batched_world_show_only_the_episode():
         scene = r.scene
         assert frame.std() > 10
         assert scene.ngeom < scene.maxgeom, "scene full: geoms may have been dropped"
-        lines, arenas = 0, set()
+        lines, robots, goals = 0, {}, {}
         for i in range(scene.ngeom):
             g = scene.geoms[i]
             if g.type == mujoco.mjtGeom.mjGEOM_LINE:
                 lines += 1
             elif g.objtype == mujoco.mjtObj.mjOBJ_GEOM:
-                arenas.add(int(r._arena_of_geom[g.objid]))
+                robots.update({g.objid: g.pos[:2].copy()} if g.objid in world.scene.robot_geoms
+                              else {})
+                goals.update({g.objid: g.pos[:2].copy()} if g.objid in world.scene.goal_geoms
+                             else {})
         assert lines >= 10 * 3               # 10 robots, 4 recorded moves
-        assert arenas == {-1, 1}             # the floor and episode 1 only
+        # Episode 1's robots and goals, where episode 1 has them (the others differ).
+        np.testing.assert_allclose([robots[i] for i in world.scene.robot_geoms],
+                                   world.positions[1], atol=1e-6)
+        np.testing.assert_allclose([goals[i] for i in world.scene.goal_geoms],
+                                   world.goals[1], atol=1e-6)
+        assert not np.allclose(world.positions[0], world.positions[1], atol=0.1)
         # Back at step 0 the camera reframes and the trails restart.
         world.reset()
         r.render()

@@ -104,7 +104,7 @@ def test_collect_records_the_hold_reward_of_each_observed_state():
 
     cfg = TrainConfig(**tiny_spec()["defaults"])
     world = DiskWorld(cfg.world_config(), batch_size=2, seed=0)
-    world.rng = np.random.default_rng([5])
+    world.seed_episodes([5])
     obs = world.reset()  # the state collect starts from with the same seed
     start = hold_reward(world.goals, world.positions, "shaped", world.config.goal_radius)
     policy = build_policy(PolicyConfig(kind="gnn", hidden=(8,), taps=2),
@@ -149,7 +149,7 @@ def test_clearance_is_the_gap_to_the_nearest_robot_or_obstacle_surface():
     small = DiskWorld(cfg.replace(episode_steps=3), batch_size=2, seed=1)
     batch = collect(policy, small, [4], expert="safe_hungarian", extras=("clearance",))
     assert batch["clearance"].shape == (3, 2, 5)
-    small.rng = np.random.default_rng([4])  # the state collect starts from with that seed
+    small.seed_episodes([4])  # the state collect starts from with that seed
     np.testing.assert_allclose(batch["clearance"][0].numpy(),
                                clearance(small.reset(), cfg).astype(np.float32))
     assert collect(policy, small, [4], expert="safe_hungarian")["clearance"] is None
@@ -237,7 +237,7 @@ def test_bc_anchor_batch_is_the_policys_own_episode_labelled_by_the_expert():
     torch.testing.assert_close(anchored["actions"], pg["actions"], rtol=0, atol=0)
     np.testing.assert_array_equal(anchored["rewards"], pg["rewards"])
     # ... plus the expert's action in each visited state (not executed)
-    world.rng = np.random.default_rng([7])
+    world.seed_episodes([7])
     world.reset()
     first = EXPERTS["safe_hungarian"](world)
     np.testing.assert_allclose(anchored["labels"][0].numpy(), first.astype(np.float32))

@@ -5,6 +5,7 @@ import time
 import numpy as np
 import pytest
 
+from gpg_mujoco import contacts as ct
 from gpg_mujoco import observation as obs_mod
 from gpg_mujoco import reward as rw
 from gpg_mujoco.config import ConfigError, WorldConfig
@@ -189,31 +190,10 @@ def test_free_goal_progress_credits_the_queued_robot():
         rw.free_goal_progress(goals, robots, 0.15, 0.0)
 
 
-def test_collisions_per_robot_sum_to_twice_the_onsets(monkeypatch):
-    rng = np.random.default_rng(0)
-    c = cfg(n_robots=40, sense_robots=3, degree=3)
-    before, now = rng.uniform(-1, 1, (2, 2, 40, 2))
-    obst = np.zeros((2, 0, 2))
-    goals = rng.uniform(-5, 5, (2, 40, 2))
-    counts = []
-    for dense_max in (128, 10):  # the dense arrays and the KD-tree's pair codes
-        monkeypatch.setattr(obs_mod, "DENSE_MAX", dense_max)
-        a = obs_mod.neighbourhoods(c, before, goals, obst).robot_contacts
-        b = obs_mod.neighbourhoods(c, now, goals, obst).robot_contacts
-        per = rw.robot_onsets(b, a, 40)
-        if isinstance(b, np.ndarray):
-            onsets = (b & ~a).reshape(2, -1).sum(axis=1)
-        else:
-            onsets = np.array([len(np.setdiff1d(n, p)) for n, p in zip(b, a, strict=True)])
-        np.testing.assert_array_equal(per.sum(axis=1), 2 * onsets)
-        counts.append(per)
-    assert counts[0].sum() > 0
-    np.testing.assert_array_equal(counts[0], counts[1])
-
-
 @pytest.mark.parametrize("dense_max", [128, 1])  # dense contacts, then KD-tree pair codes
 def test_collision_onsets_counted_once_per_contact(monkeypatch, dense_max):
     monkeypatch.setattr(obs_mod, "DENSE_MAX", dense_max)
+    monkeypatch.setattr(ct, "DENSE_MAX", dense_max)
     goals = np.array([[5.0, 0.0], [-5.0, 0.0], [0.0, 5.0]])
     starts = np.array([[-0.5, 0.0], [0.5, 0.0], [0.0, -3.0]])
     w = DiskWorld(cfg(), goals=goals, starts=starts)
@@ -365,12 +345,6 @@ def test_dense_and_kdtree_neighbourhoods_agree(monkeypatch, reward, half):
     else:                   # coverage needs them only within goal_radius
         np.testing.assert_allclose(dense.goal_nearest_robot[covered],
                                    tree.goal_nearest_robot[covered])
-    for e in range(2):
-        i, j = np.nonzero(dense.robot_contacts[e])
-        np.testing.assert_array_equal(np.sort(i * 60 + j), tree.robot_contacts[e])
-    saturated = (dense.robot_dist[:, :, -1] < 2 * c.robot_radius).any()
-    assert saturated == (half == 1.0)  # 1.0 takes the all-pairs fallback, the others the kNN
-    assert sum(len(t) for t in tree.robot_contacts) > 0
 
 
 def test_same_seed_same_rollout_and_batch_independence():
@@ -429,18 +403,15 @@ def test_wrong_action_shape_is_refused():
 def test_physics_blow_up_ends_episode_with_flag():
     w = DiskWorld(cfg(), batch_size=2)
     w.reset()
-    w.data.qvel[0] = np.nan  # episode 0 blows up; episode 1 keeps going
+    w._qvel[0] = np.nan  # episode 0 blows up; episode 1 keeps going, untouched
     res = w.step(np.zeros((2, 3, 2)))
-    assert res.info["physics_unstable"].tolist()[0] is True
-    assert res.done[0]
+    assert res.info["physics_unstable"].tolist() == [True, False]
+    assert res.done.tolist() == [True, False]
     assert np.isfinite(res.observation["features"]).all()
-    # A NaN can reach other arenas through the shared collision pass; whatever it reached is
-    # flagged and parked, never returned as garbage.
-    flagged = np.flatnonzero(res.info["physics_unstable"])
-    assert np.isfinite(w.data.qpos).all()
-    w.reset(flagged)
+    assert np.isfinite(w.positions).all() and np.isfinite(w.velocities).all()
+    w.reset([0])
     res = w.step(np.full((2, 3, 2), 0.5))
-    assert not res.info["physics_unstable"].any() and np.isfinite(w.data.qpos).all()
+    assert not res.info["physics_unstable"].any() and np.isfinite(w.positions).all()
 
 
 @pytest.mark.parametrize("kw,match", [
@@ -498,29 +469,10 @@ def test_three_d_point_masses_fly_in_a_volume():
         cfg(dim=3, n_obstacles=1)
 
 
-def test_kdtree_contacts_use_the_dense_paths_exact_test():
-    # Two robots whose squared distance is just under (2r)^2 but whose rounded distance is
-    # exactly 2r: the dense path calls it a contact, so the KD-tree path must too.
-    n = 200
-    c = cfg(n_robots=n)
-    h = float.fromhex
-    a = [h("-0x1.1371added7bb4p+0"), h("-0x1.1dc6f37b83e80p-4")]
-    b = [h("-0x1.3df5fe76e9f00p+0"), h("-0x1.731999507fa54p-3")]
-    far = np.stack(np.meshgrid(np.arange(14.0) + 20, np.arange(15.0)), -1).reshape(-1, 2)
-    pos = np.concatenate([[a, b], far[:n - 2]])[None]
-    assert n > obs_mod.DENSE_MAX
-    nb = obs_mod.neighbourhoods(c, pos, pos + 30, np.zeros((1, 0, 2)))
-    contact = 2 * c.robot_radius - c.collision_tolerance
-    d2 = obs_mod.pairwise_sq(pos, pos)[0]
-    i, j = np.nonzero(np.triu(d2 < contact * contact, 1))
-    assert (i * n + j).tolist() == [1]
-    assert nb.robot_contacts[0].tolist() == [1]
-
-
 @pytest.mark.parametrize("b, d", [(1, 2), (3, 2), (2, 3)])
 def test_fast_array_helpers_give_numpys_numbers_bit_for_bit(b, d):
     # The sensing path replaces broadcasting over the short coordinate axis, fancy indexing
-    # and np.isin by faster forms; results (and so every rollout) must not move by one ulp.
+    # by faster forms; results (and so every rollout) must not move by one ulp.
     rng = np.random.default_rng(7)
     points = rng.normal(size=(b, 50, d)) * 10.0
     idx = rng.integers(0, 50, size=(b, 40, 4))
@@ -531,6 +483,28 @@ def test_fast_array_helpers_give_numpys_numbers_bit_for_bit(b, d):
     scale = rng.uniform(size=(b, 40, 4))
     assert np.array_equal(ref * obs_mod.per_axis(scale, d), ref * scale[..., None])
     assert np.array_equal(obs_mod.row_norm(ref), np.linalg.norm(ref, axis=-1))
-    a = np.unique(rng.integers(0, 300, size=40))
-    for p in (np.unique(rng.integers(0, 300, size=60)), np.zeros(0, dtype=np.int64), a[:1]):
-        assert np.array_equal(rw._member(a, p), np.isin(a, p))
+
+
+@pytest.mark.parametrize("dynamics", ["single_integrator", "point_mass"])
+def test_an_episode_is_bit_identical_alone_and_in_any_batch(dynamics):
+    # Everybody drives into the centre of a small arena with obstacles: contacts all along.
+    c = cfg(n_robots=10, dynamics=dynamics, sense_robots=2, degree=2, n_obstacles=2,
+            sense_obstacles=1, density=2.0)
+    alone = DiskWorld(c, batch_size=1, seed=4)
+    alone.reset()
+    runs = {}
+    for b, slot in ((1, 0), (3, 2), (8, 5)):
+        w = DiskWorld(c, batch_size=b, seed=11)
+        w.reset()
+        w._state[slot] = alone._state[0]
+        w.goals[slot] = alone.goals[0]
+        w.set_obstacles(slot, alone.obstacles[0])
+        path = []
+        for _ in range(80):
+            w.step(-w.positions)
+            path.append(w.positions[slot])
+        runs[b] = (np.array(path), int(w.episode_collisions[slot]), int(w.episode_pairs[slot]))
+    assert runs[1][1] > 5  # the test runs through contacts
+    for b in (3, 8):
+        np.testing.assert_array_equal(runs[b][0], runs[1][0])
+        assert runs[b][1:] == runs[1][1:]

@@ -242,11 +242,13 @@ class CAPTPlan:
 
 
 def final_time(max_length: float, v_max: float, a_max: float | None = None,
-               profile: str = "linear") -> float:
+               profile: str = "linear", drag: float = 0.0) -> float:
     """Smallest shared t_f such that the longest path D respects the limits.
 
-    linear: t_f = D / v_max. cubic: peak speed 1.5 D / t_f <= v_max and peak acceleration
-    6 D / t_f^2 <= a_max, so t_f = max(1.5 D / v_max, sqrt(6 D / a_max)).
+    linear: t_f = D / v_max. cubic: peak speed 1.5 D / t_f <= v_max and the actuator's
+    acceleration a(t) + drag * v(t) <= a_max along the path (drag in 1/s: a linearly damped
+    robot spends part of its actuator on holding speed; with drag = 0 the bound is the peak
+    acceleration 6 D / t_f^2, so t_f = max(1.5 D / v_max, sqrt(6 D / a_max))).
     """
     if profile not in PROFILES:
         raise ValueError(f"profile must be one of {PROFILES}, got {profile!r}")
@@ -254,22 +256,41 @@ def final_time(max_length: float, v_max: float, a_max: float | None = None,
         raise ValueError(f"v_max must be > 0, got {v_max!r}")
     if a_max is not None and not a_max > 0:
         raise ValueError(f"a_max must be > 0 or None, got {a_max!r}")
+    if not (math.isfinite(drag) and drag >= 0):
+        raise ValueError(f"drag must be a finite number >= 0 (1/s), got {drag!r}")
     D = float(max_length)
     if profile == "linear":
         return D / v_max
     t_f = 1.5 * D / v_max
-    if a_max is not None:
-        t_f = max(t_f, math.sqrt(6.0 * D / a_max))
-    return t_f
+    if a_max is None or D == 0:
+        return t_f
+    t_f = max(t_f, math.sqrt(6.0 * D / a_max))
+    if drag == 0:
+        return t_f
+
+    def demand(t: float) -> float:
+        # Smoothstep: a = A (1 - 2 tau), v = V tau (1 - tau), A = 6 D / t^2, V = 6 D / t; the
+        # actuator's largest demand is in the first half, at tau* = 1/2 - 1/(drag t) or 0.
+        acc, vel = 6.0 * D / t ** 2, 6.0 * D / t
+        tau = min(0.5, max(0.0, 0.5 - 1.0 / (drag * t)))
+        return acc * (1 - 2 * tau) + drag * vel * tau * (1 - tau)
+
+    lo, hi = t_f, t_f
+    while demand(hi) > a_max:
+        hi *= 2.0
+    for _ in range(100):  # bisection to machine precision: demand falls as t grows
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if demand(mid) > a_max else (lo, mid)
+    return hi
 
 
 def make_plan(starts: Any, goals_assigned: Any, v_max: float, a_max: float | None = None,
-              profile: str = "linear", assignment: Any = None) -> CAPTPlan:
+              profile: str = "linear", assignment: Any = None, drag: float = 0.0) -> CAPTPlan:
     """Build a shared-time-scaled plan for a GIVEN assignment (row i of goals_assigned is
     robot i's goal). Lets tests and ablations plug in non-CAPT assignments."""
     s, g = _check_pair(starts, goals_assigned)
     D = float(np.linalg.norm(g - s, axis=-1).max()) if s.shape[0] else 0.0
-    t_f = final_time(D, v_max, a_max, profile)
+    t_f = final_time(D, v_max, a_max, profile, drag)
     phi = np.arange(s.shape[0]) if assignment is None else np.asarray(assignment, dtype=np.intp)
     return CAPTPlan(starts=s.copy(), goals_assigned=g.copy(), assignment=phi, t_f=t_f,
                     profile=profile, v_max=float(v_max),
@@ -278,7 +299,7 @@ def make_plan(starts: Any, goals_assigned: Any, v_max: float, a_max: float | Non
 
 def plan_capt(starts: Any, goals: Any, v_max: float, a_max: float | None = None,
               profile: str = "linear", solver: str = "scipy",
-              robot_radius: float | None = None) -> CAPTPlan:
+              robot_radius: float | None = None, drag: float = 0.0) -> CAPTPlan:
     """Solve CAPT: squared-cost assignment + shared time scaling.
 
     Use profile="linear" for velocity-controlled robots and "cubic" for second-order ones
@@ -289,7 +310,7 @@ def plan_capt(starts: Any, goals: Any, v_max: float, a_max: float | None = None,
     if robot_radius is not None:
         check_separation(s, g, robot_radius)
     phi = assign(s, g, solver=solver)
-    return make_plan(s, g[phi], v_max, a_max=a_max, profile=profile, assignment=phi)
+    return make_plan(s, g[phi], v_max, a_max=a_max, profile=profile, assignment=phi, drag=drag)
 
 
 # ------------------------------------------------------------------------------------------

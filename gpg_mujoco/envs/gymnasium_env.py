@@ -57,7 +57,7 @@ class DisksGymEnv(gym.Env):
               ) -> tuple[np.ndarray, dict[str, Any]]:
         super().reset(seed=seed)
         if seed is not None:
-            self.world.rng = np.random.default_rng(seed)
+            self.world.seed_episodes(seed)
         obs = self.world.reset()
         return obs["features"][0].copy(), self._info(None)
 

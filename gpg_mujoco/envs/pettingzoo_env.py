@@ -44,7 +44,7 @@ class DisksParallelEnv(ParallelEnv):
     def reset(self, seed: int | None = None, options: dict[str, Any] | None = None
               ) -> tuple[dict[str, np.ndarray], dict[str, dict]]:
         if seed is not None:
-            self.world.rng = np.random.default_rng(seed)
+            self.world.seed_episodes(seed)
             self._act_space.seed(seed)
             self._obs_space.seed(seed)
         self.agents = list(self.possible_agents)

@@ -224,6 +224,13 @@ class QuadrotorWorld:
                           f"{cfg.column_radius} clear of goals and pads; lower n_columns")
 
     # Episodes ------------------------------------------------------------------------
+    def seed_episodes(self, seed: int | list[int]) -> None:
+        """Restart the world's one random stream (layouts, pad jitter, gusts) from `seed`.
+
+        Unlike the disk world, the quadrotors' episodes share that stream and one compiled
+        model, so an episode here depends on its batch."""
+        self.rng = np.random.default_rng(seed)
+
     def reset(self) -> dict[str, np.ndarray]:
         """New layouts for every episode, scripted take-off, then the first observation."""
         cfg, wc = self.config, self.world_config
