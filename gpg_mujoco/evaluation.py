@@ -42,6 +42,7 @@ from gpg_mujoco.baselines.capt import CAPTController, assign, plan_capt
 from gpg_mujoco.baselines.experts import goal_seeking_action, greedy_assignment
 from gpg_mujoco.config import WorldConfig
 from gpg_mujoco.observation import PointIndex, free_goal_knn, kdtree
+from gpg_mujoco.protocol import SPLITS, split_seed
 from gpg_mujoco.world import DiskWorld, saturate
 
 Controller = Callable[[dict[str, np.ndarray], DiskWorld], np.ndarray]
@@ -594,8 +595,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "checkpoint's training task (with its overrides)")
     parser.add_argument("--episodes", type=int, default=100)
     parser.add_argument("--n-robots", type=int, default=None)
-    parser.add_argument("--seed", type=int, default=12345,
-                        help="evaluation seed (training uses other streams)")
+    parser.add_argument("--split", choices=sorted(SPLITS), default="validation",
+                        help="seed split (gpg_mujoco/protocol.py): choose on 'validation', "
+                             "report on 'test'")
+    parser.add_argument("--seed", type=int, default=None,
+                        help="an explicit evaluation seed instead of the split's")
     parser.add_argument("--batch-size", type=int, default=50)
     parser.add_argument("--method", default="gpg", choices=METHODS)
     parser.add_argument("--stochastic", action="store_true", help="sample policy actions")
@@ -636,9 +640,11 @@ def run(args: argparse.Namespace) -> int:
         policy, _ = load_policy(args.policy, expected_layout=layout)
         policy.eval()
     controller = make_controller(args.method, policy, deterministic=not args.stochastic)
-    records = rollout(controller, config, args.episodes, args.seed, args.batch_size,
+    seed = split_seed(args.split) if args.seed is None else args.seed
+    records = rollout(controller, config, args.episodes, seed, args.batch_size,
                       method=args.method, task=task, progress=True)
     summary = summarize(records)
+    summary["split"] = args.split if args.seed is None else "explicit seed"
     summary["task_overrides"] = overrides
     summary["policy"] = args.policy
     print(format_summary(summary))

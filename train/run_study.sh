@@ -11,4 +11,4 @@ done
 .venv/bin/python train/ship.py train/pure_gpg_single_integrator_5.toml
 .venv/bin/python train/ship.py train/pure_vpg_single_integrator_5.toml
 .venv/bin/python train/plot_curves.py
-.venv/bin/python train/summarize_study.py
+.venv/bin/python train/evaluate_shipped.py

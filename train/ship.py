@@ -1,10 +1,11 @@
-"""Train a spec (unless already trained), evaluate it on 100 fresh episodes, ship it.
+"""Train a spec (unless already trained), check it on the validation split, ship it.
 
     python train/ship.py train/single_integrator_5.toml [--skip-train]
 
 Writes results/training/<name>/ (run dir: log.csv, tb/, checkpoint.pt) and
-assets/policies/<name>/{policy.pt, metadata.json, eval.json}. The evaluation is exactly
-`gpg-mujoco evaluate --policy assets/policies/<name>/policy.pt --episodes 100 --seed 2026`.
+assets/policies/<name>/{policy.pt, recipe.toml, metadata.json}. The check printed is
+`gpg-mujoco evaluate --policy assets/policies/<name> --episodes 100` (validation seeds);
+the numbers a policy is reported with come from `train/evaluate_shipped.py` (test seeds).
 """
 
 from __future__ import annotations
@@ -17,12 +18,11 @@ from pathlib import Path
 
 import torch
 
-from gpg_mujoco.evaluation import code_version, load_task, policy_controller, rollout, summarize
+from gpg_mujoco.evaluation import load_task, policy_controller, rollout, summarize
 from gpg_mujoco.observation import ObservationLayout
 from gpg_mujoco.policy import load_policy
+from gpg_mujoco.protocol import VALIDATION_SEED
 from gpg_mujoco.training import load_spec, train
-
-EVAL_SEED = 2026
 
 
 def describe(stage) -> str:
@@ -65,31 +65,21 @@ def main() -> None:
     cfg = load_task(last.task, **last.task_overrides)
     policy, ckpt = load_policy(ship / "policy.pt",
                                expected_layout=ObservationLayout.from_config(cfg).to_dict())
-    recs = rollout(policy_controller(policy), cfg, 100, EVAL_SEED, 50, method="gpg",
+    recs = rollout(policy_controller(policy), cfg, 100, VALIDATION_SEED, 50, method="gpg",
                    task=last.task)
     s = summarize(recs)
-    s["task_overrides"] = dict(last.task_overrides)
-    (ship / "eval.json").write_text(json.dumps({"summary": s}, indent=1))
     meta = ckpt["metadata"]
     out = {
         "name": name, "task": last.task, "task_overrides": dict(last.task_overrides),
         "policy_config": ckpt["policy_config"], "observation_layout": meta["observation_layout"],
         "recipe": "see recipe.toml: " + " -> ".join(describe(st) for st in stages),
         "training_wall_s": meta["training_wall_s"],
-        "code_version": code_version(),
-        "evaluation": {
-            "episodes": 100, "seed": EVAL_SEED, "reward": "coverage (eq. 2, unshaped)",
-            "coverage_success": s["coverage_success"], "strict_success": s["strict_success"],
-            "collisions_per_episode": s["collisions"],
-            "collision_convention": "contact onsets, robot-robot + robot-obstacle",
-            "time_to_goals_s": s["time_to_goals"],
-        },
+        "code_version": meta["code_version"],  # the code it was trained at
         "reproduce_train": f"gpg-mujoco train {spec.as_posix()} --out results/training/{name}",
-        "reproduce_eval": f"gpg-mujoco evaluate --policy assets/policies/{name}/policy.pt "
-                          f"--episodes 100 --seed {EVAL_SEED}",
+        "evaluation": "eval.json (test split, train/evaluate_shipped.py)",
     }
     (ship / "metadata.json").write_text(json.dumps(out, indent=1))
-    print(f"{name}: coverage {s['coverage_success']['mean']:.2f} strict "
+    print(f"{name} (validation): coverage {s['coverage_success']['mean']:.2f} strict "
           f"{s['strict_success']['mean']:.2f} collisions {s['collisions']['mean']:.2f} "
           f"wall {meta['training_wall_s']:.0f} s", flush=True)
 
