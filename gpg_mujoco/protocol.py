@@ -20,6 +20,9 @@ VALIDATION_SEED = 2026       # the seed earlier shipped numbers were reported (a
 TEST_SEED = 20_261_220       # read by the final evaluation only: choose nothing on it
 TEST_EPISODES = 500
 SPLITS = {"validation": VALIDATION_SEED, "test": TEST_SEED}
+# The transfer study's episodes are seeds 0, 1, ... (its tables were tuned on those) on the
+# validation split, and TEST_SEED, TEST_SEED + 1, ... on the test split.
+TRANSFER_FIRST_SEED = {"validation": 0, "test": TEST_SEED}
 
 
 def split_seed(split: str) -> int:

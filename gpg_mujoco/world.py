@@ -85,10 +85,11 @@ class DiskWorld:
     """
 
     def __init__(self, config: WorldConfig, batch_size: int = 1, seed: int | None = None,
-                 goals: np.ndarray | None = None, starts: np.ndarray | None = None) -> None:
-        if isinstance(batch_size, bool) or not isinstance(batch_size, int | np.integer) or (
-                batch_size < 1):
-            raise ValueError(f"batch_size must be an integer >= 1, got {batch_size!r}")
+                 goals: np.ndarray | None = None, starts: np.ndarray | None = None,
+                 threads: int = 1) -> None:
+        for name, value in (("batch_size", batch_size), ("threads", threads)):
+            if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < 1:
+                raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
         self.config = config
         self.batch_size = b = int(batch_size)
         self.model, self.scene = compile_scene(config)  # shared and read-only
@@ -130,8 +131,10 @@ class DiskWorld:
         self._control = np.zeros((b, substeps, mujoco.mj_stateSize(self.model, spec)))
         self._path = np.zeros((b, substeps, self._state.shape[1]))
         self._models = [self.model] * b
-        self._rollout = mujoco.rollout.Rollout(nthread=0)  # on the calling thread
-        self._scratch = [mujoco.MjData(self.model)]
+        # Episodes are independent, so `threads` > 1 steps them in parallel (MuJoCo's own
+        # pool) with bit-identical results; 1 steps them on the calling thread.
+        self._rollout = mujoco.rollout.Rollout(nthread=0 if threads == 1 else int(threads))
+        self._scratch = [mujoco.MjData(self.model) for _ in range(int(threads))]
         self.observation: dict[str, np.ndarray] = {}
         self._goal_trees: list = []   # per-episode PointIndex of the (static) goals, large N
 
@@ -154,6 +157,13 @@ class DiskWorld:
     @property
     def velocities(self) -> np.ndarray:
         return self._qvel.copy()
+
+    @property
+    def substep_positions(self) -> np.ndarray:
+        """(B, control_substeps, N, dim): positions after each physics step of the last
+        control step (what its contacts were counted on; a copy)."""
+        b, n, d = self._qpos.shape
+        return self._path[:, :, 1:1 + n * d].reshape(b, -1, n, d).copy()
 
     # Episodes ------------------------------------------------------------------------
     def _sample_obstacles(self, goals: np.ndarray, starts: np.ndarray,
@@ -338,7 +348,7 @@ class DiskWorld:
 
         path = np.empty((b, cfg.control_substeps + 1, n, d))
         path[:, 0] = start
-        path[:, 1:] = self._path[:, :, 1:1 + n * d].reshape(b, -1, n, d)
+        path[:, 1:] = self._path[:, :, 1:1 + n * d].reshape(b, -1, n, d)  # substep_positions
         pos, vel = self._qpos.copy(), self._qvel.copy()
         unstable = ~(np.isfinite(self._path).all(axis=(1, 2)))
         unstable |= np.abs(path).max(axis=(1, 2, 3), initial=0.0) > 1e6

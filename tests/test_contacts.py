@@ -143,7 +143,7 @@ def test_obstacles_are_solid_at_every_physics_step(dynamics, batch_size):
         aim = w.obstacles - w.positions  # robot i drives at obstacle i's centre
         res = w.step(aim / np.linalg.norm(aim, axis=-1, keepdims=True))
         touched |= res.info["episode_collisions"] > 0
-        sub = w._path[:, :, 1:1 + 8].reshape(batch_size, -1, 4, 2)
+        sub = w.substep_positions                                          # (B, S, N, 2)
         gap = np.linalg.norm(sub - w.obstacles[:, None], axis=-1) - reach   # (B, S, N)
         deepest = max(deepest, float(-gap.min()))
     assert touched.all() and (res.info["episode_collided_pairs"] >= 4).all()

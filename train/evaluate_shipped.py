@@ -1,6 +1,7 @@
 """The final evaluation: every shipped paper-setting policy on the test split.
 
     python train/evaluate_shipped.py [--episodes 500] [--names single_integrator_5 ...]
+    python train/evaluate_shipped.py --summary-only   # the table from the eval.json files
 
 Each policy runs `--episodes` episodes of its training task on the test seeds
 (`gpg_mujoco.protocol.TEST_SEED`, read by nothing else), deterministic mean actions, beside
@@ -113,12 +114,14 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--episodes", type=int, default=TEST_EPISODES)
     ap.add_argument("--names", nargs="+", default=None, help="only these policies")
+    ap.add_argument("--summary-only", action="store_true",
+                    help="evaluate nothing: rebuild summary.json from the eval.json files")
     args = ap.parse_args()
     if args.episodes < TEST_EPISODES:
         raise SystemExit(f"evaluate_shipped: --episodes must be >= {TEST_EPISODES} "
                          f"(the protocol's test size), got {args.episodes}")
     torch.set_num_threads(1)
-    names = args.names or shipped()
+    names = [] if args.summary_only else (args.names or shipped())
     for name in tqdm(names, desc="test split"):
         ev = evaluate(name, args.episodes)
         (ROOT / name / "eval.json").write_text(json.dumps(ev, indent=1))
@@ -127,8 +130,12 @@ def main() -> None:
         meta.pop("reproduce_eval", None)
         meta["evaluation"] = "eval.json (test split, train/evaluate_shipped.py)"
         meta_path.write_text(json.dumps(meta, indent=1))
-    rows = [row(name, json.loads((ROOT / name / "eval.json").read_text()))
-            for name in shipped()]
+    evals = {name: json.loads((ROOT / name / "eval.json").read_text()) for name in shipped()}
+    stale = sorted(name for name, ev in evals.items() if ev.get("split") != "test")
+    if stale:
+        raise SystemExit(f"evaluate_shipped: no test-split eval.json for {stale}; run "
+                         f"`python train/evaluate_shipped.py --names {' '.join(stale)}`")
+    rows = [row(name, ev) for name, ev in evals.items()]
     (ROOT / "summary.json").write_text(json.dumps(rows, indent=1))
     print(table(rows))
 
