@@ -9,7 +9,9 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import numbers
 import tomllib
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -24,6 +26,25 @@ class ConfigError(ValueError):
 def _require(cond: bool, message: str) -> None:
     if not cond:
         raise ConfigError(message)
+
+
+# A million control steps is over 13 hours of simulated time at the default 50 ms control
+# step: longer is a typo (1e9), and would run for hours before anything failed.
+MAX_EPISODE_STEPS = 1_000_000
+
+
+def is_integer(v: Any) -> bool:
+    """An int or numpy integer, but not a bool (True is not a robot count)."""
+    return isinstance(v, numbers.Integral) and not isinstance(v, bool)
+
+
+def is_number(v: Any) -> bool:
+    """A real int/float (numpy ones included), but not a bool or a string."""
+    return isinstance(v, numbers.Real) and not isinstance(v, bool)
+
+
+def is_finite_number(v: Any) -> bool:
+    return is_number(v) and math.isfinite(v)
 
 
 @dataclass(frozen=True)
@@ -45,12 +66,22 @@ class FormationSpec:
             return d
         if isinstance(d, str):
             return cls(name=d)
+        _require(isinstance(d, Mapping), f"a formation must be a name or a table (name, scale, "
+                                         f"center, ...), got {d!r}")
         d = dict(d)
         known = {"name", "scale", "center"}
         params = {k: v for k, v in d.items() if k not in known}
-        params.update(d.get("params", {}))
+        extra = d.get("params", {})
+        _require(isinstance(extra, Mapping),
+                 f"formation params must be a table, got {extra!r}")
+        params.update(extra)
         params.pop("params", None)
-        center = tuple(float(c) for c in d.get("center", (0.0, 0.0)))
+        raw = d.get("center", (0.0, 0.0))
+        _require(isinstance(raw, list | tuple) and len(raw) in (2, 3)
+                 and all(is_finite_number(c) for c in raw),
+                 f"formation center must be a list of 2 (x, y) or 3 (x, y, z) finite numbers, "
+                 f"got {raw!r}")
+        center = tuple(float(c) for c in raw)
         return cls(name=d.get("name", "random"), scale=d.get("scale"), center=center,
                    params=params)
 
@@ -116,56 +147,66 @@ class WorldConfig:
     seed: int = 0
 
     def __post_init__(self) -> None:
-        if not isinstance(self.goals, FormationSpec):
-            object.__setattr__(self, "goals", FormationSpec.from_dict(self.goals))
-        if not isinstance(self.starts, FormationSpec):
-            object.__setattr__(self, "starts", FormationSpec.from_dict(self.starts))
-        _require(isinstance(self.n_robots, int) and self.n_robots >= 1,
-                 f"n_robots must be an integer >= 1, got {self.n_robots!r}")
-        _require(self.dim in (2, 3), f"dim must be 2 or 3, got {self.dim!r}")
+        for which in ("goals", "starts"):
+            spec = getattr(self, which)
+            if not isinstance(spec, FormationSpec):
+                try:
+                    spec = FormationSpec.from_dict(spec)
+                except ConfigError as e:
+                    raise ConfigError(f"{which}: {e}") from None
+                object.__setattr__(self, which, spec)
+        self._check_kinds()
+        n = self.n_robots
+        self._check_int("n_robots", 1, None)
+        _require(is_integer(self.dim) and self.dim in (2, 3),
+                 f"dim must be 2 or 3, got {self.dim!r}")
+        self._check_int("control_substeps", 1, None)
+        self._check_int("episode_steps", 1, MAX_EPISODE_STEPS,
+                        why=" (a million control steps is already hours of simulated time)")
+        self._check_int("n_obstacles", 0, None)
+        self._check_int("seed", 0, None)
+        self._check_int("sense_robots", 0, n - 1, symbolic="[0, n_robots - 1]")
+        self._check_int("sense_goals", 1, n, symbolic="[1, n_robots]")
+        self._check_int("sense_obstacles", 0, self.n_obstacles, symbolic="[0, n_obstacles]")
+        self._check_int("degree", 0, n - 1, symbolic="[0, n_robots - 1]")
         _require(self.dim == 2 or (self.n_obstacles == 0 and not self.walls),
                  "obstacles and walls are 2-D only: set n_obstacles = 0 and walls = false "
                  "when dim = 3")
+        for which in ("goals", "starts"):
+            center = getattr(self, which).center
+            _require(self.dim == 3 or len(center) == 2,
+                     f"{which}.center must have 2 values (x, y) when dim = 2, got "
+                     f"{list(center)}")
         _require(self.dynamics in DYNAMICS,
                  f"dynamics must be one of {DYNAMICS}, got {self.dynamics!r}")
         for name in ("robot_radius", "goal_radius", "max_speed", "max_accel", "robot_mass",
                      "velocity_gain", "physics_timestep", "density", "obstacle_radius"):
             v = getattr(self, name)
-            _require(isinstance(v, int | float) and math.isfinite(v) and v > 0,
+            _require(is_finite_number(v) and v > 0,
                      f"{name} must be a finite number > 0, got {v!r}")
-        _require(self.damping is None or self.damping >= 0,
-                 f"damping must be None or >= 0, got {self.damping!r}")
+        _require(self.damping is None or (is_finite_number(self.damping) and self.damping >= 0),
+                 f"damping must be None or a finite number >= 0, got {self.damping!r}")
         for name in ("sense_range", "sense_clip"):
             v = getattr(self, name)
-            _require(v is None or (math.isfinite(v) and v > 0),
+            _require(v is None or (is_finite_number(v) and v > 0),
                      f"{name} must be None or a finite number > 0, got {v!r}")
-        _require(isinstance(self.control_substeps, int) and self.control_substeps >= 1,
-                 f"control_substeps must be an integer >= 1, got {self.control_substeps!r}")
-        _require(isinstance(self.episode_steps, int) and self.episode_steps >= 1,
-                 f"episode_steps must be an integer >= 1, got {self.episode_steps!r}")
-        _require(isinstance(self.n_obstacles, int) and self.n_obstacles >= 0,
-                 f"n_obstacles must be an integer >= 0, got {self.n_obstacles!r}")
-        n = self.n_robots
-        _require(0 <= self.sense_robots <= n - 1,
-                 f"sense_robots must be in [0, n_robots - 1] = [0, {n - 1}], "
-                 f"got {self.sense_robots}")
-        _require(1 <= self.sense_goals <= n,
-                 f"sense_goals must be in [1, n_robots] = [1, {n}], got {self.sense_goals}")
-        _require(0 <= self.sense_obstacles <= self.n_obstacles,
-                 f"sense_obstacles must be in [0, n_obstacles] = [0, {self.n_obstacles}], "
-                 f"got {self.sense_obstacles}")
-        _require(0 <= self.degree <= n - 1,
-                 f"degree must be in [0, n_robots - 1] = [0, {n - 1}], got {self.degree}")
+        for name in ("min_goal_separation", "min_start_separation"):
+            v = getattr(self, name)
+            _require(v is None or (is_finite_number(v) and v >= 0),
+                     f"{name} must be None or a finite number >= 0 (metres), got {v!r}")
         _require(self.reward in ("coverage", "shaped"),
                  f"reward must be 'coverage' or 'shaped', got {self.reward!r}")
-        _require(math.isfinite(self.push_penalty) and self.push_penalty >= 0,
+        _require(is_finite_number(self.collision_penalty) and self.collision_penalty >= 0,
+                 f"collision_penalty must be a finite number >= 0 (charged per collision "
+                 f"onset), got {self.collision_penalty!r}")
+        _require(is_finite_number(self.push_penalty) and self.push_penalty >= 0,
                  f"push_penalty must be a finite number >= 0, got {self.push_penalty!r}")
-        _require(math.isfinite(self.push_margin) and self.push_margin > 0,
+        _require(is_finite_number(self.push_margin) and self.push_margin > 0,
                  f"push_margin must be a finite number > 0 (metres), got {self.push_margin!r}")
-        _require(math.isfinite(self.push_headway) and self.push_headway >= 0,
+        _require(is_finite_number(self.push_headway) and self.push_headway >= 0,
                  f"push_headway must be a finite number >= 0 (seconds), "
                  f"got {self.push_headway!r}")
-        _require(math.isfinite(self.push_moving_speed) and self.push_moving_speed >= 0,
+        _require(is_finite_number(self.push_moving_speed) and self.push_moving_speed >= 0,
                  f"push_moving_speed must be a finite number >= 0 (m/s), "
                  f"got {self.push_moving_speed!r}")
         _require(self.push_headway == 0 or self.dynamics == "single_integrator",
@@ -175,11 +216,37 @@ class WorldConfig:
                  "push_headway needs the neighbours' velocities: set "
                  "sense_robot_velocities = true")
         if self.arena_size is not None:
-            _require(self.arena_size > 4 * self.robot_radius,
-                     f"arena_size must be > 4 * robot_radius, got {self.arena_size}")
-        _require(self.collision_tolerance >= 0 and self.collision_tolerance < self.robot_radius,
-                 f"collision_tolerance must be in [0, robot_radius), got "
-                 f"{self.collision_tolerance}")
+            _require(is_finite_number(self.arena_size)
+                     and self.arena_size > 4 * self.robot_radius,
+                     f"arena_size must be None or a finite number > 4 * robot_radius = "
+                     f"{4 * self.robot_radius:g}, got {self.arena_size!r}")
+        _require(is_finite_number(self.collision_tolerance)
+                 and 0 <= self.collision_tolerance < self.robot_radius,
+                 f"collision_tolerance must be in [0, robot_radius) = [0, "
+                 f"{self.robot_radius:g}), got {self.collision_tolerance!r}")
+
+    def _check_kinds(self) -> None:
+        """Integer, bool and string fields have their kind before any range is compared, so
+        1.5 robots or a bool count is named here; numpy integers count and are stored as int.
+        (Number fields are checked with their ranges.)"""
+        for f in dataclasses.fields(self):
+            v = getattr(self, f.name)
+            if f.type == "int":
+                if is_integer(v):
+                    object.__setattr__(self, f.name, int(v))
+            elif f.type == "bool":
+                _require(isinstance(v, bool), f"{f.name} must be true or false, got {v!r}")
+            elif f.type == "str":
+                _require(isinstance(v, str), f"{f.name} must be a string, got {v!r}")
+
+    def _check_int(self, name: str, lo: int, hi: int | None, *, symbolic: str = "",
+                   why: str = "") -> None:
+        v = getattr(self, name)
+        allowed = f">= {lo}" if hi is None else f"in [{lo}, {hi:_}]"
+        if symbolic:
+            allowed = f"in {symbolic} = [{lo}, {hi}]"
+        _require(is_integer(v) and v >= lo and (hi is None or v <= hi),
+                 f"{name} must be an integer {allowed}{why}, got {v!r}")
 
     # Derived quantities ---------------------------------------------------------------
     @property
@@ -237,5 +304,24 @@ class WorldConfig:
 
 
 def load_toml(path: str | Path) -> dict[str, Any]:
-    with open(path, "rb") as f:
-        return tomllib.load(f)
+    """A TOML file as a dict; a missing, unreadable or malformed file is a ConfigError naming
+    the file (and, for a syntax error, the line), not tomllib's bare message."""
+    try:
+        data = Path(path).read_bytes()
+    except FileNotFoundError:
+        raise ConfigError(f"{path}: no such file") from None
+    except OSError as e:
+        raise ConfigError(f"{path}: cannot read it ({e.strerror or e})") from None
+    try:
+        text = data.decode("utf-8")
+    except UnicodeDecodeError as e:
+        line = data.count(b"\n", 0, e.start) + 1
+        raise ConfigError(f"{path}: not a TOML text file (byte {e.start}, line {line}, is "
+                          f"not UTF-8)") from None
+    try:
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError as e:
+        message = str(e)  # "... (at line L, column C)", or "(at end of document)"
+        if "line" not in message:
+            message += f" (line {len(text.splitlines()) or 1}, the last)"
+        raise ConfigError(f"{path}: invalid TOML: {message}") from None

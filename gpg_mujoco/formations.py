@@ -368,6 +368,9 @@ def sample_formation(spec: FormationSpec, n: int, *, rng: np.random.Generator,
     if center.shape not in ((2,), (3,)) or not np.isfinite(center).all():
         raise ConfigError(f"{spec.name} formation: center must be 2 or 3 finite numbers, "
                           f"got {spec.center!r}")
+    if dim == 2 and len(center) == 3:
+        raise ConfigError(f"{spec.name} formation: center must have 2 values (x, y) when "
+                          f"dim = 2, got {list(spec.center)}")
     params = dict(spec.params)
     unknown = sorted(set(params) - _PARAMS[spec.name] - _RIGID)
     if unknown:

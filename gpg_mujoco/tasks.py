@@ -10,7 +10,7 @@ import os
 from pathlib import Path
 from typing import Any
 
-from gpg_mujoco.config import WorldConfig, load_toml
+from gpg_mujoco.config import ConfigError, WorldConfig, load_toml
 
 _NON_WORLD_KEYS = ("tags", "description")
 
@@ -27,8 +27,14 @@ def domain_tasks(domain: str) -> dict[str, dict[str, Any]]:
     if not path.exists():
         raise ValueError(f"no task file for domain {domain!r} at {path}")
     data = load_toml(path)
-    defaults = data.get("defaults", {})
-    return {name: {**defaults, **table} for name, table in data.get("tasks", {}).items()}
+    defaults, tasks = data.get("defaults", {}), data.get("tasks", {})
+    bad = [k for k, v in (("defaults", defaults), ("tasks", tasks)) if not isinstance(v, dict)]
+    bad += [f"tasks.{name}" for name, table in (tasks.items() if not bad else ())
+            if not isinstance(table, dict)]
+    if bad:
+        raise ConfigError(f"{path}: {', '.join(bad)} must be table(s) ([defaults], "
+                          f"[tasks.<name>])")
+    return {name: {**defaults, **table} for name, table in tasks.items()}
 
 
 def task_config(domain: str, task: str, *, config_type: Any = WorldConfig,
