@@ -43,9 +43,9 @@ import copy
 import csv
 import dataclasses
 import json
-import math
 import os
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -54,7 +54,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from gpg_mujoco.config import WorldConfig, load_toml
+from gpg_mujoco.config import ConfigError, WorldConfig, is_finite_number, is_integer, load_toml
 from gpg_mujoco.evaluation import (
     code_version,
     parse_task,
@@ -81,6 +81,32 @@ CREDITS = ("team", "difference", "free_progress")  # see `pg_update`
 CREDIT_EXTRAS = {"difference": "robot", "free_progress": "robot_progress"}
 
 
+def _check_int(value: Any, name: str, lo: int) -> None:
+    if not (is_integer(value) and value >= lo):
+        raise ConfigError(f"{name} must be an integer >= {lo}, got {value!r}")
+
+
+def _check_number(value: Any, name: str, allowed: str,
+                  ok: Callable[[float], bool] = lambda v: True) -> None:
+    """`ok` is the range test, applied only to finite numbers."""
+    if not (is_finite_number(value) and ok(value)):
+        raise ConfigError(f"{name} must be a finite number {allowed}, got {value!r}")
+
+
+def _table(cls: type, value: Any, where: str) -> Any:
+    """A sub-table ([stages.ppo], ...) as its dataclass: a mapping of known fields only, so a
+    misspelt key or a scalar is named instead of failing inside the constructor."""
+    if value is None or isinstance(value, cls):
+        return value
+    allowed = [f.name for f in dataclasses.fields(cls)]
+    if not isinstance(value, dict):
+        raise ConfigError(f"{where} must be a table of {allowed}, got {value!r}")
+    unknown = sorted(set(value) - set(allowed))
+    if unknown:
+        raise ConfigError(f"unknown {where} field(s) {unknown}; allowed {allowed}")
+    return cls(**value)
+
+
 # ------------------------------------------------------------------------------------------
 # Configuration
 # ------------------------------------------------------------------------------------------
@@ -95,12 +121,12 @@ class _NearContactWeighting:
     near_gap: float
 
     def _check_near(self, where: str) -> None:
-        if not (math.isfinite(self.near_weight) and self.near_weight >= 1.0):
-            raise ValueError(f"{where}.near_weight must be a finite number >= 1, "
-                             f"got {self.near_weight!r}")
-        if not (math.isfinite(self.near_gap) and self.near_gap >= 0.0):
-            raise ValueError(f"{where}.near_gap must be a finite number >= 0 (metres), "
-                             f"got {self.near_gap!r}")
+        if not (is_finite_number(self.near_weight) and self.near_weight >= 1.0):
+            raise ConfigError(f"{where}.near_weight must be a finite number >= 1, "
+                              f"got {self.near_weight!r}")
+        if not (is_finite_number(self.near_gap) and self.near_gap >= 0.0):
+            raise ConfigError(f"{where}.near_gap must be a finite number >= 0 (metres), "
+                              f"got {self.near_gap!r}")
 
     @property
     def weighted(self) -> bool:
@@ -133,6 +159,16 @@ class ImitationConfig(_NearContactWeighting):
     near_gap: float = 0.2
 
     def __post_init__(self) -> None:
+        _check_int(self.iterations, "imitation.iterations", 0)
+        for name in ("epochs", "minibatch", "buffer"):
+            _check_int(getattr(self, name), f"imitation.{name}", 1)
+        _check_number(self.lr, "imitation.lr", "> 0", lambda v: v > 0)
+        for name in ("beta_start", "beta_end"):
+            _check_number(getattr(self, name), f"imitation.{name}", "in [0, 1] (a probability)",
+                          lambda v: 0 <= v <= 1)
+        if not isinstance(self.expert_kwargs, dict):
+            raise ConfigError(f"imitation.expert_kwargs must be a table, "
+                              f"got {self.expert_kwargs!r}")
         self._check_near("imitation")
 
 
@@ -155,10 +191,10 @@ class BCConfig(_NearContactWeighting):
     near_gap: float = 0.2
 
     def __post_init__(self) -> None:
-        if not (math.isfinite(self.coef) and self.coef > 0.0):
-            raise ValueError(f"bc.coef must be a finite number > 0, got {self.coef!r}")
+        if not (is_finite_number(self.coef) and self.coef > 0.0):
+            raise ConfigError(f"bc.coef must be a finite number > 0, got {self.coef!r}")
         if self.expert not in EXPERTS:
-            raise ValueError(f"unknown bc.expert {self.expert!r}; choose from {sorted(EXPERTS)}")
+            raise ConfigError(f"unknown bc.expert {self.expert!r}; choose from {sorted(EXPERTS)}")
         self._check_near("bc")
 
 
@@ -183,17 +219,18 @@ class SafetyConfig:
     lag_compensation: bool = True
 
     def __post_init__(self) -> None:
-        if not (math.isfinite(self.penalty) and self.penalty >= 0.0):
-            raise ValueError(f"safety.penalty must be a finite number >= 0, got {self.penalty!r}")
-        if not (math.isfinite(self.horizon) and self.horizon > 0.0):
-            raise ValueError(f"safety.horizon must be a finite number > 0 (s), "
-                             f"got {self.horizon!r}")
-        if not (math.isfinite(self.radius_margin) and self.radius_margin >= 0.0):
-            raise ValueError(f"safety.radius_margin must be a finite number >= 0, "
-                             f"got {self.radius_margin!r}")
-        if self.max_passes < 1 or self.max_neighbors < 1:
-            raise ValueError(f"safety.max_passes and safety.max_neighbors must be >= 1, got "
-                             f"{self.max_passes!r} and {self.max_neighbors!r}")
+        if not (is_finite_number(self.penalty) and self.penalty >= 0.0):
+            raise ConfigError(f"safety.penalty must be a finite number >= 0, got {self.penalty!r}")
+        if not (is_finite_number(self.horizon) and self.horizon > 0.0):
+            raise ConfigError(f"safety.horizon must be a finite number > 0 (s), "
+                              f"got {self.horizon!r}")
+        if not (is_finite_number(self.radius_margin) and self.radius_margin >= 0.0):
+            raise ConfigError(f"safety.radius_margin must be a finite number >= 0, "
+                              f"got {self.radius_margin!r}")
+        if not (is_integer(self.max_passes) and is_integer(self.max_neighbors)
+                and self.max_passes >= 1 and self.max_neighbors >= 1):
+            raise ConfigError(f"safety.max_passes and safety.max_neighbors must be >= 1, got "
+                              f"{self.max_passes!r} and {self.max_neighbors!r}")
 
     def layer_kwargs(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
@@ -206,6 +243,11 @@ class PPOConfig:
     epochs: int = 4
     minibatches: int = 4
     clip: float = 0.2
+
+    def __post_init__(self) -> None:
+        _check_int(self.epochs, "ppo.epochs", 1)
+        _check_int(self.minibatches, "ppo.minibatches", 1)
+        _check_number(self.clip, "ppo.clip", "> 0", lambda v: v > 0)
 
 
 @dataclass
@@ -248,36 +290,57 @@ class TrainConfig:
     eval_episodes: int = 0             # evaluate (unshaped) at the end of the stage
 
     def __post_init__(self) -> None:
-        if isinstance(self.imitation, dict):
-            self.imitation = ImitationConfig(**self.imitation)
-        if isinstance(self.ppo, dict):
-            self.ppo = PPOConfig(**self.ppo)
-        if isinstance(self.bc, dict):
-            self.bc = BCConfig(**self.bc)
-        if isinstance(self.safety, dict):
-            unknown = sorted(set(self.safety) - {f.name for f in
-                                                 dataclasses.fields(SafetyConfig)})
-            if unknown:
-                raise ValueError(f"unknown safety field(s) {unknown}; allowed "
-                                 f"{[f.name for f in dataclasses.fields(SafetyConfig)]}")
-            self.safety = SafetyConfig(**self.safety)
+        self.imitation = _table(ImitationConfig, self.imitation, "imitation")
+        self.ppo = _table(PPOConfig, self.ppo, "ppo")
+        self.bc = _table(BCConfig, self.bc, "bc")
+        self.safety = _table(SafetyConfig, self.safety, "safety")
+        self._check_fields()
         if self.reward not in ("shaped", "coverage"):
-            raise ValueError(f"reward must be 'shaped' or 'coverage', got {self.reward!r}")
+            raise ConfigError(f"reward must be 'shaped' or 'coverage', got {self.reward!r}")
         if self.baseline not in BASELINES:
-            raise ValueError(f"baseline must be one of {BASELINES}, got {self.baseline!r}")
+            raise ConfigError(f"baseline must be one of {BASELINES}, got {self.baseline!r}")
         if self.credit not in CREDITS:
-            raise ValueError(f"credit must be one of {CREDITS}, got {self.credit!r}")
+            raise ConfigError(f"credit must be one of {CREDITS}, got {self.credit!r}")
         if self.credit != "team" and self.reward != "shaped":
-            raise ValueError(f"credit {self.credit!r} splits the shaped reward; set reward = "
-                             "'shaped'")
-        if not (math.isfinite(self.push_penalty) and self.push_penalty >= 0.0):
-            raise ValueError(f"push_penalty must be a finite number >= 0, "
-                             f"got {self.push_penalty!r}")
+            raise ConfigError(f"credit {self.credit!r} splits the shaped reward; set reward = "
+                              "'shaped'")
+        if not (is_finite_number(self.push_penalty) and self.push_penalty >= 0.0):
+            raise ConfigError(f"push_penalty must be a finite number >= 0, "
+                              f"got {self.push_penalty!r}")
         if self.push_penalty and self.reward != "shaped":
-            raise ValueError("push_penalty is part of the shaped reward; set reward = 'shaped'")
+            raise ConfigError("push_penalty is part of the shaped reward; set reward = 'shaped'")
         if self.imitation is not None and self.imitation.expert not in EXPERTS:
-            raise ValueError(f"unknown expert {self.imitation.expert!r}; "
-                             f"choose from {sorted(EXPERTS)}")
+            raise ConfigError(f"unknown expert {self.imitation.expert!r}; "
+                              f"choose from {sorted(EXPERTS)}")
+
+    def _check_fields(self) -> None:
+        """Kinds and ranges of the plain fields: a spec typo fails here, before any episode."""
+        for name in ("name", "task", "reward", "baseline", "credit"):
+            if not isinstance(getattr(self, name), str) or not getattr(self, name):
+                raise ConfigError(f"{name} must be a non-empty string, "
+                                  f"got {getattr(self, name)!r}")
+        for name in ("task_overrides", "policy"):
+            if not isinstance(getattr(self, name), dict):
+                raise ConfigError(f"{name} must be a table, got {getattr(self, name)!r}")
+        if not (isinstance(self.tasks, list) and all(isinstance(t, str) for t in self.tasks)):
+            raise ConfigError(f"tasks must be a list of task names, got {self.tasks!r}")
+        _check_int(self.iterations, "iterations", 0)
+        for name in ("batch_episodes", "rollout_chunks", "checkpoint_every"):
+            _check_int(getattr(self, name), name, 1)
+        _check_int(self.seed, "seed", 0)
+        _check_int(self.eval_episodes, "eval_episodes", 0)
+        if self.episode_steps is not None:
+            _check_int(self.episode_steps, "episode_steps", 1)
+        _check_number(self.lr, "lr", "> 0", lambda v: v > 0)
+        _check_number(self.gamma, "gamma", "in (0, 1] (the discount)", lambda v: 0 < v <= 1)
+        _check_number(self.max_grad_norm, "max_grad_norm", "> 0", lambda v: v > 0)
+        for name in ("entropy_coef", "collision_penalty"):
+            _check_number(getattr(self, name), name, ">= 0", lambda v: v >= 0)
+        if self.log_std is not None:
+            _check_number(self.log_std, "log_std", "(or unset)")
+        if self.iterations == 0 and (self.imitation is None or self.imitation.iterations == 0):
+            raise ConfigError("this stage trains nothing: set iterations > 0 (policy gradient) "
+                              "or give it an imitation table with iterations > 0")
 
     def world_config(self, task: str | None = None) -> Any:
         overrides = dict(self.task_overrides)
@@ -343,23 +406,42 @@ def load_spec(path_or_dict: str | os.PathLike[str] | dict[str, Any]) -> list[Tra
     followed by another), so with [[stages]] they are an error in [defaults] rather than
     silently dropped. A spec without [[stages]] is one stage: [defaults] itself.
     """
+    where = "spec" if isinstance(path_or_dict, dict) else f"spec {path_or_dict}"
     raw = load_toml(path_or_dict) if not isinstance(path_or_dict, dict) else path_or_dict
+    extra = sorted(set(raw) - {"defaults", "stages"})
+    if extra:
+        raise ConfigError(f"{where}: unknown top-level key(s) {extra}; a spec has [defaults] "
+                          f"and [[stages]]")
+    if not raw:
+        raise ConfigError(f"{where} is empty: it needs a [defaults] table (with task = ...) "
+                          f"and/or [[stages]] tables")
     defaults = raw.get("defaults", {})
-    stages = raw.get("stages") or [{}]
-    per_stage = ("imitation", "ppo") if raw.get("stages") else ()
+    if not isinstance(defaults, dict):
+        raise ConfigError(f"{where}: defaults must be a table ([defaults]), got {defaults!r}")
+    stages = raw.get("stages", [{}])
+    if not (isinstance(stages, list) and stages and all(isinstance(x, dict) for x in stages)):
+        raise ConfigError(f"{where}: stages must be a non-empty list of tables ([[stages]]), "
+                          f"got {stages!r}")
+    per_stage = ("imitation", "ppo") if "stages" in raw else ()
     misplaced = [k for k in per_stage if k in defaults]
     if misplaced:
-        raise ValueError(f"{misplaced} in [defaults] of a spec with [[stages]]: put them in the "
-                         f"stages that use them ([stages.imitation] / [stages.ppo])")
+        raise ConfigError(f"{misplaced} in [defaults] of a spec with [[stages]]: put them in "
+                          f"the stages that use them ([stages.imitation] / [stages.ppo])")
     known = {f.name for f in dataclasses.fields(TrainConfig)}
     out = []
     for i, stage in enumerate(stages):
         merged = _merge(defaults, stage)
         unknown = sorted(set(merged) - known)
         if unknown:
-            raise ValueError(f"stage {i}: unknown field(s) {unknown}; allowed {sorted(known)}")
+            raise ConfigError(f"stage {i}: unknown field(s) {unknown}; allowed {sorted(known)}")
+        if "task" not in merged:  # TrainConfig's default task is for tests, not for a spec
+            raise ConfigError(f"{where}: stage {i} names no task: set task = \"domain/name\" "
+                              f"in [defaults] or in the stage")
         merged.setdefault("name", f"stage{i}")
-        out.append(TrainConfig(**merged))
+        try:
+            out.append(TrainConfig(**merged))
+        except ConfigError as e:
+            raise ConfigError(f"{where}: stage {i} ({merged['name']}): {e}") from None
     return out
 
 
@@ -576,6 +658,31 @@ def load_state(path: Path, expected_layout: dict[str, int] | None = None) -> dic
     return state
 
 
+def spec_diff(saved: list[dict[str, Any]], current: list[dict[str, Any]]) -> list[str]:
+    """The fields (stage.field: checkpoint vs spec) in which two curricula differ.
+
+    A run is a deterministic function of its spec, so resuming under another spec would give
+    weights that neither spec produces. Fields the checkpoint lacks (saved by an older version)
+    count as equal when the spec leaves them at their default.
+    """
+    def plain(v: Any) -> Any:  # tuples come back from torch.load as lists, or the reverse
+        if isinstance(v, dict):
+            return {k: plain(x) for k, x in v.items()}
+        return [plain(x) for x in v] if isinstance(v, list | tuple) else v
+
+    if len(saved) != len(current):
+        return [f"{len(saved)} stage(s) in the checkpoint vs {len(current)} in the spec"]
+    defaults = TrainConfig().to_dict()
+    out = []
+    for i, (a, b) in enumerate(zip(saved, current, strict=True)):
+        for key in sorted(set(a) | set(b)):
+            old = plain(a.get(key, defaults.get(key)))
+            new = plain(b.get(key, defaults.get(key)))
+            if old != new:
+                out.append(f"stage {i} {key}: checkpoint {old!r} vs spec {new!r}")
+    return out
+
+
 def _rng_state() -> dict[str, Any]:
     # The world and sampling RNGs are reseeded every iteration (seeds_for); only torch's
     # global state (used nowhere in the loop) is kept for completeness.
@@ -669,8 +776,14 @@ def train(stages: list[TrainConfig], out: str | os.PathLike[str], resume: bool =
     wall_before = 0.0
     optim_state = None
     buffer: list[dict[str, torch.Tensor]] = []  # DAgger aggregation (saved with checkpoints)
+    spec = [s.to_dict() for s in stages]
     if resume and ckpt_path.exists():
         state = load_state(ckpt_path, expected_layout=layout)
+        changed = spec_diff(state.get("spec") or [], spec)
+        if changed:
+            raise ConfigError(f"--resume: the spec differs from the one {ckpt_path} was trained "
+                              f"with ({'; '.join(changed)}); restore it, or train into another "
+                              f"--out without --resume")
         policy.load_state_dict(state["policy"])
         pos = dict(state["position"])
         optim_state = state["optimizer"]
@@ -686,7 +799,6 @@ def train(stages: list[TrainConfig], out: str | os.PathLike[str], resume: bool =
                              f"spec says {pcfg.squash}; set policy.squash to match")
         policy.load_state_dict(loaded.state_dict())
     logger = Logger(out, resume=resume)
-    spec = [s.to_dict() for s in stages]
     t_start = time.perf_counter()
     done_this_call = 0
 
