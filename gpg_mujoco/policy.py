@@ -656,6 +656,10 @@ def load_policy(
             f"{path} is not a gpg-mujoco checkpoint: format {ckpt['format']!r}, "
             f"expected {CHECKPOINT_FORMAT!r}"
         )
+    version = ckpt["version"]
+    if isinstance(version, bool) or not isinstance(version, int) or version < 1:
+        raise ValueError(f"{path} is not a usable gpg-mujoco checkpoint: version must be an "
+                         f"integer in [1, {CHECKPOINT_VERSION}], got {version!r}")
     if ckpt["version"] > CHECKPOINT_VERSION:
         raise ValueError(
             f"{path} has checkpoint version {ckpt['version']}, newer than supported "

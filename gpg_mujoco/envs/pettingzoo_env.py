@@ -54,12 +54,42 @@ class DisksParallelEnv(ParallelEnv):
             a: {"neighbours": graph[i].copy()} for i, a in enumerate(self.possible_agents)}
 
     def step(self, actions: dict[str, np.ndarray]):
+        """One control step; `actions` holds exactly one (dim,) action per live agent, so a
+        misspelt or missing agent name is named here instead of being dropped or failing in
+        numpy."""
+        if not self.agents:
+            raise ValueError("step() called with no live agents: call reset() first (the "
+                             "episode ended or never started)")
+        if not isinstance(actions, dict):
+            raise ValueError(f"actions must be a dict agent -> action, got "
+                             f"{type(actions).__name__}")
+
+        def listed(names: list[str]) -> str:
+            return f"{names[:5]}{' ...' if len(names) > 5 else ''}"
+
         missing = [a for a in self.agents if a not in actions]
         if missing:
-            raise ValueError(f"actions missing for agents {missing[:5]}"
-                             f"{' ...' if len(missing) > 5 else ''}")
-        a = np.stack([np.asarray(actions[name], dtype=np.float64) for name in
-                      self.possible_agents])
+            raise ValueError(f"actions missing for agents {listed(missing)}")
+        extra = sorted(str(a) for a in set(actions) - set(self.agents))
+        if extra:
+            raise ValueError(f"actions for unknown agent(s) {listed(extra)}; the agents are "
+                             f"robot_0 ... robot_{len(self.possible_agents) - 1}")
+        shape = (self.config.dim,)
+        bad = [name for name in self.possible_agents
+               if np.shape(actions[name]) != shape]
+        if bad:
+            raise ValueError(f"actions of agents {listed(bad)} must have shape {shape}, got "
+                             f"{np.shape(actions[bad[0]])} for {bad[0]}")
+        try:
+            a = np.stack([np.asarray(actions[name], dtype=np.float64) for name in
+                          self.possible_agents])
+        except (TypeError, ValueError) as e:
+            raise ValueError(f"actions must be arrays of numbers: {e}") from None
+        bad = [name for name, row in zip(self.possible_agents, a, strict=True)
+               if not np.isfinite(row).all()]
+        if bad:
+            raise ValueError(f"actions of agents {listed(bad)} must be finite, got "
+                             f"{a[self.possible_agents.index(bad[0])].tolist()} for {bad[0]}")
         result = self.world.step(a[None])
         obs = self._split(result.observation["features"][0])
         reward = float(result.reward[0])
