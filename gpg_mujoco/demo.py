@@ -181,7 +181,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              f"the largest {POLICY_FAMILY}_*)")
     parser.add_argument("--out-dir", default="videos", help="where to write (default videos/)")
     parser.add_argument("--tasks", nargs="+", default=None, metavar="TASK",
-                        help=f"demo tasks (default: {' '.join(t for t, _, _ in DEMOS)})")
+                        help=f"demo tasks: disks names, or quadrotors/NAME flown by the 3-D "
+                             f"policy (default: {' '.join(t for t, _, _ in DEMOS)} and "
+                             f"{' '.join('quadrotors/' + t for t, _, _ in QUAD_DEMOS)})")
     parser.add_argument("--width", type=int, default=480, help="multiple of 16")
     parser.add_argument("--height", type=int, default=480, help="multiple of 16")
     parser.add_argument("--stride", type=int, default=3, help="render every K control steps")
@@ -191,26 +193,58 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help=f"skip the quadrotor videos ({' '.join(t for t, _, _ in QUAD_DEMOS)})")
 
 
+def split_tasks(names: list[str]) -> tuple[list[str], list[str]]:
+    """(disks task names, quadrotors task names) of `--tasks`: "NAME" and "disks/NAME" are
+    disks tasks, "quadrotors/NAME" quadrotor ones; another domain is refused."""
+    disks, quads = [], []
+    for name in names:
+        domain, _, task = name.rpartition("/")
+        if domain in ("", "disks"):
+            disks.append(task)
+        elif domain == "quadrotors":
+            quads.append(task)
+        else:
+            raise ValueError(f"--tasks {name}: unknown domain {domain!r}; give disks task "
+                             f"names or quadrotors/NAME")
+    return disks, quads
+
+
 def run(args: argparse.Namespace) -> int:
-    try:
-        policy_dir = Path(args.policy_dir) if args.policy_dir else find_policy()
-        if not (policy_dir / "policy.pt").is_file():
-            raise MissingPolicyError(f"{policy_dir} holds no policy.pt")
-    except MissingPolicyError as exc:
-        print(f"gpg-mujoco demo: {exc}", file=sys.stderr)
-        return 2
-    meta = _metadata(policy_dir)
-    trained = meta.get("task") or meta.get("curriculum") or policy_dir.name
-    print(f"policy: {policy_dir} (trained on {trained})")
     demos = {t: (n, s) for t, n, s in DEMOS}
-    tasks = args.tasks or list(demos)
+    quad_demos = {t: (n, s) for t, n, s in QUAD_DEMOS}
+    tasks, quad_tasks = split_tasks(args.tasks or list(demos))
+    if tasks:
+        try:
+            policy_dir = Path(args.policy_dir) if args.policy_dir else find_policy()
+            if not (policy_dir / "policy.pt").is_file():
+                raise MissingPolicyError(f"{policy_dir} holds no policy.pt")
+        except MissingPolicyError as exc:
+            print(f"gpg-mujoco demo: {exc}", file=sys.stderr)
+            return 2
+    if args.tasks is None and not args.no_quadrotors:
+        quad_tasks = list(quad_demos)
+    quad_dir = POLICIES_DIR / QUAD_POLICY
+    if args.tasks is not None and quad_tasks and not (quad_dir / "policy.pt").is_file():
+        raise MissingPolicyError(f"quadrotor demos need the shipped 3-D policy at "
+                                 f"{quad_dir}/policy.pt")
+    # Every task is looked up before the first video, so a typo fails at once.
+    from gpg_mujoco.suite.quadrotors import task_config as quad_task_config
+    from gpg_mujoco.tasks import task_config
+
+    for task in tasks:
+        if task not in demos:
+            demos[task] = (task_config("disks", task).n_robots, None)
+    for task in quad_tasks:
+        if task not in quad_demos:
+            config = quad_task_config(task)
+            quad_demos[task] = (config.n_robots, config.episode_steps)
+    if tasks:
+        meta = _metadata(policy_dir)
+        trained = meta.get("task") or meta.get("curriculum") or policy_dir.name
+        print(f"policy: {policy_dir} (trained on {trained})")
     out_dir = Path(args.out_dir)
     for task in tasks:
-        n, steps = demos.get(task, (None, None))
-        if n is None:
-            from gpg_mujoco.tasks import task_config
-
-            n = task_config("disks", task).n_robots
+        n, steps = demos[task]
         info = render_demo(task, n, policy_dir, out_dir, steps=steps, width=args.width,
                            height=args.height, stride=args.stride, gif=not args.no_gif,
                            progress=not args.quiet)
@@ -219,12 +253,12 @@ def run(args: argparse.Namespace) -> int:
         for key in ("path", "still", "gif"):
             if info.get(key):
                 print(f"  wrote {Path(info[key]).resolve()}")
-    if args.tasks is None and not args.no_quadrotors:
-        quad_dir = POLICIES_DIR / QUAD_POLICY
+    if quad_tasks:
         if not (quad_dir / "policy.pt").is_file():
             print(f"quadrotors: skipped, no shipped 3-D policy at {quad_dir}")
             return 0
-        for task, n, steps in QUAD_DEMOS:
+        for task in quad_tasks:
+            n, steps = quad_demos[task]
             info = render_quadrotor_demo(task, n, steps, quad_dir, out_dir, width=args.width,
                                          height=args.height, progress=not args.quiet)
             print(f"quadrotors/{task}: {n} quadrotors, {info['steps']} control steps, "

@@ -588,19 +588,22 @@ def format_summary(s: dict[str, Any]) -> str:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+    from gpg_mujoco.cli import int_at_least
+
     parser.add_argument("--policy", default=None,
                         help="policy checkpoint (policy.pt, or a folder holding one)")
     parser.add_argument("--task", default=None,
                         help="domain/task, e.g. disks/single_integrator_5; default: the "
                              "checkpoint's training task (with its overrides)")
-    parser.add_argument("--episodes", type=int, default=100)
-    parser.add_argument("--n-robots", type=int, default=None)
+    parser.add_argument("--episodes", type=int_at_least(1), default=100)
+    parser.add_argument("--n-robots", type=int_at_least(1), default=None)
     parser.add_argument("--split", choices=sorted(SPLITS), default="validation",
                         help="seed split (gpg_mujoco/protocol.py): choose on 'validation', "
                              "report on 'test'")
-    parser.add_argument("--seed", type=int, default=None,
+    parser.add_argument("--seed", type=int_at_least(0), default=None,
                         help="an explicit evaluation seed instead of the split's")
-    parser.add_argument("--batch-size", type=int, default=50)
+    parser.add_argument("--batch-size", type=int_at_least(1), default=50,
+                        help="episodes stepped together (at most --episodes)")
     parser.add_argument("--method", default="gpg", choices=METHODS)
     parser.add_argument("--stochastic", action="store_true", help="sample policy actions")
     parser.add_argument("--json", default=None, help="write summary + records here")

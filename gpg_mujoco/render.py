@@ -26,6 +26,7 @@ import argparse
 import copy
 import math
 import os
+import tempfile
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -602,6 +603,8 @@ def rollout_video(world: DiskWorld, controller: Controller, steps: int | None = 
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+    from gpg_mujoco.cli import int_at_least, number_above
+
     parser.add_argument("--task", default="disks/block_to_word",
                         help="domain/task (see `gpg-mujoco list`), default disks/block_to_word")
     who = parser.add_mutually_exclusive_group()
@@ -609,12 +612,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                      help="policy checkpoint, or a directory holding policy.pt")
     who.add_argument("--method", choices=METHODS, default=None,
                      help="baseline controller when no policy is given (default capt)")
-    parser.add_argument("--n-robots", type=int, default=None, help="override the task's N")
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--steps", type=int, default=None,
+    parser.add_argument("--n-robots", type=int_at_least(1), default=None,
+                        help="override the task's N")
+    parser.add_argument("--seed", type=int_at_least(0), default=0)
+    parser.add_argument("--steps", type=int_at_least(0), default=None,
                         help="control steps (default: the task's episode length)")
-    parser.add_argument("--stride", type=int, default=2, help="render every K control steps")
-    parser.add_argument("--fps", type=float, default=None, help="default: real time")
+    parser.add_argument("--stride", type=int_at_least(1), default=2,
+                        help="render every K control steps")
+    parser.add_argument("--fps", type=number_above(0), default=None, help="default: real time")
     parser.add_argument("--out", default=None,
                         help="output .mp4 or .gif (default videos/<task>_<method>.mp4)")
     parser.add_argument("--still", default=None, help="also save the last frame (.png)")
@@ -630,10 +635,41 @@ def _split_task(task: str) -> tuple[str, str]:
     return (domain or "disks"), name
 
 
+def check_output_path(path: str | os.PathLike[str], option: str) -> None:
+    """Refuse an output file that could not be written, before any frame is rendered: an mp4
+    streams to ffmpeg and a GIF is written only at the end, so either would fail late."""
+    path = Path(path)
+    if path.is_dir():
+        raise ValueError(f"{option} {path} is a directory; give a file name")
+    folder = path.parent
+    existing = next(p for p in (folder, *folder.parents) if p.exists())
+    if not existing.is_dir():
+        raise ValueError(f"{option} {path}: {existing} is a file, not a directory")
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryFile(dir=folder):
+            pass
+    except OSError as e:
+        raise ValueError(f"{option} {path}: cannot write into {folder} "
+                         f"({e.strerror or e})") from None
+
+
 def run(args: argparse.Namespace) -> int:
     from gpg_mujoco.tasks import task_config
 
     domain, name = _split_task(args.task)
+    if domain == "quadrotors":  # another camera, world and controller: demo.py flies them
+        raise ValueError(f"--task {args.task}: render draws disks tasks only (see gpg-mujoco "
+                         f"list); make quadrotor videos with `gpg-mujoco demo --tasks "
+                         f"{args.task}` (the shipped 3-D policy behind ORCA-3D)")
+    if domain != "disks":
+        raise ValueError(f"--task {args.task}: unknown domain {domain!r}; render draws disks "
+                         f"tasks (see gpg-mujoco list)")
+    if args.out is not None and Path(args.out).suffix.lower() not in (".mp4", ".gif"):
+        raise ValueError(f"--out must end in .mp4 or .gif, got {args.out}")
+    for option, path in (("--out", args.out), ("--still", args.still)):
+        if path is not None:
+            check_output_path(path, option)
     overrides = {} if args.n_robots is None else {"n_robots": args.n_robots}
     if args.policy is not None:  # the task must sense what the policy was trained on
         from gpg_mujoco.policy import load_policy

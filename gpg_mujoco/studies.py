@@ -768,6 +768,8 @@ def km_study(out: str | os.PathLike[str], checkpoints: str | os.PathLike[str], *
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+    from gpg_mujoco.cli import int_at_least
+
     parser.add_argument("--out", default="results/studies", help="results folder")
     parser.add_argument("--quick", action="store_true",
                         help="few runs / small N: checks that every study works")
@@ -779,7 +781,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         choices=("capt", "gpg", "gpg_vo"),
                         help="methods for table1/formations/planning (default: all of "
                              "the study's)")
-    parser.add_argument("--runs", type=int, default=None, help="runs per table cell")
+    parser.add_argument("--runs", type=int_at_least(1), default=None,
+                        help="runs per table cell")
     parser.add_argument("--checkpoints", default=None,
                         help="K/M study: folder or glob of trained policy.pt files")
     parser.add_argument("--m-field", default="sense_robots",

@@ -31,7 +31,7 @@ from gpg_mujoco.formations import sample_formation
 from gpg_mujoco.observation import ObservationLayout
 from gpg_mujoco.policy import load_policy
 from gpg_mujoco.studies import DEFAULT_POLICY as DEFAULT_POLICY_NAME
-from gpg_mujoco.studies import file_digest
+from gpg_mujoco.studies import POLICY_DIR, file_digest
 from gpg_mujoco.sweep import run_sweep
 from gpg_mujoco.tasks import sensing_of, task_config
 
@@ -48,8 +48,9 @@ CAPT_MAX_N = 1000   # the squared-distance assignment stays under a second up to
 # The greedy heuristic re-solves an O(N^2) matching every control step: ~0.45 s a step at
 # N = 1000, i.e. over an hour for one circle episode, so by default it stops at 300.
 GREEDY_MAX_N = 300
-# The studies' shipped transfer policy (fine-tuned in 30-robot crowds), as a repo-relative path.
-DEFAULT_POLICY = f"assets/policies/{DEFAULT_POLICY_NAME}"
+# The studies' shipped transfer policy (fine-tuned in 30-robot crowds), found from the
+# package's location so the default works from any working directory.
+DEFAULT_POLICY = str(POLICY_DIR / DEFAULT_POLICY_NAME)
 POLICY_METHODS = ("gpg", "gpg_vo")  # methods driven by the policy (gpg_vo: + VO safety backup)
 
 
@@ -277,11 +278,15 @@ def write_outputs(rows: list[dict[str, Any]], out: Path) -> None:
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--policy", default=DEFAULT_POLICY)
+    from gpg_mujoco.cli import int_at_least, number_above
+
+    p.add_argument("--policy", default=DEFAULT_POLICY,
+                   help="policy checkpoint or folder (default: the shipped "
+                        f"{DEFAULT_POLICY_NAME}, found beside the package)")
     p.add_argument("--formations", nargs="+", default=list(FORMATIONS),
                    choices=list(FORMATIONS))
-    p.add_argument("--sizes", nargs="+", type=int, default=list(SIZES))
-    p.add_argument("--seeds", type=int, default=3)
+    p.add_argument("--sizes", nargs="+", type=int_at_least(1), default=list(SIZES))
+    p.add_argument("--seeds", type=int_at_least(1), default=3, help="episodes per cell")
     p.add_argument("--methods", nargs="+", default=["gpg", "greedy", "capt"],
                    choices=[*POLICY_METHODS, "greedy", "capt", "hungarian", "local_greedy",
                             "local_greedy_vo"])
@@ -291,9 +296,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--ray", action="store_true",
                    help="run the episodes as Ray tasks (RAY_ADDRESS or a local Ray; needs "
                         "pip install .[ray])")
-    p.add_argument("--greedy-max-n", type=int, default=GREEDY_MAX_N,
+    p.add_argument("--greedy-max-n", type=int_at_least(0), default=GREEDY_MAX_N,
                    help="largest N the (O(N^2) per step) greedy heuristic is run at")
-    p.add_argument("--crossings", type=float, default=CROSSINGS,
+    p.add_argument("--crossings", type=number_above(0), default=CROSSINGS,
                    help="episode horizon: times the whole layout could be crossed at top "
                         "speed (+ 10 s)")
     p.add_argument("--vo", nargs="+", default=[], metavar="KEY=VALUE",

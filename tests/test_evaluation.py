@@ -196,8 +196,9 @@ def test_cli_evaluate_uses_checkpoint_task(tmp_path, capsys):
     path = save_policy(tmp_path / "bad.pt", build_policy(pc, layout.size - 3, 2), pc,
                        metadata={"observation_layout": bad,
                                  "task": "disks/single_integrator_3", "task_overrides": {}})
-    with pytest.raises(ValueError, match="layout mismatch"):
-        cli.main(["evaluate", "--policy", str(path), "--episodes", "1"])
+    capsys.readouterr()
+    assert cli.main(["evaluate", "--policy", str(path), "--episodes", "1"]) == 2
+    assert "layout mismatch" in capsys.readouterr().err
 
 
 def test_coverage_trace_samples_coverage_over_time():
