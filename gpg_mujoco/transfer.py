@@ -30,6 +30,7 @@ from gpg_mujoco.evaluation import VO_METHODS, code_version, make_controller, rol
 from gpg_mujoco.formations import sample_formation
 from gpg_mujoco.observation import ObservationLayout
 from gpg_mujoco.policy import load_policy
+from gpg_mujoco.protocol import TRANSFER_FIRST_SEED
 from gpg_mujoco.studies import DEFAULT_POLICY as DEFAULT_POLICY_NAME
 from gpg_mujoco.studies import POLICY_DIR, file_digest
 from gpg_mujoco.sweep import run_sweep
@@ -178,9 +179,10 @@ def summarize_cell(formation: str, n: int, method: str, records: list[dict[str, 
 def run_study(policy_path: str | None, formations: list[str], sizes: list[int], seeds: int,
               methods: list[str], out: Path, progress: bool = True,
               backend: str = "inprocess", greedy_max_n: int = GREEDY_MAX_N,
-              crossings: float = CROSSINGS, vo: dict[str, Any] | None = None
-              ) -> list[dict[str, Any]]:
-    """One sweep cell per (formation, N, method, seed) episode, kept in
+              crossings: float = CROSSINGS, vo: dict[str, Any] | None = None,
+              first_seed: int = 0) -> list[dict[str, Any]]:
+    """One sweep cell per (formation, N, method, seed) episode, seeds first_seed, ... (the
+    split's: `protocol.TRANSFER_FIRST_SEED`), kept in
     ``<out>/cells.jsonl`` as each finishes (a re-run with the same `out` resumes); `backend`
     "ray" runs them as Ray tasks. Rows, transfer.json/.md and the plot come from the records.
     `vo`: VO safety layer options for the gpg_vo and local_greedy_vo cells.
@@ -212,7 +214,7 @@ def run_study(policy_path: str | None, formations: list[str], sizes: list[int], 
     cells = [{"study": "transfer", "formation": f, "n_robots": n, "method": m, "seed": seed,
               "crossings": crossings, "code": code_version(), **policy_fields,
               **({"vo": dict(vo)} if vo and m in VO_METHODS else {})}
-             for f, n, m in groups for seed in range(seeds)]
+             for f, n, m in groups for seed in range(first_seed, first_seed + seeds)]
     out.mkdir(parents=True, exist_ok=True)
     results = iter(run_sweep(cells, transfer_cell, out / "cells.jsonl", backend=backend,
                              progress=progress, desc="transfer"))
@@ -221,8 +223,8 @@ def run_study(policy_path: str | None, formations: list[str], sizes: list[int], 
         records = [next(results) for _ in range(seeds)]
         rows.append(summarize_cell(formation, n, method, records))
     (out / "transfer.json").write_text(json.dumps({"rows": rows, "policy": policy_path,
-                                                   "crossings": crossings, "vo": vo or {}},
-                                                  indent=1))
+                                                   "crossings": crossings, "vo": vo or {},
+                                                   "first_seed": first_seed}, indent=1))
     write_outputs(rows, out)
     return rows
 
@@ -287,6 +289,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    choices=list(FORMATIONS))
     p.add_argument("--sizes", nargs="+", type=int_at_least(1), default=list(SIZES))
     p.add_argument("--seeds", type=int_at_least(1), default=3, help="episodes per cell")
+    p.add_argument("--split", choices=sorted(TRANSFER_FIRST_SEED), default="validation",
+                   help="seed split (gpg_mujoco/protocol.py): 'validation' runs seeds 0, 1, "
+                        "...; 'test' the test seeds, for reported tables")
     p.add_argument("--methods", nargs="+", default=["gpg", "greedy", "capt"],
                    choices=[*POLICY_METHODS, "greedy", "capt", "hungarian", "local_greedy",
                             "local_greedy_vo"])
@@ -327,7 +332,8 @@ def run(args: argparse.Namespace) -> int:
     run_study(args.policy if uses_policy else None, args.formations, args.sizes, args.seeds,
               args.methods, Path(args.out), progress=not args.no_progress,
               backend="ray" if args.ray else "inprocess", greedy_max_n=args.greedy_max_n,
-              crossings=args.crossings, vo=parse_options(args.vo))
+              crossings=args.crossings, vo=parse_options(args.vo),
+              first_seed=TRANSFER_FIRST_SEED[args.split])
     print(Path(args.out, "transfer.md").read_text())
     return 0
 
