@@ -243,10 +243,10 @@ class WorldConfig:
                    why: str = "") -> None:
         v = getattr(self, name)
         allowed = f">= {lo}" if hi is None else f"in [{lo}, {hi:_}]"
+        message = f"{name} must be an integer {allowed}{why}, got {v!r}"
         if symbolic:
-            allowed = f"in {symbolic} = [{lo}, {hi}]"
-        _require(is_integer(v) and v >= lo and (hi is None or v <= hi),
-                 f"{name} must be an integer {allowed}{why}, got {v!r}")
+            message = f"{name} must be in {symbolic} = [{lo}, {hi}] (an integer), got {v!r}"
+        _require(is_integer(v) and v >= lo and (hi is None or v <= hi), message)
 
     # Derived quantities ---------------------------------------------------------------
     @property

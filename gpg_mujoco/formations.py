@@ -368,9 +368,6 @@ def sample_formation(spec: FormationSpec, n: int, *, rng: np.random.Generator,
     if center.shape not in ((2,), (3,)) or not np.isfinite(center).all():
         raise ConfigError(f"{spec.name} formation: center must be 2 or 3 finite numbers, "
                           f"got {spec.center!r}")
-    if dim == 2 and len(center) == 3:
-        raise ConfigError(f"{spec.name} formation: center must have 2 values (x, y) when "
-                          f"dim = 2, got {list(spec.center)}")
     params = dict(spec.params)
     unknown = sorted(set(params) - _PARAMS[spec.name] - _RIGID)
     if unknown:
@@ -393,6 +390,9 @@ def sample_formation(spec: FormationSpec, n: int, *, rng: np.random.Generator,
         raise ConfigError("formation parameters jitter and rotate are 2-D only; remove them "
                           f"from the {spec.name!r} formation with dim = {dim}")
 
+    if dim == 2 and len(center) == 3 and spec.name != "cube":  # a cube is always 3-D
+        raise ConfigError(f"{spec.name} formation: center must have 2 values (x, y) when "
+                          f"dim = 2, got {list(spec.center)}")
     if spec.name == "random" and dim == 3:
         pts = _random_volume(n, scale, rng, sep)
         pts = pts + (center if len(center) == 3 else np.append(center, 0.0))

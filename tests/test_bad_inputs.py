@@ -38,7 +38,7 @@ WORLD_CASES = [
     ("seed_float", {"seed": 1.5}, "seed must be an integer >= 0"),
     ("seed_bool", {"seed": True}, "seed must be an integer >= 0"),
     ("seed_string", {"seed": "0"}, "seed must be an integer >= 0"),
-    ("sense_robots_float", {"sense_robots": 1.5}, "sense_robots must be an integer in"),
+    ("sense_robots_float", {"sense_robots": 1.5}, "sense_robots must be in [0, n_robots - 1]"),
     ("sense_robots_string", {"sense_robots": "two"}, "sense_robots"),
     ("sense_goals_bool", {"sense_goals": True}, "sense_goals"),
     ("sense_obstacles_float", {"sense_obstacles": 0.5}, "sense_obstacles"),
