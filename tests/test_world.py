@@ -487,14 +487,15 @@ def test_fast_array_helpers_give_numpys_numbers_bit_for_bit(b, d):
 
 @pytest.mark.parametrize("dynamics", ["single_integrator", "point_mass"])
 def test_an_episode_is_bit_identical_alone_and_in_any_batch(dynamics):
-    # Everybody drives into the centre of a small arena with obstacles: contacts all along.
+    # ... and stepped on one thread or two. Everybody drives into the centre of a small
+    # arena with obstacles: contacts all along.
     c = cfg(n_robots=10, dynamics=dynamics, sense_robots=2, degree=2, n_obstacles=2,
             sense_obstacles=1, density=2.0)
     alone = DiskWorld(c, batch_size=1, seed=4)
     alone.reset()
     runs = {}
-    for b, slot in ((1, 0), (3, 2), (8, 5)):
-        w = DiskWorld(c, batch_size=b, seed=11)
+    for b, slot, threads in ((1, 0, 1), (3, 2, 1), (8, 5, 2)):
+        w = DiskWorld(c, batch_size=b, seed=11, threads=threads)
         w.reset()
         w._state[slot] = alone._state[0]
         w.goals[slot] = alone.goals[0]
