@@ -17,6 +17,7 @@ from pathlib import Path
 from typing import Any
 
 DYNAMICS = ("point_mass", "single_integrator")
+MAX_ACTUATOR_FORCE = 1e9  # N; MuJoCo zeroes a control above mjMAXVAL = 1e10 with a warning
 
 
 class ConfigError(ValueError):
@@ -184,6 +185,15 @@ class WorldConfig:
             v = getattr(self, name)
             _require(is_finite_number(v) and v > 0,
                      f"{name} must be a finite number > 0, got {v!r}")
+        # MuJoCo treats a control above 1e10 as bad and silently zeroes it (robots would
+        # freeze with no flag); a velocity servo's force is velocity_gain * mass * max_speed.
+        force = self.robot_mass * (self.max_accel if self.dynamics == "point_mass" else
+                                   self.velocity_gain * self.max_speed)
+        _require(force < MAX_ACTUATOR_FORCE,
+                 f"max_speed * velocity_gain * robot_mass (single integrator) or max_accel * "
+                 f"robot_mass (point mass) must be below {MAX_ACTUATOR_FORCE:.0e} N, MuJoCo's "
+                 f"bound on a control, got {force:.3g} (max_speed={self.max_speed!r}, "
+                 f"max_accel={self.max_accel!r})")
         _require(self.damping is None or (is_finite_number(self.damping) and self.damping >= 0),
                  f"damping must be None or a finite number >= 0, got {self.damping!r}")
         for name in ("sense_range", "sense_clip"):

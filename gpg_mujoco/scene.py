@@ -24,7 +24,7 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
-from gpg_mujoco.config import WorldConfig
+from gpg_mujoco.config import ConfigError, WorldConfig
 
 # Contact bits: robots collide with robots and with static things (obstacles, walls);
 # static things never collide with each other; goals and the floor collide with nothing.
@@ -212,10 +212,31 @@ def _compile_cached(key: tuple) -> tuple[mujoco.MjModel, SceneLayout]:
     return model, _layout(config, model)
 
 
+def _physical_memory() -> int:
+    try:
+        return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    except (ValueError, OSError, AttributeError):  # not a POSIX system: no limit known
+        return 0
+
+
+def check_memory(config: WorldConfig) -> None:
+    """Refuse, at once, a scene that cannot fit: MuJoCo's arena grows with the square of the
+    body count (5 GB at 30,000 robots), and building 10^7 robots would allocate for minutes
+    before the machine ran out."""
+    need = _memory_bytes(config)
+    have = _physical_memory()
+    if have and need > 0.75 * have:
+        raise ConfigError(
+            f"n_robots={config.n_robots}: the scene needs an estimated {need / 2**30:.1f} GiB "
+            f"(MuJoCo's arena grows with the square of the bodies), more than 3/4 of this "
+            f"machine's {have / 2**30:.1f} GiB; use fewer robots")
+
+
 def compile_scene(config: WorldConfig) -> tuple[mujoco.MjModel, SceneLayout]:
     """Compile (once per physical configuration) and return model and layout.
 
     The returned model is shared, read-only, by every world with the same physics: a world's
     per-episode entities (robot state, obstacle poses) live in its own state arrays.
     """
+    check_memory(config)
     return _compile_cached(_physics_key(config))

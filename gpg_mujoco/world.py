@@ -43,8 +43,14 @@ _STATE = mujoco.mjtState.mjSTATE_FULLPHYSICS  # time, qpos, qvel: all a disk wor
 
 def saturate(actions: np.ndarray) -> np.ndarray:
     """Normalised actions (..., dim) scaled into the unit ball: a real actuator caps the
-    magnitude, not each axis."""
-    return actions / per_axis(np.maximum(row_norm(actions), 1.0), actions.shape[-1])
+    magnitude, not each axis. Rows too long to square (|a| > 1e150) are scaled down first,
+    so they saturate at norm 1 instead of overflowing to a zero action."""
+    d = actions.shape[-1]
+    peak = np.abs(actions).max(axis=-1)
+    huge = peak > 1e150
+    if huge.any():
+        actions = actions / per_axis(np.where(huge, peak, 1.0), d)
+    return actions / per_axis(np.maximum(row_norm(actions), 1.0), d)
 
 
 def servo_lag(config: WorldConfig) -> float:
@@ -286,7 +292,13 @@ class DiskWorld:
         return data
 
     def _check_actions(self, actions: np.ndarray) -> np.ndarray:
-        a = np.asarray(actions, dtype=np.float64)
+        if np.iscomplexobj(actions):
+            raise ValueError(f"actions must be real numbers, got complex values "
+                             f"({np.asarray(actions).dtype})")
+        try:
+            a = np.asarray(actions, dtype=np.float64)
+        except (TypeError, ValueError) as exc:
+            raise ValueError(f"actions must be an array of real numbers: {exc}") from None
         shape = (self.batch_size, self.config.n_robots, self.dim)
         if a.shape == shape[1:] and self.batch_size == 1:
             a = a[None]

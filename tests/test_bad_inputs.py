@@ -72,6 +72,9 @@ WORLD_CASES = [
     ("goals_center_scalar", {"goals": {"name": "random", "center": 5}},
      "goals: formation center"),
     ("goals_not_a_table", {"goals": 5}, "goals: a formation must be a name or a table"),
+    ("max_speed_huge", {"max_speed": 1e12}, "must be below 1e\\+09 N"),
+    ("max_accel_huge_point_mass", {"dynamics": "point_mass", "max_accel": 1e12},
+     "must be below 1e\\+09 N"),
 ]
 
 
@@ -87,6 +90,41 @@ def test_world_config_takes_numpy_integers_as_integers():
                       episode_steps=np.int64(50), dim=np.int64(2), seed=np.uint8(3))
     assert cfg.n_robots == 4 and type(cfg.n_robots) is int and type(cfg.seed) is int
     assert WorldConfig(dim=3, goals={"name": "random", "center": [0.0, 0.0, 2.0]}).dim == 3
+
+
+def test_a_scene_too_big_for_the_machine_is_refused_at_once():
+    import time
+
+    from gpg_mujoco.world import DiskWorld
+
+    start = time.perf_counter()
+    with pytest.raises(ConfigError, match=r"n_robots=10000000: the scene needs an estimated"):
+        DiskWorld(WorldConfig(n_robots=10_000_000))
+    assert time.perf_counter() - start < 1.0
+
+
+@pytest.mark.parametrize("bad, message", [
+    (np.full((1, 3, 2), 1 + 1j), "actions must be real numbers"),
+    ([[["a", "b"]] * 3], "actions must be an array of real numbers"),
+    (np.full((1, 3, 2), np.nan), "actions must be finite"),
+    (np.zeros((2, 3, 2)), "actions must have shape"),
+])
+def test_world_refuses_bad_actions(bad, message):
+    from gpg_mujoco.world import DiskWorld
+
+    world = DiskWorld(WorldConfig(n_robots=3))
+    world.reset()
+    with pytest.raises(ValueError, match=message):
+        world.step(bad)
+
+
+def test_huge_actions_saturate_at_norm_one_not_zero():
+    from gpg_mujoco.world import saturate
+
+    out = saturate(np.array([[1e200, 0.0], [1e300, 1e300], [-1e308, 0.0], [3.0, 4.0]]))
+    np.testing.assert_allclose(np.linalg.norm(out, axis=1), 1.0)
+    np.testing.assert_allclose(out[1], [2 ** -0.5, 2 ** -0.5])
+    assert out[2, 0] == -1.0
 
 
 def test_sample_formation_refuses_a_3d_center_in_2d():
