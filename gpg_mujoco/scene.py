@@ -11,6 +11,14 @@ collision pre-filter (each body's bounding volumes, built at compile time in the
 follows them. A static world geom moved through `model.geom_pos` after compiling would keep its
 compile-time bounding volume, and robot-obstacle contacts would be culled. Goals are visual-only
 world geoms, never moved in the physics model: the renderer places them in its own copy.
+
+Scenes of `DISK_CACHE_MIN_ROBOTS` robots or more are compiled once and kept as MJB files in
+`cache_dir()`: $GPG_MUJOCO_CACHE, else ~/.cache/gpg-mujoco/scenes (a 10,000-robot scene is
+32 MB, and rebuilding it takes 25 s). The directory is capped at $GPG_MUJOCO_CACHE_MAX_MB
+megabytes (default 1024): loading a scene marks it used, and after each new scene is written
+the least recently used ones are deleted until the rest fit. Only the cache's own `disks_*`
+files are counted and deleted. Clearing it (`rm -r ~/.cache/gpg-mujoco/scenes`, or the
+$GPG_MUJOCO_CACHE directory) is always safe: a missing scene is rebuilt.
 """
 
 from __future__ import annotations
@@ -164,12 +172,54 @@ def _physics_key(config: WorldConfig) -> tuple:
 
 
 DISK_CACHE_MIN_ROBOTS = 2000  # smaller scenes compile in well under a second
+CACHE_MAX_MB = 1024.0  # the scene cache's default cap ($GPG_MUJOCO_CACHE_MAX_MB overrides)
 
 
 def cache_dir() -> Path:
-    """Where compiled large scenes are kept: $GPG_MUJOCO_CACHE or ~/.cache/gpg-mujoco."""
+    """Where compiled large scenes are kept: $GPG_MUJOCO_CACHE or ~/.cache/gpg-mujoco/scenes."""
     env = os.environ.get("GPG_MUJOCO_CACHE")
     return Path(env) if env else Path.home() / ".cache" / "gpg-mujoco" / "scenes"
+
+
+def cache_max_bytes() -> int:
+    """The cache's size cap: $GPG_MUJOCO_CACHE_MAX_MB megabytes (2**20 bytes), else 1024."""
+    env = os.environ.get("GPG_MUJOCO_CACHE_MAX_MB")
+    if env is None or not env.strip():
+        return int(CACHE_MAX_MB * 2**20)
+    try:
+        mb = float(env)
+    except ValueError:
+        mb = float("nan")
+    if not (np.isfinite(mb) and mb >= 0):
+        raise ConfigError(f"GPG_MUJOCO_CACHE_MAX_MB must be a number of megabytes >= 0, "
+                          f"got {env!r}")
+    return int(mb * 2**20)
+
+
+def _evict(budget: int) -> None:
+    """Delete least recently used cache files (oldest mtime first) until the rest fit `budget`.
+
+    Another process may be reading, writing or evicting the same files: a file that vanishes
+    is skipped, and a reader that loses its file rebuilds the scene.
+    """
+    files = []
+    for f in cache_dir().glob("disks_*"):
+        try:
+            st = f.stat()
+        except OSError:
+            continue
+        files.append((st.st_mtime, st.st_size, f))
+    total = sum(size for _, size, _ in files)
+    for _, size, f in sorted(files, key=lambda t: t[:2]):
+        if total <= budget:
+            break
+        try:
+            f.unlink()
+        except FileNotFoundError:
+            pass
+        except OSError:
+            continue
+        total -= size
 
 
 def _cache_path(key: tuple) -> Path:
@@ -187,18 +237,28 @@ def _compile(config: WorldConfig) -> mujoco.MjModel:
     """
     if config.n_robots < DISK_CACHE_MIN_ROBOTS:
         return build_spec(config).compile()
+    budget = cache_max_bytes()
     path = _cache_path(_physics_key(config))
     if path.exists():
         try:
-            return mujoco.MjModel.from_binary_path(str(path))
+            model = mujoco.MjModel.from_binary_path(str(path))
         except Exception:  # a corrupt cache entry is rebuilt, never trusted
             path.unlink(missing_ok=True)
+        else:
+            try:
+                os.utime(path)  # the mtime is the last use: eviction spares it longest
+            except OSError:
+                pass
+            return model
     model = build_spec(config).compile()
+    if budget == 0:  # a cache of 0 MB keeps nothing
+        return model
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
         tmp = path.with_suffix(f".tmp{os.getpid()}")
         mujoco.mj_saveModel(model, str(tmp), None)
         os.replace(tmp, path)
+        _evict(budget)
     except OSError:
         pass  # an unwritable cache only costs time
     return model
