@@ -33,7 +33,8 @@ Reproducibility: every iteration reseeds the world RNG and the torch sampling ge
 (seed, stage, phase, iteration), so the run is a deterministic function of the spec, and a
 checkpoint only has to hold weights, optimiser state and the position in the curriculum.
 Checkpoints (`checkpoint.pt`, atomic temp-file + rename) are written after every
-`checkpoint_every` iterations; `--resume` continues after the last finished iteration.
+`checkpoint_every` iterations; `--resume` continues after the last checkpointed iteration and
+drops the log rows logged after it, which the resumed run logs again (`Logger`).
 """
 
 from __future__ import annotations
@@ -695,26 +696,41 @@ def _rng_state() -> dict[str, Any]:
 
 
 class Logger:
-    """CSV + TensorBoard scalars, one row per iteration."""
+    """CSV + TensorBoard scalars, one row per iteration (TensorBoard step = global_iter).
+
+    A run resumes after its checkpoint's `global_iter`, and a kill between checkpoints leaves
+    rows past it that the resumed run logs again: on resume, log.csv is cut back to the rows
+    up to `global_iter` (atomically) and TensorBoard purges the steps after it, so a resumed
+    run's logs equal an uninterrupted run's.
+    """
 
     FIELDS = ("global_iter", "stage", "phase", "iteration", "wall_s", "return",
               "final_coverage", "coverage_success", "strict_success", "collisions",
               "entropy", "log_std", "loss", "steps_per_s", "bc_loss", "interventions", "push")
 
-    def __init__(self, out: Path, resume: bool) -> None:
+    def __init__(self, out: Path, resume: bool, global_iter: int = 0) -> None:
         self.path = out / "log.csv"
         self.fields: tuple[str, ...] = self.FIELDS
+        rows: list[list[str]] = []
         if resume and self.path.exists():  # keep the columns the run started with
             with open(self.path, newline="") as fh:
-                header = next(csv.reader(fh), None)
-            if header:
-                self.fields = tuple(header)
-        else:
-            with open(self.path, "w", newline="") as fh:
-                csv.writer(fh).writerow(self.FIELDS)
+                rows = list(csv.reader(fh))
+            if rows and rows[0]:
+                self.fields = tuple(rows[0])
+        if "global_iter" in self.fields:
+            col = self.fields.index("global_iter")
+            kept = [r for r in rows[1:] if len(r) > col and r[col].isdigit()
+                    and int(r[col]) <= global_iter]
+        else:  # one row per finished iteration, in order
+            kept = rows[1:1 + global_iter]
+        tmp = self.path.with_name(f".{self.path.name}.{os.getpid()}")
+        with open(tmp, "w", newline="") as fh:
+            csv.writer(fh).writerows([list(self.fields), *kept])
+        os.replace(tmp, self.path)
         try:
             from torch.utils.tensorboard import SummaryWriter
-            self.tb = SummaryWriter(str(out / "tb"))
+            # Readers drop the events of earlier files at steps >= purge_step.
+            self.tb = SummaryWriter(str(out / "tb"), purge_step=global_iter + 1)
         except Exception:  # tensorboard missing: CSV only
             self.tb = None
 
@@ -798,7 +814,7 @@ def train(stages: list[TrainConfig], out: str | os.PathLike[str], resume: bool =
             raise ValueError(f"--init {init_policy} has policy.squash = {init_squash} but the "
                              f"spec says {pcfg.squash}; set policy.squash to match")
         policy.load_state_dict(loaded.state_dict())
-    logger = Logger(out, resume=resume)
+    logger = Logger(out, resume=resume, global_iter=pos["global_iter"])
     t_start = time.perf_counter()
     done_this_call = 0
 

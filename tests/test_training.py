@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import time
 
 import numpy as np
 import pytest
@@ -431,6 +432,42 @@ def test_kill_resume_equivalence(tmp_path):
     assert all(torch.equal(wf[k], wp[k]) for k in wf)
     rows = (tmp_path / "part" / "log.csv").read_text().strip().splitlines()
     assert len(rows) == 1 + 4  # header + every iteration exactly once
+
+
+def logged(run) -> tuple[list[dict], dict]:
+    """log.csv's rows without the wall-clock columns, and every TensorBoard scalar series as
+    (step, value) pairs as TensorBoard reads them (later files purge what they restart)."""
+    import csv
+
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    with open(run / "log.csv", newline="") as fh:
+        rows = [{k: v for k, v in r.items() if k not in ("wall_s", "steps_per_s")}
+                for r in csv.DictReader(fh)]
+    tb = EventAccumulator(str(run / "tb"))
+    tb.Reload()
+    series = {tag: [(e.step, e.value) for e in tb.Scalars(tag)]
+              for tag in tb.Tags()["scalars"] if not tag.endswith(("/wall_s", "/steps_per_s"))}
+    return rows, series
+
+
+def test_resumed_logs_equal_an_uninterrupted_runs(tmp_path):
+    """Kills between checkpoints (checkpoint_every = 2): before the first checkpoint, and one
+    iteration after one; the resumed run's log.csv and TensorBoard scalars hold each
+    iteration once, in order, as the uninterrupted run's do."""
+    spec = tiny_spec(iterations=3, checkpoint_every=2,
+                     imitation={"iterations": 2, "epochs": 1})
+    stages = load_spec(spec)
+    train(stages, tmp_path / "whole", progress=False)
+    for stop in (1, 3, None):  # global iterations 1 | 1, 2 (checkpoint), 3 | 3, 4, 5
+        # TensorBoard reads event files in name order, whose first key is the second the
+        # writer started: a real restart is seconds later, these are not.
+        time.sleep(1.0 - time.time() % 1.0)
+        train(stages, tmp_path / "part", resume=True, progress=False, max_iterations=stop)
+    whole, part = logged(tmp_path / "whole"), logged(tmp_path / "part")
+    assert [r["global_iter"] for r in part[0]] == ["1", "2", "3", "4", "5"]
+    assert part[0] == whole[0]
+    assert part[1] == whole[1] and [s for s, _ in part[1]["pg/loss"]] == [3, 4, 5]
 
 
 def test_corrupt_checkpoint_is_clear_error(tmp_path):
