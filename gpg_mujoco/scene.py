@@ -62,8 +62,9 @@ class SceneLayout:
 def _memory_bytes(config: WorldConfig) -> int:
     """Arena memory sized to the scene: MuJoCo's default over-allocates by ~50x at N=1000."""
     bodies = config.n_robots + config.n_obstacles
-    # Contacts: a robot touches at most ~6 neighbours; budget 8 contacts per robot.
-    contacts = 8 * bodies + 64
+    # Contacts: a disk touches at most 6 equal disks (12 spheres in 3-D), soft contacts a few
+    # more in a squeeze; each contact is counted by both bodies, so half that per body.
+    contacts = (8 if config.dim == 2 else 14) * bodies + 64
     # The broadphase allocates ~4 bytes per body pair (measured: 16 MB at 2,000 bodies).
     return int(2 << 20) + bodies * 1024 + contacts * 2048 + 5 * (bodies + 1) ** 2
 

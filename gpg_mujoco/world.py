@@ -39,6 +39,8 @@ from gpg_mujoco.scene import compile_scene
 
 _MAX_OBSTACLE_TRIES = 50
 _STATE = mujoco.mjtState.mjSTATE_FULLPHYSICS  # time, qpos, qvel: all a disk world carries
+_FATAL_WARNINGS = (mujoco.mjtWarning.mjWARN_CONTACTFULL, mujoco.mjtWarning.mjWARN_CNSTRFULL,
+                   mujoco.mjtWarning.mjWARN_BADCTRL)
 
 
 def saturate(actions: np.ndarray) -> np.ndarray:
@@ -332,10 +334,23 @@ class DiskWorld:
     def simulate(self) -> np.ndarray:
         """The physics of one control step from the current state and controls, without
         committing it: (B, control_substeps, nstate) states after each physics step. `step`
-        calls it; benchmarks time it alone."""
+        calls it; benchmarks time it alone.
+
+        MuJoCo drops contacts or constraints silently (with a warning) when its arena is
+        full, and zeroes a control it finds bad: robots would pass through each other or
+        freeze. Either is refused here rather than measured."""
         self._rollout.rollout(self._models, self._scratch, self._state, self._control,
                               control_spec=self._control_spec, skip_checks=True,
                               nstep=self.config.control_substeps, state=self._path)
+        for data in self._scratch:
+            for kind in _FATAL_WARNINGS:
+                if data.warning[kind].number:
+                    raise RuntimeError(
+                        f"MuJoCo warning {kind.name} in a control step (a "
+                        f"{self.config.n_robots}-robot scene, arena "
+                        f"{self.model.narena / 2**20:.0f} MiB): the physics would silently "
+                        f"drop contacts or controls, so the episode is not measured; "
+                        f"report it with the task and N")
         return self._path
 
     def step(self, actions: np.ndarray) -> StepResult:

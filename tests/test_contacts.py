@@ -149,3 +149,20 @@ def test_obstacles_are_solid_at_every_physics_step(dynamics, batch_size):
     assert touched.all() and (res.info["episode_collided_pairs"] >= 4).all()
     limit = 1.5 * c.max_speed * c.physics_timestep
     assert deepest < limit, f"a robot sank {deepest * 1000:.1f} mm into an obstacle"
+
+
+def test_a_full_mujoco_arena_is_refused_not_measured(monkeypatch):
+    # MuJoCo drops constraints (with only a warning) when its arena is full: robots would
+    # then pass through each other. The world refuses to go on.
+    from gpg_mujoco import scene
+
+    monkeypatch.setattr(scene, "_memory_bytes", lambda config: 60_000)
+    scene._compile_cached.cache_clear()
+    try:
+        w = DiskWorld(WorldConfig(n_robots=30, density=5.0))
+        w.reset()
+        with pytest.raises(RuntimeError, match="mjWARN_CNSTRFULL"):
+            for _ in range(60):
+                w.step(-w.positions[0])
+    finally:
+        scene._compile_cached.cache_clear()
