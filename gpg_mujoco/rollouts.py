@@ -7,6 +7,10 @@ chunks and in whatever order they finish: `InProcessRollouts` steps them one aft
 in this process, `RayRollouts` gives each Ray actor a fixed share of the chunks, sends it the
 weights once per iteration and gathers the chunks in order. The learner stays in the driver.
 
+Because a chunk is a pure function of (weights, chunk seed), a Ray actor that dies (a crash,
+the OOM killer, a lost node) is restarted by Ray, which re-runs the lost `collect` on it: the
+run goes on with the trajectories it would have had (up to `ACTOR_RESTARTS` per actor).
+
 Ray is imported only by `RayRollouts` (`pip install .[ray]`).
 """
 
@@ -46,6 +50,7 @@ EXPERTS = {  # name -> f(world, **expert_kwargs) -> normalised actions (B, N, di
     "local_greedy_vo": lambda world, **kw: local_greedy_vo_expert(world, **kw),
 }
 BACKENDS = ("inprocess", "ray")
+ACTOR_RESTARTS = 3  # per Ray rollout actor and stage; one more death ends the run
 
 
 def supports_robot_credit(config: Any) -> bool:
@@ -296,7 +301,12 @@ class InProcessRollouts:
 
 
 class _RolloutWorker:
-    """A Ray actor: owns the worlds of its chunks and a private copy of the policy."""
+    """A Ray actor: owns the worlds of its chunks and a private copy of the policy.
+
+    It keeps no state between calls that the trajectories depend on (each `collect` loads the
+    weights and reseeds the worlds), so a restarted one, built afresh from the same arguments,
+    returns the same chunks.
+    """
 
     def __init__(self, chunks: list[Chunk], policy: torch.nn.Module, n_chunks: int,
                  seed: int, extras: tuple[str, ...] = (),
@@ -321,12 +331,16 @@ class _RolloutWorker:
 class RayRollouts:
     """Chunks spread round-robin over `actors` Ray actors; weights sent once per iteration.
 
-    Connects to RAY_ADDRESS when set, else starts (or reuses) a local Ray.
+    Connects to RAY_ADDRESS when set, else starts (or reuses) a local Ray. Each actor may be
+    restarted `restarts` times, and a `collect` it was running when it died is re-run on it.
     """
+
+    worker_class: type = _RolloutWorker
 
     def __init__(self, chunks: list[Chunk], policy: torch.nn.Module, actors: int = 2,
                  seed: int = 0, extras: tuple[str, ...] = (),
-                 safety: dict[str, Any] | None = None) -> None:
+                 safety: dict[str, Any] | None = None, restarts: int = ACTOR_RESTARTS
+                 ) -> None:
         try:
             import ray
         except ImportError as exc:  # pragma: no cover - depends on the extra
@@ -339,7 +353,8 @@ class RayRollouts:
                      log_to_driver=False)
         self.chunks = chunks
         actors = min(actors, len(chunks))
-        worker = ray.remote(num_cpus=1)(_RolloutWorker)
+        worker = ray.remote(num_cpus=1, max_restarts=restarts,
+                            max_task_retries=restarts)(self.worker_class)
         self.shares = [chunks[a::actors] for a in range(actors)]
         self.actors = [worker.remote(share, copy.deepcopy(policy), len(chunks), seed,
                                      tuple(extras), safety)

@@ -2,13 +2,22 @@
 
 from __future__ import annotations
 
+import os
+import sys
+
 import numpy as np
 import pytest
 import torch
 
 from gpg_mujoco.evaluation import load_task
 from gpg_mujoco.policy import PolicyConfig, build_policy, load_policy
-from gpg_mujoco.rollouts import InProcessRollouts, make_backend, plan_chunks
+from gpg_mujoco.rollouts import (
+    InProcessRollouts,
+    RayRollouts,
+    _RolloutWorker,
+    make_backend,
+    plan_chunks,
+)
 from gpg_mujoco.training import load_spec, train
 
 torch.set_num_threads(1)
@@ -100,6 +109,47 @@ def test_training_on_ray_gives_the_same_weights(local_ray, tmp_path):
     a = train(load_spec(spec), tmp_path / "a", progress=False)
     b = train(load_spec(spec), tmp_path / "b", progress=False, backend="ray", actors=2)
     wa, wb = load_policy(a)[0].state_dict(), load_policy(b)[0].state_dict()
+    assert all(torch.equal(wa[k], wb[k]) for k in wa)
+
+
+class _DiesOnce(_RolloutWorker):
+    """A rollout actor whose process exits, as a crash would, in the middle of iteration 1's
+    collect, once: the first actor to remove the file `flag` dies."""
+
+    flag = ""
+
+    def collect(self, weights, seed, *args, **kwargs):
+        if seed[-1] == 1:
+            try:
+                os.remove(self.flag)
+            except FileNotFoundError:
+                pass
+            else:
+                os._exit(1)
+        return super().collect(weights, seed, *args, **kwargs)
+
+
+def test_training_on_ray_survives_a_dead_actor(local_ray, tmp_path, monkeypatch):
+    """An actor dies mid-iteration: Ray restarts it and re-runs its chunks, and the run ends
+    with the weights of an undisturbed one."""
+    from ray import cloudpickle
+
+    spec = {"defaults": {"task": "disks/single_integrator_3", "batch_episodes": 4,
+                         "rollout_chunks": 2, "episode_steps": 5, "iterations": 3,
+                         "seed": 4, "policy": {"kind": "gnn", "hidden": [8], "taps": 2}}}
+    calm = train(load_spec(spec), tmp_path / "calm", progress=False)
+    flag = tmp_path / "die"
+    flag.touch()
+    monkeypatch.setattr(_DiesOnce, "flag", str(flag))
+    monkeypatch.setattr(RayRollouts, "worker_class", _DiesOnce)
+    cloudpickle.register_pickle_by_value(sys.modules[__name__])  # the actor is this file's
+    try:
+        hit = train(load_spec(spec), tmp_path / "hit", progress=False, backend="ray",
+                    actors=2)
+    finally:
+        cloudpickle.unregister_pickle_by_value(sys.modules[__name__])
+    assert not flag.exists()  # an actor did die
+    wa, wb = load_policy(calm)[0].state_dict(), load_policy(hit)[0].state_dict()
     assert all(torch.equal(wa[k], wb[k]) for k in wa)
 
 
