@@ -42,6 +42,7 @@ the backup (the paper penalises every intervention during training).
 from __future__ import annotations
 
 import inspect
+import math
 from collections.abc import Callable
 from typing import Any
 
@@ -110,14 +111,27 @@ class VOSafetyLayer:
                  penalty: float = 0.0, gain: float = 4.0, drag_feedforward: bool = True,
                  max_neighbors: int = 10, symmetry_bias: float = 0.2,
                  max_passes: int = 4, lag_compensation: bool = True) -> None:
-        if not horizon > 0:
-            raise ValueError(f"horizon must be > 0, got {horizon!r}")
-        if radius_margin < 0:
-            raise ValueError(f"radius_margin must be >= 0, got {radius_margin!r}")
-        if penalty < 0:
-            raise ValueError(f"penalty must be >= 0, got {penalty!r}")
-        if int(max_passes) < 1:
-            raise ValueError(f"max_passes must be >= 1, got {max_passes!r}")
+        def number(v: Any) -> bool:
+            return isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
+
+        def count(v: Any) -> bool:
+            return isinstance(v, int) and not isinstance(v, bool) and v >= 1
+
+        for name, value, ok, allowed in (
+                ("horizon", horizon, number(horizon) and horizon > 0, "a number > 0 (s)"),
+                ("radius_margin", radius_margin, number(radius_margin) and radius_margin >= 0,
+                 "a number >= 0"),
+                ("penalty", penalty, number(penalty) and penalty >= 0, "a number >= 0"),
+                ("gain", gain, number(gain) and gain > 0, "a number > 0 (1/s)"),
+                ("symmetry_bias", symmetry_bias, number(symmetry_bias), "a finite number"),
+                ("max_neighbors", max_neighbors, count(max_neighbors), "an integer >= 1"),
+                ("max_passes", max_passes, count(max_passes), "an integer >= 1"),
+                ("drag_feedforward", drag_feedforward, isinstance(drag_feedforward, bool),
+                 "true or false"),
+                ("lag_compensation", lag_compensation, isinstance(lag_compensation, bool),
+                 "true or false")):
+            if not ok:
+                raise ValueError(f"vo option {name} must be {allowed}, got {value!r}")
         self.base = base_controller
         self.horizon = float(horizon)
         self.radius_margin = float(radius_margin)

@@ -354,7 +354,7 @@ def test_risk_passes_reuse_pairs_and_skip_known_robots(monkeypatch, dense_max):
         assert full.any() and not full.all()
         np.testing.assert_array_equal(layer.at_risk(FakeWorld, v, cache), full)
         np.testing.assert_array_equal(layer.at_risk(FakeWorld, v, cache, known), full | known)
-    with pytest.raises(ValueError, match="max_passes must be >= 1"):
+    with pytest.raises(ValueError, match="max_passes must be an integer >= 1"):
         VOSafetyLayer(None, max_passes=0)
 
 
