@@ -65,9 +65,11 @@ def _pair_sq_dist(path: np.ndarray, i: np.ndarray, j: np.ndarray) -> np.ndarray:
     return out
 
 
-def _onsets(inside: np.ndarray) -> np.ndarray:
-    """(S + 1, ...) contact states of consecutive physics steps -> onsets per entry (...)."""
-    return (inside[1:] & ~inside[:-1]).sum(axis=0)
+def _onsets(inside: np.ndarray, axis: int = 1) -> np.ndarray:
+    """Contact states of consecutive physics steps along `axis` -> onsets per entry."""
+    now, before = [slice(None)] * inside.ndim, [slice(None)] * inside.ndim
+    now[axis], before[axis] = slice(1, None), slice(None, -1)
+    return (inside[tuple(now)] & ~inside[tuple(before)]).sum(axis=axis)
 
 
 def _candidates(start: np.ndarray, reach: float) -> tuple[np.ndarray, np.ndarray]:
@@ -83,14 +85,13 @@ def count_step(config: WorldConfig, path: np.ndarray, obstacles: np.ndarray) -> 
     path: (B, S + 1, N, d) positions at the step's start and after each of its S physics steps;
     obstacles: (B, K, d).
     """
-    b, s1, n, _ = path.shape
+    b, _, n, _ = path.shape
     contact = 2 * config.robot_radius - config.collision_tolerance
     robot_onsets = np.zeros(b, dtype=np.int64)
     per_robot = np.zeros((b, n), dtype=np.int64)
     if n <= DENSE_MAX:  # every pair of every episode in one array: (B, S + 1, P)
         i, j = np.triu_indices(n, 1)
-        onset = _onsets((_pair_sq_dist(path, i, j) < contact * contact)
-                        .transpose(1, 0, 2))                               # (B, P)
+        onset = _onsets(_pair_sq_dist(path, i, j) < contact * contact)       # (B, P)
         robot_onsets = onset.sum(axis=1)
         rows = (np.arange(b) * n)[:, None]
         per_robot += np.bincount((rows + i).ravel(), onset.ravel(), b * n).reshape(b, n) \
@@ -103,8 +104,9 @@ def count_step(config: WorldConfig, path: np.ndarray, obstacles: np.ndarray) -> 
         moved = np.sqrt(_sq_dist(path, path[:, :1]).max(axis=(1, 2)))      # (B,) D
         pairs = [np.zeros(0, dtype=np.int64)] * b
         for e in range(b):
+            # The tree compares rounded distances: a hair of slack keeps every candidate.
             i, j = _candidates(path[e, 0], contact + 2 * moved[e] + 1e-9)
-            onset = _onsets(_pair_sq_dist(path[e], i, j) < contact * contact)
+            onset = _onsets(_pair_sq_dist(path[e], i, j) < contact * contact, axis=0)
             if onset.any():
                 robot_onsets[e] = onset.sum()
                 per_robot[e] = (np.bincount(i, onset, minlength=n)
@@ -114,7 +116,7 @@ def count_step(config: WorldConfig, path: np.ndarray, obstacles: np.ndarray) -> 
     if k:
         reach = config.robot_radius + config.obstacle_radius - config.collision_tolerance
         d2 = _sq_dist(path[:, :, :, None, :], obstacles[:, None, None, :, :])  # (B,S+1,N,K)
-        onset = _onsets((d2 < reach * reach).transpose(1, 0, 2, 3))           # (B, N, K)
+        onset = _onsets(d2 < reach * reach)                                   # (B, N, K)
         obstacle_onsets = onset.sum(axis=(1, 2))
         per_robot += onset.sum(axis=2)
         obstacle_pairs = onset > 0
