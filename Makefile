@@ -5,7 +5,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: setup demo test lint bench clean
+.PHONY: setup demo stills test lint bench clean
 
 $(STAMP): pyproject.toml
 	$(PY) -m venv $(VENV)
@@ -20,6 +20,11 @@ setup: $(STAMP)
 
 demo: $(STAMP)
 	MUJOCO_GL=$${MUJOCO_GL:-egl} $(BIN)/gpg-mujoco demo
+
+# The README's stills: the demo's last frames, copied on purpose (the demo never writes them).
+stills: demo
+	cp videos/block_to_word.png videos/line_to_circle.png videos/quadrotors_cube.png \
+		videos/quadrotors_word_w.png docs/images/
 
 test: $(STAMP)
 	$(BIN)/ruff check .

@@ -14,7 +14,8 @@
 
 The policy, trained on small teams, then drives larger swarms unchanged (it is local and
 permutation equivariant). For each demo task it writes `videos/<task>.mp4`, the last frame as
-`videos/<task>.png` (for the README) and a small looping `videos/<task>.gif`, and prints the
+`videos/<task>.png` (`make stills` copies those into the README's `docs/images/`; the demo
+itself leaves the tracked tree alone) and a small looping `videos/<task>.gif`, and prints the
 paths and the coverage reached. With the defaults (480x480, a frame every 3 control steps
 played at 20 fps, i.e. 3x real time) block_to_word takes well under a minute on 2 CPU cores.
 """
