@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 from pathlib import Path
 
 import torch
@@ -90,6 +91,8 @@ def row(name: str, ev: dict) -> dict:
 
 
 def _ci(v: dict, digits: int = 2) -> str:
+    if not math.isfinite(v["mean"]):  # no episode got there (time to goals)
+        return "-"
     lo, hi = v["ci95"]
     return f"{v['mean']:.{digits}f} [{lo:.{digits}f}, {hi:.{digits}f}]"
 
