@@ -32,7 +32,7 @@ class DisksEnvironment(dm_env.Environment):
 
     @property
     def physics(self) -> DiskWorld:
-        """The underlying world (model, data, goals), e.g. for rendering."""
+        """The underlying world (model, per-episode state, goals), e.g. for rendering."""
         return self.world
 
     def _obs(self, obs: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
