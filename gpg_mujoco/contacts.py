@@ -25,10 +25,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 from gpg_mujoco.config import WorldConfig
-from gpg_mujoco.observation import DENSE_MAX
+from gpg_mujoco.observation import DENSE_MAX, kdtree
 
 
 @dataclass
@@ -74,7 +73,7 @@ def _onsets(inside: np.ndarray, axis: int = 1) -> np.ndarray:
 
 def _candidates(start: np.ndarray, reach: float) -> tuple[np.ndarray, np.ndarray]:
     """The robot pairs (i < j) of one large episode closer than `reach` at the step's start."""
-    pairs = cKDTree(start).query_pairs(reach, output_type="ndarray").astype(np.int64)
+    pairs = kdtree(start).query_pairs(reach, output_type="ndarray").astype(np.int64)
     pairs = pairs.reshape(-1, 2)
     return pairs.min(axis=1), pairs.max(axis=1)
 

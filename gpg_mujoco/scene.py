@@ -55,7 +55,6 @@ class SceneLayout:
     n_obstacles: int
     robot_geoms: np.ndarray        # (N,) geom ids of the robot disks
     goal_geoms: np.ndarray         # (N,) geom ids of the goal markers (world body)
-    obstacle_geoms: np.ndarray     # (K,) geom ids of the obstacle disks
     obstacle_mocap: np.ndarray     # (K,) mocap ids of the obstacle bodies
 
 
@@ -81,7 +80,6 @@ def _layout(config: WorldConfig, model: mujoco.MjModel) -> SceneLayout:
     return SceneLayout(n_robots=config.n_robots, n_obstacles=k,
                        robot_geoms=ids(geom, "robot_{}_disk", config.n_robots),
                        goal_geoms=ids(geom, "goal_{}_marker", config.n_robots),
-                       obstacle_geoms=ids(geom, "obstacle_{}_disk", k),
                        obstacle_mocap=model.body_mocapid[ids(body, "obstacle_{}", k)])
 
 

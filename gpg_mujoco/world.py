@@ -369,15 +369,14 @@ class DiskWorld:
         nu = self.model.nu
         self._control[:, :, :nu] = self._ctrl.reshape(b, 1, nu)
         start = self._qpos.copy()
-        self.simulate()
-        self._state[:] = self._path[:, -1]
+        states = self.simulate()
+        self._state[:] = states[:, -1]
         self.steps += 1
 
         path = np.empty((b, cfg.control_substeps + 1, n, d))
         path[:, 0] = start
-        path[:, 1:] = self._path[:, :, 1:1 + n * d].reshape(b, -1, n, d)  # substep_positions
-        pos, vel = self._qpos.copy(), self._qvel.copy()
-        unstable = ~(np.isfinite(self._path).all(axis=(1, 2)))
+        path[:, 1:] = states[:, :, 1:1 + n * d].reshape(b, -1, n, d)  # substep_positions
+        unstable = ~np.isfinite(states).all(axis=(1, 2))
         unstable |= np.abs(path).max(axis=(1, 2, 3), initial=0.0) > 1e6
         if unstable.any():
             # Park the episode where the step began; it ends flagged and waits for a reset.
@@ -385,8 +384,8 @@ class DiskWorld:
             self._qvel[unstable] = 0.0
             self._ctrl[unstable] = 0.0
             path[unstable] = start[unstable][:, None]
-            pos[unstable], vel[unstable] = start[unstable], 0.0
         self._unstable |= unstable
+        pos, vel = self._qpos.copy(), self._qvel.copy()
 
         contacts = ct.count_step(cfg, path, self.obstacles)
         self._count_first_touches(contacts)
