@@ -148,6 +148,7 @@ def test_tilt_beyond_limit_is_a_crash():
     w.reset()
     ang = math.radians(85)                  # past crash_tilt_deg = 80
     w._qpos[0, 3:] = [math.cos(ang / 2), math.sin(ang / 2), 0.0, 0.0]
+    w._push([0])
     r = w.step(np.zeros((1, 2, 3)))
     assert w.crash_kind[0] == "tilt" and not w.crashed[1]
     assert r.info["crashes_tilt"][0] == 1
@@ -164,6 +165,32 @@ def test_column_contact_is_a_crash():
     for _ in range(30):
         w.step(u)
     assert w.crash_kind[0] == "column" and not w.crashed[1]
+
+
+@pytest.mark.parametrize("actuation", ["wrench", "orientation"])
+def test_an_episode_is_bit_identical_alone_and_in_any_batch(actuation):
+    # Gusts and jittered pads draw from the episode's own stream; everybody then flies into
+    # the fleet's centre, so the episode runs through robot-robot contacts and crashes.
+    c = QuadrotorConfig.from_dict({
+        "n_robots": 4, "sense_robots": 2, "degree": 2, "episode_steps": 1000,
+        "starts": {"name": "grid", "spacing": 1.0}, "pad_jitter": 0.2, "gust_std": 0.05,
+        "goals": {"name": "random", "center": [0.0, 0.0, 2.0]}, "actuation": actuation})
+    runs = []
+    for b, slot in ((1, 0), (3, 2)):
+        w = QuadrotorWorld(c, batch_size=b, seed=5)
+        for _ in range(3 if b == 1 else 1):      # alone: episode 2 is the third reset
+            w.reset()
+        path, kinds = [w.positions[slot]], []
+        for _ in range(25):
+            centre = w.positions.mean(axis=1, keepdims=True)
+            w.step(centre - w.positions)
+            path.append(w.positions[slot])
+        kinds = w.crash_kind.reshape(b, -1)[slot].tolist()
+        runs.append((np.array(path), kinds, w.takeoff_time[slot], w.goals[slot].copy()))
+    assert "robot" in runs[1][1]                  # the test runs through contacts
+    np.testing.assert_array_equal(runs[1][0], runs[0][0])
+    assert runs[1][1:3] == runs[0][1:3]
+    np.testing.assert_array_equal(runs[1][3], runs[0][3])
 
 
 def test_coverage_reward_counts_goals_reached_by_flying_robots():

@@ -1,4 +1,8 @@
-"""The batched quadrotor world: B episodes of N quadrotors in one MuJoCo model.
+"""The batched quadrotor world: B independent episodes of N quadrotors.
+
+Each episode has its own MjData of one compiled arena and its own random stream (layout,
+pad jitter, gusts), so an episode is the same whichever batch it runs in: one model shared
+by several arenas would couple them through the constraint solver.
 
 Per control step (`world.control_timestep`, default 10 Hz) the policy's normalised action
 u (B, N, 3) becomes a desired acceleration a = u max_accel (minus the point-mass world's drag
@@ -51,7 +55,8 @@ _FAR = 1e6
 
 
 class QuadrotorWorld:
-    """B quadrotor episodes of one task in one compiled model (reset() resets all of them).
+    """B quadrotor episodes of one task (reset() resets all of them); episode k after
+    `seed_episodes(seed)` is laid out from the generator seeded (*seed, k).
 
     `goals` (N, 3) / `starts` (N, 2: ground pads), when given, replace the formations.
     """
@@ -67,13 +72,15 @@ class QuadrotorWorld:
         self.n = n = wc.n_robots
         self.dim = 3
         self.model, self.scene = compile_scene(
-            self.preset, n, b, robot_radius=wc.robot_radius, goal_radius=wc.goal_radius,
+            self.preset, n, 1, robot_radius=wc.robot_radius, goal_radius=wc.goal_radius,
             physics_timestep=wc.physics_timestep, arena_spacing=config.arena_spacing,
             n_columns=config.n_columns, column_radius=config.column_radius,
             column_height=config.column_height, actuation=config.actuation)
-        self.data = mujoco.MjData(self.model)
+        self._datas = [mujoco.MjData(self.model) for _ in range(b)]
+        self.data = self._datas[0]            # episode 0's physics: what the renderer draws
         self.layout = ObservationLayout.from_config(wc)
-        self.rng = np.random.default_rng(wc.seed if seed is None else seed)
+        self.seed_episodes(wc.seed if seed is None else seed)
+        self._rngs = [np.random.default_rng(0) for _ in range(b)]  # set per episode by reset
         self._fixed_goals = None if goals is None else validate_positions(
             goals, n, wc.goal_separation, name="goals", dim=3)
         self._fixed_starts = None if starts is None else validate_positions(
@@ -81,17 +88,21 @@ class QuadrotorWorld:
 
         bn = b * n
         body0 = int(self.scene.body_ids[0, 0])
-        assert np.array_equal(self.scene.body_ids.ravel(), body0 + np.arange(bn))
-        self._qpos = self.data.qpos[:7 * bn].reshape(bn, 7)
-        self._qvel = self.data.qvel[:6 * bn].reshape(bn, 6)
-        self._xfrc = self.data.xfrc_applied[body0:body0 + bn]
-        self._offsets = np.repeat(self.scene.arena_offsets, n, axis=0)     # (BN, 3)
-        # geom id -> flat robot index (hull geoms), and the kinds of the other colliders.
+        assert np.array_equal(self.scene.body_ids.ravel(), body0 + np.arange(n))
+        # The world's (BN, .) state arrays, copied to and from each episode's MjData around
+        # its steps (_push / _pull): the inner loop stays vectorised over the whole batch.
+        self._qpos = np.zeros((bn, 7))
+        self._qvel = np.zeros((bn, 6))
+        self._xfrc = np.zeros((bn, 6))
+        self._d_qpos = [d.qpos[:7 * n].reshape(n, 7) for d in self._datas]
+        self._d_qvel = [d.qvel[:6 * n].reshape(n, 6) for d in self._datas]
+        self._d_xfrc = [d.xfrc_applied[body0:body0 + n] for d in self._datas]
+        self._offset = self.scene.arena_offsets[0]
+        # geom id -> robot index in its episode (hull geoms), and the kinds of the others.
         self._geom_robot = np.full(self.model.ngeom, -1, dtype=np.int64)
-        for e in range(b):
-            for i in range(n):
-                gid = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_GEOM, f"quad_{e}_{i}_hull")
-                self._geom_robot[gid] = e * n + i
+        for i in range(n):
+            gid = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_GEOM, f"quad_0_{i}_hull")
+            self._geom_robot[gid] = i
         self._floor_geom = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_GEOM, "floor")
 
         p = self.preset
@@ -136,7 +147,7 @@ class QuadrotorWorld:
     @property
     def positions(self) -> np.ndarray:
         """(B, N, 3) robot positions in each arena's frame (a copy)."""
-        return (self._qpos[:, :3] - self._offsets).reshape(self.batch_size, self.n, 3)
+        return (self._qpos[:, :3] - self._offset).reshape(self.batch_size, self.n, 3)
 
     @property
     def velocities(self) -> np.ndarray:
@@ -162,12 +173,12 @@ class QuadrotorWorld:
         return self.world_config.control_timestep
 
     # Layouts -------------------------------------------------------------------------
-    def _sample_goals(self) -> np.ndarray:
+    def _sample_goals(self, rng: np.random.Generator) -> np.ndarray:
         wc, cfg, n = self.world_config, self.config, self.n
         if self._fixed_goals is not None:
             return self._fixed_goals.copy()
         spec = wc.goals
-        kw = dict(rng=self.rng, min_separation=wc.goal_separation,
+        kw = dict(rng=rng, min_separation=wc.goal_separation,
                   default_scale=wc.default_scale)
         if spec.name in ("cube",) or (spec.name == "random" and cfg.goal_plane == "horizontal"):
             goals = sample_formation(spec, n, dim=3, **kw)
@@ -185,23 +196,24 @@ class QuadrotorWorld:
             goals[:, 2] += cfg.min_goal_altitude - low
         return goals
 
-    def _sample_pads(self) -> np.ndarray:
+    def _sample_pads(self, rng: np.random.Generator) -> np.ndarray:
         wc = self.world_config
         if self._fixed_starts is not None:
             return self._fixed_starts.copy()
         spec = wc.starts
         pads = sample_formation(FormationSpec(spec.name, spec.scale, tuple(spec.center[:2]),
-                                              dict(spec.params)), self.n, rng=self.rng,
+                                              dict(spec.params)), self.n, rng=rng,
                                 min_separation=wc.start_separation,
                                 default_scale=wc.default_scale, dim=2)
         jitter = self.config.pad_jitter
         if jitter > 0:
-            pads = pads + self.rng.uniform(-jitter, jitter, size=pads.shape)
+            pads = pads + rng.uniform(-jitter, jitter, size=pads.shape)
             pads = validate_positions(pads, self.n, wc.start_separation,
                                       name="starts (after pad_jitter)", dim=2)
         return pads
 
-    def _sample_columns(self, goals: np.ndarray, pads: np.ndarray) -> np.ndarray:
+    def _sample_columns(self, goals: np.ndarray, pads: np.ndarray,
+                        rng: np.random.Generator) -> np.ndarray:
         cfg, wc = self.config, self.world_config
         k = cfg.n_columns
         if k == 0:
@@ -211,7 +223,7 @@ class QuadrotorWorld:
         clear = cfg.column_radius + 2 * wc.robot_radius + 0.1
         placed: list[np.ndarray] = []
         for _ in range(200):
-            for c in self.rng.uniform(lo, hi, size=(4 * k, 2)):
+            for c in rng.uniform(lo, hi, size=(4 * k, 2)):
                 if np.min(np.linalg.norm(pts - c, axis=1)) < clear:
                     continue
                 if placed and np.min(np.linalg.norm(np.array(placed) - c, axis=1)) < (
@@ -224,31 +236,50 @@ class QuadrotorWorld:
                           f"{cfg.column_radius} clear of goals and pads; lower n_columns")
 
     # Episodes ------------------------------------------------------------------------
-    def seed_episodes(self, seed: int | list[int]) -> None:
-        """Restart the world's one random stream (layouts, pad jitter, gusts) from `seed`.
+    def seed_episodes(self, seed: int | list[int] | tuple[int, ...]) -> None:
+        """Number the episodes reset from now on 0, 1, ... under `seed` (an int >= 0 or a
+        sequence of them): episode k's layout and gusts come from the generator (*seed, k)."""
+        values = list(seed) if isinstance(seed, list | tuple | np.ndarray) else [seed]
+        if not values or not all(isinstance(v, int | np.integer) and not isinstance(v, bool)
+                                 and v >= 0 for v in values):
+            raise ValueError(f"seed must be an integer >= 0 or a sequence of them, got {seed!r}")
+        self._seed = [int(v) for v in values]
+        self._episodes_started = 0
 
-        Unlike the disk world, the quadrotors' episodes share that stream and one compiled
-        model, so an episode here depends on its batch."""
-        self.rng = np.random.default_rng(seed)
+    def _push(self, episodes: np.ndarray | range) -> None:
+        """World state arrays -> the episodes' MjData."""
+        n = self.n
+        for e in episodes:
+            self._d_qpos[e][:] = self._qpos[e * n:(e + 1) * n]
+            self._d_qvel[e][:] = self._qvel[e * n:(e + 1) * n]
+
+    def _pull(self, episodes: np.ndarray | range) -> None:
+        """The episodes' MjData -> world state arrays."""
+        n = self.n
+        for e in episodes:
+            self._qpos[e * n:(e + 1) * n] = self._d_qpos[e]
+            self._qvel[e * n:(e + 1) * n] = self._d_qvel[e]
 
     def reset(self) -> dict[str, np.ndarray]:
         """New layouts for every episode, scripted take-off, then the first observation."""
         cfg, wc = self.config, self.world_config
         b, n = self.batch_size, self.n
-        mujoco.mj_resetData(self.model, self.data)
         self._reset_state()
-        for e in range(b):
-            goals = self._sample_goals()
-            pads = self._sample_pads()
+        off = self._offset
+        for e, d in enumerate(self._datas):
+            mujoco.mj_resetData(self.model, d)
+            rng = self._rngs[e] = np.random.default_rng([*self._seed, self._episodes_started])
+            self._episodes_started += 1
+            goals = self._sample_goals(rng)
+            pads = self._sample_pads(rng)
             self.goals[e], self.pads[e] = goals, pads
-            self.columns[e] = self._sample_columns(goals, pads)
-            off = self.scene.arena_offsets[e]
-            self.data.mocap_pos[self.scene.goal_mocap[e]] = goals + off
+            self.columns[e] = self._sample_columns(goals, pads, rng)
+            d.mocap_pos[self.scene.goal_mocap[0]] = goals + off
             if cfg.n_columns:
-                self.data.mocap_pos[self.scene.column_mocap[e], :2] = self.columns[e] + off[:2]
-                self.data.mocap_pos[self.scene.column_mocap[e], 2] = 0.0
+                d.mocap_pos[self.scene.column_mocap[0], :2] = self.columns[e] + off[:2]
+                d.mocap_pos[self.scene.column_mocap[0], 2] = 0.0
         pads = self.pads.reshape(-1, 2)
-        self._qpos[:, :2] = pads + self._offsets[:, :2]
+        self._qpos[:, :2] = pads + off[:2]
         self._qpos[:, 2] = wc.robot_radius
         self._qpos[:, 3:] = [1.0, 0.0, 0.0, 0.0]
         self._qvel[:] = 0.0
@@ -258,7 +289,9 @@ class QuadrotorWorld:
             self._goal_trees = [PointIndex(self.goals[e]) for e in range(b)]
         else:
             self._goal_trees = None
-        mujoco.mj_forward(self.model, self.data)
+        self._push(range(b))
+        for d in self._datas:
+            mujoco.mj_forward(self.model, d)
         self._takeoff()
         self._history = [(self.positions, self.velocities)]
         self.observation = self._observe()
@@ -284,7 +317,7 @@ class QuadrotorWorld:
             na = np.linalg.norm(acc, axis=2, keepdims=True)
             acc *= np.minimum(1.0, a_lim / np.maximum(na, 1e-9))
             self._apply_accel(acc)
-            self._physics(wc.control_substeps)
+            self._physics(wc.control_substeps, active=~done)   # a hovering episode waits
             t += dt
             self.armed |= self._qpos[:, 2] >= arm_height
             close = (np.linalg.norm(target - self.positions, axis=2) < cfg.takeoff_tolerance)
@@ -310,26 +343,44 @@ class QuadrotorWorld:
         self._quat_des = cmd.quat
         self._rot_des = quat_to_mat(cmd.quat)
         if self.config.actuation == "orientation":
-            ctrl = self.data.ctrl
-            ctrl[self.scene.thrust_ctrl.ravel()] = np.where(self.crashed, 0.0, cmd.thrust)
-            ctrl[self.scene.quat_ctrl.reshape(-1, 4)] = cmd.quat
+            n = self.n
+            thrust = np.where(self.crashed, 0.0, cmd.thrust)
+            t_idx, q_idx = self.scene.thrust_ctrl[0], self.scene.quat_ctrl[0]
+            for e, d in enumerate(self._datas):
+                d.ctrl[t_idx] = thrust[e * n:(e + 1) * n]
+                d.ctrl[q_idx] = cmd.quat[e * n:(e + 1) * n]
 
-    def _update_gusts(self) -> None:
+    def _update_gusts(self, episodes: np.ndarray) -> None:
+        """Advance the gust force of the given episodes, each from its own stream."""
         cfg = self.config
         if cfg.gust_std <= 0:
             return
         dt = self.world_config.control_timestep
         phi = np.exp(-dt / cfg.gust_tau)
         sigma = cfg.gust_std * self.preset.mass * GRAVITY
-        self._gust = phi * self._gust + sigma * np.sqrt(1 - phi * phi) * self.rng.standard_normal(
-            self._gust.shape)
+        n = self.n
+        for e in episodes:
+            rows = slice(e * n, (e + 1) * n)
+            self._gust[rows] = phi * self._gust[rows] + sigma * np.sqrt(1 - phi * phi) * (
+                self._rngs[e].standard_normal((n, 3)))
 
-    def _physics(self, nstep: int) -> None:
-        """Advance nstep physics steps with the current commands, detecting crashes."""
-        m, d = self.model, self.data
+    def _step_data(self, episodes: np.ndarray, nstep: int) -> None:
+        """Write the episodes' applied forces, advance their MjData nstep steps, read back."""
+        n, m = self.n, self.model
+        for e in episodes:
+            self._d_xfrc[e][:] = self._xfrc[e * n:(e + 1) * n]
+            mujoco.mj_step(m, self._datas[e], nstep=nstep)
+        self._pull(episodes)
+
+    def _physics(self, nstep: int, active: np.ndarray | None = None) -> None:
+        """Advance the `active` episodes (all by default) nstep physics steps with the
+        current commands, detecting crashes; the others do not move."""
         cfg = self.config
         mass = self.preset.mass
-        self._update_gusts()
+        episodes = np.flatnonzero(np.ones(self.batch_size, bool) if active is None else active)
+        if not len(episodes):
+            return
+        self._update_gusts(episodes)
         extra = self._gust.copy()
         if cfg.actuation == "orientation":
             if cfg.air_drag > 0:
@@ -337,49 +388,53 @@ class QuadrotorWorld:
             extra[self.crashed] = 0.0
             self._xfrc[:, :3] = extra
             self._xfrc[:, 3:] = 0.0
-            mujoco.mj_step(m, d, nstep=nstep)
-            self._check_crashes()
+            self._step_data(episodes, nstep)
+            self._check_crashes(episodes)
             self._pin_frozen()
             return
         xfrc, qpos, qvel = self._xfrc, self._qpos, self._qvel
-        alpha, active = self._motor_alpha, ~self.crashed
+        moving = np.repeat(np.isin(np.arange(self.batch_size), episodes), self.n)
+        alpha, active_rows = self._motor_alpha, ~self.crashed
         any_crashed = bool(self.crashed.any())
         for _ in range(nstep):
             rot = quat_to_mat(qpos[:, 3:7])
             tau = attitude_torque(rot, self._rot_des, qvel[:, 3:], self._inertia, self._k_r,
                                   self._k_w, self.preset.max_torque)
-            self._thrust += alpha * (self._thrust_cmd - self._thrust)
+            self._thrust += np.where(moving, alpha * (self._thrust_cmd - self._thrust), 0.0)
             force = rot[:, :, 2] * self._thrust[:, None] + extra
             if cfg.air_drag > 0:
                 force -= cfg.air_drag * qvel[:, :3]
             xfrc[:, :3] = force
             xfrc[:, 3:] = np.einsum("nij,nj->ni", rot, tau)
             if any_crashed:
-                xfrc[~active] = 0.0
-                xfrc[~active, 2] = mass * GRAVITY
-            mujoco.mj_step(m, d)
-            if d.ncon or self.armed.any():
-                self._check_crashes(rot)
+                xfrc[~active_rows] = 0.0
+                xfrc[~active_rows, 2] = mass * GRAVITY
+            self._step_data(episodes, 1)
+            if self.armed.any() or any(self._datas[e].ncon for e in episodes):
+                self._check_crashes(episodes, rot)
                 if self._new_crash.any():
-                    active = ~self.crashed
+                    active_rows = ~self.crashed
                     any_crashed = True
             if any_crashed:
                 self._pin_frozen()
 
-    def _check_crashes(self, rot: np.ndarray | None = None) -> None:
-        d = self.data
+    def _check_crashes(self, episodes: np.ndarray, rot: np.ndarray | None = None) -> None:
+        n = self.n
         new = np.zeros_like(self.crashed)
         kinds: dict[int, str] = {}
-        ncon = d.ncon
-        if ncon:
+        for e in episodes:
+            d = self._datas[e]
+            ncon = d.ncon
+            if not ncon:
+                continue
             geom = d.contact.geom[:ncon]
-            r = self._geom_robot[geom]                     # (ncon, 2)
+            r = self._geom_robot[geom]                     # (ncon, 2), robot in episode e
             for side in (0, 1):
                 idx = r[:, side]
                 ok = idx >= 0
-                ok[ok] = self.armed[idx[ok]] & ~self.crashed[idx[ok]]
+                ok[ok] = self.armed[e * n + idx[ok]] & ~self.crashed[e * n + idx[ok]]
                 for c in np.flatnonzero(ok):
-                    i = int(idx[c])
+                    i = e * n + int(idx[c])
                     if r[c, 1 - side] >= 0:
                         kind = "robot"
                     elif geom[c, 1 - side] == self._floor_geom:
@@ -413,6 +468,7 @@ class QuadrotorWorld:
         idx = np.flatnonzero(self.crashed)
         self._qpos[idx] = self._frozen_qpos[idx]
         self._qvel[idx] = 0.0
+        self._push(np.unique(idx // self.n))
 
     # Policy interface ------------------------------------------------------------------
     def _check_actions(self, actions: np.ndarray) -> np.ndarray:
