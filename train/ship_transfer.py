@@ -1,11 +1,13 @@
-"""Ship a transfer policy: copy a run's policy.pt and recipe, record the measured transfer rows.
+"""Ship a transfer policy: copy a run's policy.pt and recipe, record its provenance.
 
-    python train/ship_transfer.py RUN_DIR SPEC --name NAME TRANSFER_JSON... [--note TEXT]
+    python train/ship_transfer.py RUN_DIR SPEC --name NAME [--note TEXT]
         [--init POLICY]   (the warm start RUN_DIR was trained from, for the reproduce line)
+        [--reproduce-eval CMD ...]   (the commands that measure it)
 
-RUN_DIR holds the policy.pt written by `gpg-mujoco train SPEC --out RUN_DIR`; each
-TRANSFER_JSON is a `transfer.json` of `gpg-mujoco transfer` (its rows are copied verbatim).
-Writes assets/policies/NAME/{policy.pt, recipe.toml, metadata.json}.
+RUN_DIR holds the policy.pt written by `gpg-mujoco train SPEC --out RUN_DIR`.
+Writes assets/policies/NAME/{policy.pt, recipe.toml, metadata.json}. metadata.json holds
+provenance and the reproduce commands only; the measured tables are the study's own files
+(`gpg-mujoco transfer --out DIR` writes transfer.md and transfer.json).
 """
 
 from __future__ import annotations
@@ -29,7 +31,6 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("run")
     ap.add_argument("spec")
-    ap.add_argument("transfer_json", nargs="*")
     ap.add_argument("--name", required=True)
     ap.add_argument("--note", default="")
     ap.add_argument("--reproduce-eval", nargs="*", default=[])
@@ -42,7 +43,6 @@ def main() -> None:
     shutil.copy(spec, ship / "recipe.toml")
     ckpt = torch.load(ship / "policy.pt", map_location="cpu", weights_only=False)
     meta = ckpt["metadata"]
-    rows = [r for p in args.transfer_json for r in json.loads(Path(p).read_text())["rows"]]
     out = {
         "name": args.name,
         "task": meta.get("task"), "task_overrides": meta.get("task_overrides"),
@@ -52,8 +52,6 @@ def main() -> None:
         "training_wall_s": meta.get("training_wall_s"),
         "code_version": code_version(),
         "note": args.note,
-        "transfer": {"rows": rows, "collision_convention":
-                     "contact onsets, robot-robot, per robot over the episode"},
         "reproduce_train": f"gpg-mujoco train {spec.as_posix()} --out {run.as_posix()}"
                            + (f" --init {args.init}" if args.init else ""),
         "reproduce_eval": args.reproduce_eval,
