@@ -4,10 +4,10 @@ Conventions (z up, ZYX Euler angles, AirSim's API): positive pitch tilts the rot
 +x (accelerates forward, +x body); positive roll tilts it towards -y (accelerates right, -y
 body). Quaternions are w-first, as in MuJoCo.
 
-The exact map (REFERENCE.md section 5): t = a_d + g e3, thrust T = m |t|, rotor axis
-b3_d = t / |t|; with yaw psi, roll = asin((t_x sin psi - t_y cos psi) / |t|) and
-pitch = atan2(t_x cos psi + t_y sin psi, t_z), so that Rz(psi) Ry(pitch) Rx(roll) e3 = b3_d
-exactly. Limits, applied in this order:
+The exact map (differential flatness, Mellinger & Kumar 2011): t = a_d + g e3,
+thrust T = m |t|, rotor axis b3_d = t / |t|; with yaw psi,
+roll = asin((t_x sin psi - t_y cos psi) / |t|) and pitch = atan2(t_x cos psi + t_y sin psi, t_z),
+so that Rz(psi) Ry(pitch) Rx(roll) e3 = b3_d exactly. Limits, applied in this order:
 1. t_z >= min_vertical_fraction * g (the rotors cannot pull down; a_z >= -(1 - f) g);
 2. tilt: |t_xy| <= t_z tan(max_tilt) (horizontal part shortened, vertical part kept);
 3. thrust: m |t| <= max_thrust, shortening the horizontal part first (altitude has priority),

@@ -10,8 +10,9 @@ inside `mj_step`, so the inner loop costs no Python per physics step:
   filter (time constant `motor_tau`);
 - attitude: MuJoCo's native `orientation` actuator (geodesic SO(3) PD servo on the imu site
   relative to a level world `ref` site, quaternion input, damping ratio 1), torque norm capped
-  at the preset's `max_torque`. Its gain is k_R * I_xx with the mass-normalised k_R of
-  REFERENCE.md section 5 (RotorPy SE3: 544 s^-2; damping ratio 1 gives k_omega ~ 46.6 s^-1).
+  at the preset's `max_torque`. Its gain is k_R * I_xx with the inertia-normalised k_R of
+  RotorPy's SE(3) controller (544 s^-2; damping ratio 1 gives k_omega ~ 46.6 s^-1), gains
+  that fly both 30 g and 1.3 kg vehicles once normalised.
 
 Goals are visual-only mocap spheres; optional columns (vertical cylinders from the ground to
 `column_height`) are collidable mocap bodies, moved per episode without recompiling.
@@ -64,7 +65,7 @@ class QuadrotorPreset:
         return self.k_attitude * self.inertia[0]
 
 
-# Crazyflie 2.x: mass/inertia of the Bitcraze system identification (REFERENCE.md section 5);
+# Crazyflie 2.x: mass/inertia of its system identification (Forster, ETH Zurich, 2015);
 # thrust/weight 2.25 as in gym-pybullet-drones' CF2X (4 x ~0.15 N); 5e-3 N m torque authority
 # (two motors at +-0.15 N on a 32.5 mm lever arm give ~1e-2 N m; half of it is usable around
 # hover). Menagerie's cf2.xml uses 1e-5 N m, ~500x too little. Motor lag: an assumed 20 ms
