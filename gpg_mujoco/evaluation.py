@@ -30,7 +30,7 @@ import argparse
 import json
 import math
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -536,8 +536,10 @@ def wilson(k: int, n: int, z: float = 1.96) -> tuple[float, float]:
     return (max(0.0, centre - half), min(1.0, centre + half))
 
 
-def _mean_ci(x: np.ndarray) -> dict[str, float]:
-    x = x[np.isfinite(x)]
+def mean_ci(values: Sequence[float | None]) -> dict[str, Any]:
+    """Mean and normal-approximation 95 % interval of the finite values (None, NaN and inf
+    are left out: an episode that never got there has no time)."""
+    x = np.asarray([v for v in values if v is not None and math.isfinite(v)], dtype=float)
     if x.size == 0:
         return {"mean": math.nan, "ci95": [math.nan, math.nan], "n": 0}
     m = float(x.mean())
@@ -563,7 +565,7 @@ def summarize(records: list[dict[str, Any]]) -> dict[str, Any]:
     for key in ("coverage", "collisions", "robot_collisions", "obstacle_collisions",
                 "collided_pairs", "time_to_goals", "interventions", "decision_time",
                 "decision_time_per_episode"):  # records written before a metric: no mean
-        out[key] = _mean_ci(np.array([r.get(key, math.nan) for r in records],
+        out[key] = mean_ci(np.array([r.get(key, math.nan) for r in records],
                                      dtype=np.float64))
     out["time_to_goals"]["never_covered"] = int(
         sum(math.isnan(r["time_to_goals"]) for r in records))

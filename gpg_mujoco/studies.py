@@ -50,6 +50,7 @@ from gpg_mujoco.evaluation import (
     code_version,
     load_task,
     make_controller,
+    mean_ci,
     policy_controller,
     rollout,
     summarize,
@@ -151,15 +152,6 @@ def load_gpg(path: str | os.PathLike[str], config: WorldConfig
 # ------------------------------------------------------------------------------------------
 # Small helpers
 # ------------------------------------------------------------------------------------------
-
-
-def _mean_ci(values: Sequence[float]) -> dict[str, Any]:
-    x = np.asarray([v for v in values if v is not None and math.isfinite(v)], dtype=float)
-    if x.size == 0:
-        return {"mean": math.nan, "ci95": [math.nan, math.nan], "n": 0}
-    m = float(x.mean())
-    half = 1.96 * float(x.std(ddof=1)) / math.sqrt(x.size) if x.size > 1 else 0.0
-    return {"mean": m, "ci95": [m - half, m + half], "n": int(x.size)}
 
 
 def _fmt(s: dict[str, Any], digits: int = 2) -> str:
@@ -323,13 +315,13 @@ def table1_study(out: str | os.PathLike[str], *, runs: int = 20, n_robots: int =
             interventions = [r["interventions"] for r in records] if method == "gpg_vo" else []
             t = [r["time_to_goals"] for r in records]
             row[method] = {
-                "time_to_goals": _mean_ci(t),
+                "time_to_goals": mean_ci(t),
                 "never_covered": int(sum(not math.isfinite(x) for x in t)),
-                "collisions": _mean_ci([r["collisions"] for r in records]),
-                "final_coverage": _mean_ci([r["coverage"] for r in records]),
+                "collisions": mean_ci([r["collisions"] for r in records]),
+                "final_coverage": mean_ci([r["coverage"] for r in records]),
                 "coverage_success": sum(r["coverage_success"] for r in records) / runs,
                 "strict_success": sum(r["strict_success"] for r in records) / runs,
-                "interventions": _mean_ci(interventions) if interventions else None,
+                "interventions": mean_ci(interventions) if interventions else None,
                 "records": records,
             }
         results[f"R{r_idx + 1}"] = row
