@@ -31,8 +31,9 @@ from typing import Any
 
 import numpy as np
 
-REPO_ROOT = Path(__file__).resolve().parent.parent
-POLICIES_DIR = REPO_ROOT / "assets" / "policies"
+from gpg_mujoco.resources import policies_dir
+
+POLICIES_DIR = policies_dir()
 PREFERRED_POLICIES = ("transfer_free_goals_crowd_push", "transfer_free_goals_crowd",
                       "transfer_free_goals")
 POLICY_FAMILY = "single_integrator"

@@ -37,6 +37,8 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from gpg_mujoco.resources import shipped_policy
+
 __all__ = [
     "ACTIVATIONS",
     "CHECKPOINT_FORMAT",
@@ -630,13 +632,18 @@ def load_policy(
 ) -> tuple[nn.Module, dict[str, Any]]:
     """Rebuild a policy from `save_policy`'s file; returns (policy, checkpoint dict).
 
+    `path` is a checkpoint file, or the bare name of a shipped policy ("single_integrator_5",
+    see `resources.shipped_policies()`) when no file of that name exists here.
+
     Fails with ValueError (never a confusing shape error later) when the file is corrupt, a key
     is missing, or the checkpoint was trained on a different observation (obs_dim or
     metadata["observation_layout"] differing from `expected_layout`).
     """
     path = Path(path)
     if not path.exists():
-        raise FileNotFoundError(f"checkpoint {path} does not exist")
+        if len(path.parts) != 1:
+            raise FileNotFoundError(f"checkpoint {path} does not exist")
+        path = shipped_policy(str(path))  # a bare name: the shipped policy of that name
     try:
         ckpt = torch.load(path, map_location=map_location, weights_only=True)
     except Exception as exc:  # truncated zip, wrong pickle, disallowed type ...

@@ -11,14 +11,16 @@ from pathlib import Path
 from typing import Any
 
 from gpg_mujoco.config import ConfigError, WorldConfig, load_toml
+from gpg_mujoco.resources import packaged_tasks_dir
 
 _NON_WORLD_KEYS = ("tags", "description")
 
 
 def tasks_dir() -> Path:
-    """The `tasks/` folder: $GPG_MUJOCO_TASKS, or the one beside the package."""
+    """The folder of `<domain>.toml` files: $GPG_MUJOCO_TASKS if set (to try edited tasks
+    without reinstalling), else the task files shipped with the package."""
     env = os.environ.get("GPG_MUJOCO_TASKS")
-    return Path(env) if env else Path(__file__).resolve().parent.parent / "tasks"
+    return Path(env) if env else packaged_tasks_dir()
 
 
 def domain_tasks(domain: str) -> dict[str, dict[str, Any]]:

@@ -31,8 +31,9 @@ from gpg_mujoco.formations import sample_formation
 from gpg_mujoco.observation import ObservationLayout
 from gpg_mujoco.policy import load_policy
 from gpg_mujoco.protocol import TRANSFER_FIRST_SEED
+from gpg_mujoco.resources import policies_dir
 from gpg_mujoco.studies import DEFAULT_POLICY as DEFAULT_POLICY_NAME
-from gpg_mujoco.studies import POLICY_DIR, file_digest
+from gpg_mujoco.studies import file_digest
 from gpg_mujoco.sweep import run_sweep
 from gpg_mujoco.tasks import sensing_of, task_config
 
@@ -49,9 +50,9 @@ CAPT_MAX_N = 1000   # the squared-distance assignment stays under a second up to
 # The greedy heuristic re-solves an O(N^2) matching every control step: ~0.45 s a step at
 # N = 1000, i.e. over an hour for one circle episode, so by default it stops at 300.
 GREEDY_MAX_N = 300
-# The studies' shipped transfer policy (fine-tuned in 30-robot crowds), found from the
-# package's location so the default works from any working directory.
-DEFAULT_POLICY = str(POLICY_DIR / DEFAULT_POLICY_NAME)
+# The studies' shipped transfer policy (fine-tuned in 30-robot crowds), found as package data
+# so the default works from any working directory and from a wheel.
+DEFAULT_POLICY = str(policies_dir() / DEFAULT_POLICY_NAME)
 POLICY_METHODS = ("gpg", "gpg_vo")  # methods driven by the policy (gpg_vo: + VO safety backup)
 
 
