@@ -5,7 +5,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: setup demo stills test lint bench clean
+.PHONY: setup demo stills test wheel-check lint bench clean
 
 $(STAMP): pyproject.toml
 	$(PY) -m venv $(VENV)
@@ -29,6 +29,10 @@ stills: demo
 test: $(STAMP)
 	$(BIN)/ruff check .
 	MUJOCO_GL=$${MUJOCO_GL:-egl} $(BIN)/python -m pytest
+
+# The built sdist and wheel, installed in a fresh venv outside the checkout (.ci/wheel_check.sh).
+wheel-check: $(STAMP)
+	BUILD_PY=$(CURDIR)/$(BIN)/python PY=$(PY) bash .ci/wheel_check.sh
 
 lint: $(STAMP)
 	$(BIN)/ruff check .
