@@ -593,7 +593,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     from gpg_mujoco.cli import int_at_least
 
     parser.add_argument("--policy", default=None,
-                        help="policy checkpoint (policy.pt, or a folder holding one)")
+                        help="policy checkpoint (policy.pt, a folder holding one, or a shipped "
+                             "policy's name such as single_integrator_5)")
     parser.add_argument("--task", default=None,
                         help="domain/task, e.g. disks/single_integrator_5; default: the "
                              "checkpoint's training task (with its overrides)")

@@ -446,11 +446,15 @@ def method_controller(world: DiskWorld, method: str) -> Controller:
 
 
 def resolve_policy_path(path: str | os.PathLike[str]) -> Path:
-    """A policy file, or a shipped policy directory holding `policy.pt`."""
+    """A policy file, a directory holding `policy.pt`, or a shipped policy's name."""
     p = Path(path)
     if p.is_dir():
         p = p / "policy.pt"
     if not p.exists():
+        if p.name == str(path):   # a bare name: look among the shipped policies
+            from gpg_mujoco.resources import shipped_policy
+
+            return shipped_policy(str(path))
         raise FileNotFoundError(f"no policy checkpoint at {p}")
     return p
 
@@ -609,7 +613,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="domain/task (see `gpg-mujoco list`), default disks/block_to_word")
     who = parser.add_mutually_exclusive_group()
     who.add_argument("--policy", default=None,
-                     help="policy checkpoint, or a directory holding policy.pt")
+                     help="policy checkpoint, a directory holding policy.pt, or a shipped "
+                          "policy's name")
     who.add_argument("--method", choices=METHODS, default=None,
                      help="baseline controller when no policy is given (default capt)")
     parser.add_argument("--n-robots", type=int_at_least(1), default=None,

@@ -56,6 +56,7 @@ from gpg_mujoco.evaluation import (
     summarize,
     wilson,
 )
+from gpg_mujoco.resources import policies_dir
 from gpg_mujoco.safety import VOSafetyLayer
 from gpg_mujoco.sweep import run_sweep
 from gpg_mujoco.tasks import sensing_of, trained_world
@@ -74,8 +75,7 @@ __all__ = [
     "table1_study",
 ]
 
-ROOT = Path(__file__).resolve().parent.parent
-POLICY_DIR = ROOT / "assets" / "policies"
+POLICY_DIR = policies_dir()
 # The formations (N = 10 ... 100) and planning-time (N up to 10,000) studies need a policy
 # that runs unchanged on any N: the free-goal transfer policy (trained on 10 robots, then
 # fine-tuned in 30-robot crowds with a push penalty).

@@ -79,3 +79,16 @@ def test_evaluate_unknown_policy_name(monkeypatch, tmp_path, capsys):
     assert cli.main(["evaluate", "--policy", "single_integrator_7", "--episodes", "1"]) == 2
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and "shipped policies: " in err
+
+
+def test_render_and_studies_find_shipped_policies_from_anywhere(monkeypatch, tmp_path):
+    from gpg_mujoco import render, studies
+
+    monkeypatch.chdir(tmp_path)
+    assert render.resolve_policy_path("single_integrator_5") == (
+        resources.policies_dir() / "single_integrator_5" / "policy.pt")
+    with pytest.raises(FileNotFoundError, match="shipped policies: "):
+        render.resolve_policy_path("single_integrator_7")
+    with pytest.raises(FileNotFoundError, match="no policy checkpoint at"):
+        render.resolve_policy_path("missing/policy.pt")
+    assert studies.policy_path().is_file() and studies.POLICY_DIR == resources.policies_dir()
