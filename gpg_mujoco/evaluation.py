@@ -413,6 +413,33 @@ def make_controller(method: str, policy: torch.nn.Module | None = None,
 # ------------------------------------------------------------------------------------------
 
 
+def load_controller(spec: str, config: WorldConfig) -> Controller:
+    """A user's controller from "package.module:factory": `factory(config)` returns the
+    `(obs, world) -> actions` callable (docs/controllers.md). The current directory is
+    searched first, as `python -m` does, so a module beside the user's work needs no install."""
+    import importlib
+    import os
+    import sys
+
+    module_name, sep, attr = spec.partition(":")
+    if not sep or not module_name or not attr.isidentifier():
+        raise ValueError(f"--controller must be package.module:factory, got {spec!r}")
+    if os.getcwd() not in sys.path:
+        sys.path.insert(0, os.getcwd())
+    try:
+        module = importlib.import_module(module_name)
+    except ImportError as exc:
+        raise ValueError(f"--controller {spec}: cannot import {module_name!r} ({exc})") from exc
+    factory = getattr(module, attr, None)
+    if not callable(factory):
+        raise ValueError(f"--controller {spec}: {module_name} has no callable {attr!r}")
+    controller = factory(config)
+    if not callable(controller):
+        raise ValueError(f"--controller {spec}: {attr}(config) returned "
+                         f"{type(controller).__name__}, not a callable (obs, world) -> actions")
+    return controller
+
+
 def rollout(controller: Controller, config: WorldConfig, episodes: int = 100, seed: int = 0,
             batch_size: int = 50, method: str = "controller", task: str | None = None,
             progress: bool = False, goals: np.ndarray | None = None,
@@ -608,6 +635,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--batch-size", type=int_at_least(1), default=50,
                         help="episodes stepped together (at most --episodes)")
     parser.add_argument("--method", default="gpg", choices=METHODS)
+    parser.add_argument("--controller", default=None, metavar="MODULE:FACTORY",
+                        help="your own controller, judged like the built-in ones: "
+                             "FACTORY(config) returns (obs, world) -> actions "
+                             "(docs/controllers.md); needs --task")
     parser.add_argument("--stochastic", action="store_true", help="sample policy actions")
     parser.add_argument("--json", default=None, help="write summary + records here")
 
@@ -639,16 +670,24 @@ def run(args: argparse.Namespace) -> int:
     if args.n_robots is not None:
         overrides["n_robots"] = args.n_robots
     config = load_task(task, **overrides)
-    if args.method in ("gpg", "gpg_vo"):
+    if args.controller is not None:
+        if args.policy is not None:
+            raise ValueError("--controller and --policy are exclusive: a controller loads "
+                             "whatever it needs itself")
+        controller = load_controller(args.controller, config)
+        method = args.controller
+    elif args.method in ("gpg", "gpg_vo"):
         if args.policy is None:
             raise SystemExit(f"evaluate --method {args.method} needs --policy")
         layout = ObservationLayout.from_config(config).to_dict()
         policy, _ = load_policy(args.policy, expected_layout=layout)
         policy.eval()
-    controller = make_controller(args.method, policy, deterministic=not args.stochastic)
+    if args.controller is None:
+        controller = make_controller(args.method, policy, deterministic=not args.stochastic)
+        method = args.method
     seed = split_seed(args.split) if args.seed is None else args.seed
     records = rollout(controller, config, args.episodes, seed, args.batch_size,
-                      method=args.method, task=task, progress=True)
+                      method=method, task=task, progress=True)
     summary = summarize(records)
     summary["split"] = args.split if args.seed is None else "explicit seed"
     summary["task_overrides"] = overrides
