@@ -35,7 +35,8 @@ from gpg_mujoco.evaluation import load_task, make_controller, rollout
 from gpg_mujoco.sweep import WALL_TIME_FIELDS, run_sweep
 
 ROOT = Path(__file__).resolve().parent.parent
-TRANSFER_POLICY = ROOT / "assets" / "policies" / "transfer_single_integrator" / "policy.pt"
+TRANSFER_POLICY = (ROOT / "experiments" / "transfer_single_integrator" / "policies"
+                   / "transfer_single_integrator" / "policy.pt")
 
 
 def noop(cell: dict[str, Any]) -> dict[str, Any]:

@@ -13,10 +13,10 @@ steps of:
 with the share of robots the layer overrode. `--compare KEY=VALUE ...` also times, on the
 same world state each step, a second layer with those options (e.g. `max_neighbors=20`), so
 the ratio of the two is measured side by side; the default layer still drives. Then one
-training batch of the VO-in-the-loop
-stage (`train/transfer_free_goals_crowd_vo.toml`: 24 episodes of 30 robots, block to word,
-shaped reward) with and without the layer. Best of `--rounds` rounds (shared machines only
-ever add time); one thread throughout.
+training batch of the VO-in-the-loop stage
+(`experiments/crowd_variants/transfer_free_goals_crowd_vo.toml`: 24 episodes of 30 robots,
+block to word, shaped reward) with and without the layer. Best of `--rounds` rounds (shared
+machines only ever add time); one thread throughout.
 
     python benchmarks/bench_vo.py [--ns 100 300 1000] [--steps 40] [--warmup 300]
         [--rounds 2] [--compare max_neighbors=20] [--json results/bench_vo.json]

@@ -5,7 +5,6 @@
 1. the first of PREFERRED_POLICIES that holds a `policy.pt`:
    `assets/policies/transfer_free_goals_crowd_push` (the transfer policy fine-tuned in
    30-robot crowds with a push penalty, which bumps far less in large swarms), then
-   `transfer_free_goals_crowd` (the same without the push penalty), then
    `transfer_free_goals` (trained with 10 robots that see the nearest unoccupied goals);
 2. otherwise the `assets/policies/single_integrator_*` directory holding a `policy.pt` that was
    trained with the most robots (the number after the last underscore);
@@ -34,8 +33,7 @@ import numpy as np
 from gpg_mujoco.resources import policies_dir
 
 POLICIES_DIR = policies_dir()
-PREFERRED_POLICIES = ("transfer_free_goals_crowd_push", "transfer_free_goals_crowd",
-                      "transfer_free_goals")
+PREFERRED_POLICIES = ("transfer_free_goals_crowd_push", "transfer_free_goals")
 POLICY_FAMILY = "single_integrator"
 
 # (task, robots, control steps) rendered by default; block_to_word is the headline demo.

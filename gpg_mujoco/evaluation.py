@@ -266,7 +266,8 @@ def local_greedy_vo_expert(world: DiskWorld, horizon: float = 1.0, radius_margin
     covers the same goals with next to no contact. Still decentralised: ORCA uses each
     robot's nearby robots and their velocities (`sense_robot_velocities` shows a policy
     those of the robots it senses), so it is a DAgger expert a student can see enough to
-    follow (how far that carries to large N: train/transfer_free_goals_vo*.toml).
+    follow (how far that carries to large N:
+    experiments/crowd_variants/transfer_free_goals_vo*.toml).
     `lag_compensation=False` is the layer before it allowed for the servo's lag, which the
     shipped students were taught by.
     """

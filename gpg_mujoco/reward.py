@@ -115,7 +115,8 @@ def push_into_neighbours(observation: dict[str, np.ndarray], actions: np.ndarray
     slower one ahead is charged while there is room to brake, one passing a neighbour with
     room to spare, or moving with the crowd around it, is not (the commanded velocity inside
     the neighbour's velocity obstacle). Headways of 0.5 s and more were measured to stall
-    robots behind seated rows (train/transfer_free_goals_crowd_ttc.toml uses 0.25 s).
+    robots behind seated rows (experiments/crowd_variants/transfer_free_goals_crowd_ttc.toml
+    uses 0.25 s).
     """
     out = np.zeros(actions.shape[:2])
     headway = config.push_headway

@@ -230,7 +230,8 @@ def test_bad_spec_is_refused(spec, message):
 
 
 def test_every_shipped_spec_still_loads():
-    specs = sorted((ROOT / "train").glob("*.toml")) + sorted(
+    specs = sorted((ROOT / "train").glob("**/*.toml")) + sorted(
+        (ROOT / "experiments").glob("*/*.toml")) + sorted(
         (ROOT / "assets" / "policies").glob("*/recipe.toml"))
     assert specs
     for path in specs:

@@ -231,9 +231,6 @@ def test_demo_policy_rule(tmp_path, capsys):
     (root / "transfer_free_goals").mkdir()
     (root / "transfer_free_goals" / "policy.pt").write_bytes(b"")
     assert demo.find_policy(root).name == "transfer_free_goals"
-    (root / "transfer_free_goals_crowd").mkdir()
-    (root / "transfer_free_goals_crowd" / "policy.pt").write_bytes(b"")
-    assert demo.find_policy(root).name == "transfer_free_goals_crowd"
     (root / "transfer_free_goals_crowd_push").mkdir()
     (root / "transfer_free_goals_crowd_push" / "policy.pt").write_bytes(b"")
     assert demo.find_policy(root).name == "transfer_free_goals_crowd_push"

@@ -1,6 +1,6 @@
-"""Every shipped policy loads against the sensing its metadata names and acts finitely, and
-every shipped recipe is the committed spec of the same name (up to comments and number
-spelling), so `recipe.toml` and `train/<name>.toml` cannot drift apart."""
+"""Every shipped policy (and every experiment's) loads against the sensing its metadata names
+and acts finitely, and every shipped recipe is the committed spec of the same name (up to
+comments and number spelling), so `recipe.toml` and `train/<name>.toml` cannot drift apart."""
 
 import tomllib
 from pathlib import Path
@@ -14,15 +14,24 @@ from gpg_mujoco.tasks import trained_world
 
 ROOT = Path(__file__).resolve().parents[1]
 SHIPPED = sorted(p.parent for p in (ROOT / "assets" / "policies").glob("*/policy.pt"))
+EXPERIMENTS = sorted(p.parent for p in (ROOT / "experiments").glob("*/policies/*/policy.pt"))
+# What a user needs: the paper's nine settings, Table 1's policy, the default transfer
+# policy, the GPG+VO one and the 3-D one. Everything else lives under experiments/.
+USER_POLICIES = {f"{s}_{n}" for s in ("single_integrator", "point_mass", "obstacles")
+                 for n in (3, 5, 10)} | {"table1_line_to_circle", "transfer_free_goals",
+                                         "transfer_free_goals_crowd_push",
+                                         "transfer_free_goals_3d"}
 
 
-def test_the_default_policies_are_shipped():
-    names = {p.name for p in SHIPPED}
-    assert {"transfer_free_goals", "transfer_free_goals_crowd_push",
-            "transfer_free_goals_crowd_ttc"} <= names
+def test_the_shipped_policies_are_the_ones_users_need():
+    assert {p.name for p in SHIPPED} == USER_POLICIES
+    assert EXPERIMENTS and not {p.name for p in EXPERIMENTS} & USER_POLICIES
+    for folder in SHIPPED:    # recipe, provenance and the reproduce command ship with each
+        assert (folder / "recipe.toml").is_file() and (folder / "metadata.json").is_file()
 
 
-@pytest.mark.parametrize("folder", SHIPPED, ids=[p.name for p in SHIPPED])
+@pytest.mark.parametrize("folder", SHIPPED + EXPERIMENTS,
+                         ids=[p.name for p in SHIPPED + EXPERIMENTS])
 def test_shipped_policy_loads_on_its_sensing_and_acts(folder):
     _, ckpt = load_policy(folder / "policy.pt")
     layout = ObservationLayout.from_config(trained_world(ckpt["metadata"]))

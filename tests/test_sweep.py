@@ -20,7 +20,8 @@ from gpg_mujoco.sweep import WALL_TIME_FIELDS, cell_key, load_results, run_sweep
 
 torch.set_num_threads(1)
 ROOT = Path(__file__).resolve().parent.parent
-TRANSFER_POLICY = ROOT / "assets" / "policies" / "transfer_single_integrator" / "policy.pt"
+TRANSFER_POLICY = (ROOT / "experiments" / "transfer_single_integrator" / "policies"
+                   / "transfer_single_integrator" / "policy.pt")
 
 
 def _strip_wall_time(x: Any) -> Any:

@@ -1,5 +1,5 @@
-"""train/widen_policy.py: a policy given the sensed robots' velocities acts as before, and a
-fine-tuning stage that senses them accepts it as --init."""
+"""experiments/crowd_variants/widen_policy.py: a policy given the sensed robots' velocities
+acts as before, and a fine-tuning stage that senses them accepts it as --init."""
 
 import importlib.util
 from pathlib import Path
@@ -15,7 +15,8 @@ from gpg_mujoco.world import DiskWorld
 
 torch.set_num_threads(1)
 ROOT = Path(__file__).resolve().parents[1]
-_spec = importlib.util.spec_from_file_location("widen_policy", ROOT / "train" / "widen_policy.py")
+_spec = importlib.util.spec_from_file_location(
+    "widen_policy", ROOT / "experiments" / "crowd_variants" / "widen_policy.py")
 widen_policy = importlib.util.module_from_spec(_spec)
 _spec.loader.exec_module(widen_policy)
 

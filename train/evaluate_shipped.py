@@ -2,17 +2,17 @@
 
     python train/evaluate_shipped.py [--episodes 500] [--names single_integrator_5 ...]
     python train/evaluate_shipped.py --summary-only   # the table from the eval.json files
+    python train/evaluate_shipped.py --root experiments/pure_policy_gradient/policies
 
 Each policy runs `--episodes` episodes of its training task on the test seeds
 (`gpg_mujoco.protocol.TEST_SEED`, read by nothing else), deterministic mean actions, beside
 CAPT on the same episodes (the oracle, planned at the same physical limits). Writes
-`assets/policies/<name>/eval.json` (the summaries with 95 % intervals) and
-`assets/policies/summary.json` (one row per policy, with its target and whether it meets it),
+`<root>/<name>/eval.json` (the summaries with 95 % intervals) and `<root>/summary.json`
+(one row per policy, with its target and whether it meets it; root: assets/policies),
 and prints the markdown table the README quotes. Exactly what it runs per policy:
 
-    gpg-mujoco evaluate --policy assets/policies/<name> --split test --episodes 500
-    gpg-mujoco evaluate --policy assets/policies/<name> --split test --episodes 500 \\
-        --method capt
+    gpg-mujoco evaluate --policy <root>/<name> --split test --episodes 500
+    gpg-mujoco evaluate --policy <root>/<name> --split test --episodes 500 --method capt
 """
 
 from __future__ import annotations
@@ -30,7 +30,7 @@ from gpg_mujoco.observation import ObservationLayout
 from gpg_mujoco.policy import load_policy
 from gpg_mujoco.protocol import TEST_EPISODES, TEST_SEED
 
-ROOT = Path("assets/policies")
+ROOT = Path("assets/policies")   # --root changes it
 # Targets of the paper's settings by team size (coverage success, strict success), and of the
 # pure policy-gradient recipes (coverage success, 5 robots).
 TARGETS = {3: (0.95, 0.85), 5: (0.95, 0.85), 10: (0.90, 0.75)}
@@ -65,7 +65,7 @@ def evaluate(name: str, episodes: int) -> dict:
     policy.eval()
     out = {"split": "test", "seed": TEST_SEED, "episodes": episodes, "task": meta["task"],
            "task_overrides": meta["task_overrides"],
-           "reproduce": f"gpg-mujoco evaluate --policy assets/policies/{name} --split test "
+           "reproduce": f"gpg-mujoco evaluate --policy {(ROOT / name).as_posix()} --split test "
                         f"--episodes {episodes} [--method capt]"}
     for method in ("gpg", "capt"):
         records = rollout(make_controller(method, policy), config, episodes, TEST_SEED, 50,
@@ -114,12 +114,15 @@ def table(rows: list[dict]) -> str:
 
 
 def main() -> None:
+    global ROOT
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--episodes", type=int, default=TEST_EPISODES)
     ap.add_argument("--names", nargs="+", default=None, help="only these policies")
+    ap.add_argument("--root", default=str(ROOT), help="folder of policy folders")
     ap.add_argument("--summary-only", action="store_true",
                     help="evaluate nothing: rebuild summary.json from the eval.json files")
     args = ap.parse_args()
+    ROOT = Path(args.root)
     if args.episodes < TEST_EPISODES:
         raise SystemExit(f"evaluate_shipped: --episodes must be >= {TEST_EPISODES} "
                          f"(the protocol's test size), got {args.episodes}")

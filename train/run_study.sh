@@ -8,7 +8,7 @@ for n in 5 3 10; do
   done
 done
 # The paper's pure recipe (GPG and VPG from scratch, paper sensing) on single_integrator_5.
-.venv/bin/python train/ship.py train/pure_gpg_single_integrator_5.toml
-.venv/bin/python train/ship.py train/pure_vpg_single_integrator_5.toml
-.venv/bin/python train/plot_curves.py
+.venv/bin/python train/ship.py experiments/pure_policy_gradient/pure_gpg_single_integrator_5.toml
+.venv/bin/python train/ship.py experiments/pure_policy_gradient/pure_vpg_single_integrator_5.toml
+.venv/bin/python experiments/pure_policy_gradient/plot_curves.py
 .venv/bin/python train/evaluate_shipped.py
