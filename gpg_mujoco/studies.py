@@ -56,6 +56,7 @@ from gpg_mujoco.evaluation import (
     summarize,
     wilson,
 )
+from gpg_mujoco.protocol import TEST_SEED
 from gpg_mujoco.resources import policies_dir
 from gpg_mujoco.safety import VOSafetyLayer
 from gpg_mujoco.sweep import run_sweep
@@ -331,7 +332,9 @@ def table1_study(out: str | os.PathLike[str], *, runs: int = 20, n_robots: int =
             "vo": vo, "seed": seed, "quick": quick, "rows": results,
             "code_version": code_version()}
     md = _header("Table 1: line to circle", quick)
-    md += [f"{n_robots} robots, `disks/line_to_circle`, {runs} runs per cell (the runs differ "
+    split = "test split" if seed == TEST_SEED else "validation: not the test seed"
+    md += [f"{n_robots} robots, `disks/line_to_circle`, {runs} runs per cell, seed {seed} "
+           f"({split}; run k is episode seed + k; the runs differ "
            f"by the goal circle's phase, uniform in [0, 2 pi/{n_robots})). T: time until every "
            f"goal is covered (s, mean [95% interval], runs that never covered all goals "
            f"excluded and counted in 'never'); C: collision onsets per run (robot-robot + "
@@ -775,6 +778,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "the study's)")
     parser.add_argument("--runs", type=int_at_least(1), default=None,
                         help="runs per table cell")
+    parser.add_argument("--split", choices=("validation", "test"), default="validation",
+                        help="table1/formations: 'validation' runs the studies' own seeds "
+                             "(the paper-protocol tables), 'test' the test seed "
+                             "(gpg_mujoco/protocol.py), for reported numbers")
     parser.add_argument("--checkpoints", default=None,
                         help="K/M study: folder or glob of trained policy.pt files")
     parser.add_argument("--m-field", default="sense_robots",
@@ -800,18 +807,19 @@ def run(args: argparse.Namespace) -> int:
     def methods(default: Sequence[str]) -> list[str]:
         return [m for m in (args.methods or default) if m in default]
 
+    seeds = {} if getattr(args, "split", "validation") == "validation" else {"seed": TEST_SEED}
     for name in studies:
         try:
             if name == "table1":
                 table1_study(out, runs=args.runs or (2 if args.quick else 20),
                              methods=methods(("capt", "gpg", "gpg_vo")), policy=args.policy,
                              episode_steps=600 if args.quick else 1000, quick=args.quick,
-                             progress=prog, backend=backend)
+                             progress=prog, backend=backend, **seeds)
             elif name == "formations":
                 formations_study(out, ns=(10, 20) if args.quick else (10, 20, 50, 100),
                                  runs=args.runs or (2 if args.quick else 10),
                                  methods=methods(("capt", "gpg")), policy=args.policy,
-                                 quick=args.quick, progress=prog, backend=backend)
+                                 quick=args.quick, progress=prog, backend=backend, **seeds)
             elif name == "planning":
                 ns = (10, 100, 1000) if args.quick else (10, 30, 100, 300, 1000, 3000, 10000)
                 planning_study(out, ns=ns, methods=methods(("capt", "gpg")),
