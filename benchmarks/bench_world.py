@@ -9,7 +9,10 @@ For each B x N it measures, in the same run and on the same compiled scene:
 - end to end: `DiskWorld.step` (actions -> physics -> contacts, reward, kNN observations,
   graph) plus the resets of finished episodes, in two patterns: episodes staggered so about
   B / 200 of them reset at every step (auto-reset), and all B resetting together every 200
-  steps (how `training.py` collects batches).
+  steps (how `training.py` collects batches);
+- vector env (B > 1): the same staggered episodes through the gymnasium vector env
+  (`envs.vector_env.DisksVectorEnv`, NEXT_STEP autoreset, info arrays), as a user's own RL
+  loop sees the world; "vec/e2e" is its rate over the bare world's.
 Prints a table and writes JSON (default results/bench_world.json). One thread throughout,
 unless `--threads K` gives the world's physics K threads.
 
@@ -31,6 +34,7 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
 
+from gpg_mujoco.envs.vector_env import DisksVectorEnv  # noqa: E402
 from gpg_mujoco.scene import build_spec  # noqa: E402
 from gpg_mujoco.tasks import task_config  # noqa: E402
 from gpg_mujoco.world import DiskWorld  # noqa: E402
@@ -106,6 +110,12 @@ def bench(batch: int, n: int, min_time: float, threads: int = 1) -> dict:
     t_e2e = _time(end_to_end, min_time)
     world.reset()
     t_sync = _time(end_to_end, min_time)  # all episodes in step: one reset of all B per 200
+    t_vec = None
+    if batch > 1:
+        env = DisksVectorEnv(config=cfg, num_envs=batch, threads=threads)
+        env.reset(seed=0)
+        env.world.steps[:] = rng.integers(0, cfg.episode_steps, batch)
+        t_vec = _time(lambda: env.step(actions), min_time)
     robots = batch * n
     return {"batch": batch, "n_robots": n, "threads": threads, "compile_s": compile_s,
             "physics_ms": 1e3 * t_phys, "end_to_end_ms": 1e3 * t_e2e,
@@ -113,6 +123,8 @@ def bench(batch: int, n: int, min_time: float, threads: int = 1) -> dict:
             "ratio": t_phys / t_e2e, "us_per_robot": 1e6 * t_e2e / robots,
             "end_to_end_sync_rate": robots / t_sync, "ratio_sync": t_phys / t_sync,
             "one_model_physics_rate": robots / joint if joint else None,
+            "vector_env_rate": robots / t_vec if t_vec else None,
+            "vector_env_over_end_to_end": t_e2e / t_vec if t_vec else None,
             "physics_over_one_model": t_phys / joint if joint else None,
             "memory_arena_mb": world.model.narena / 1e6}  # one scratch MjData per world
 
@@ -128,16 +140,18 @@ def main() -> None:
     min_time = 0.3 if args.quick else 2.0
     rows = []
     print(f"{'B x N':>12} {'physics/s':>12} {'1-model/s':>11} {'e2e/s':>12} {'e2e/phys':>9} "
-          f"{'sync e2e/s':>11} {'sync/phys':>9} {'ms/step':>8} {'us/robot':>9} "
-          f"{'compile s':>9}")
+          f"{'sync e2e/s':>11} {'sync/phys':>9} {'vec env/s':>11} {'vec/e2e':>8} "
+          f"{'ms/step':>8} {'us/robot':>9} {'compile s':>9}")
     for b, n in sizes:
         r = bench(b, n, min_time, args.threads)
         rows.append(r)
         joint = f"{r['one_model_physics_rate']:>11,.0f}" if b > 1 else f"{'-':>11}"
+        vec = (f"{r['vector_env_rate']:>11,.0f} {r['vector_env_over_end_to_end']:>8.2f}"
+               if b > 1 else f"{'-':>11} {'-':>8}")
         print(f"{b:>5} x {n:<5} {r['physics_rate']:>12,.0f} {joint} "
               f"{r['end_to_end_rate']:>12,.0f} "
               f"{r['ratio']:>9.2f} {r['end_to_end_sync_rate']:>11,.0f} "
-              f"{r['ratio_sync']:>9.2f} {r['end_to_end_ms']:>8.2f} "
+              f"{r['ratio_sync']:>9.2f} {vec} {r['end_to_end_ms']:>8.2f} "
               f"{r['us_per_robot']:>9.3f} {r['compile_s']:>9.2f}", flush=True)
     by_n = {(r["batch"], r["n_robots"]): r for r in rows}
     summary = {}

@@ -84,12 +84,18 @@ class DisksGymEnv(gym.Env):
 
 
 def register_all() -> list[str]:
-    """Register every disks task as `gpg_mujoco/disks-<task>-v0`; returns the ids."""
+    """Register every disks task as `gpg_mujoco/disks-<task>-v0`; returns the ids.
+
+    `gym.make(id)` gives one episode; `gym.make_vec(id, num_envs=B,
+    vectorization_mode="vector_entry_point")` gives B episodes in one batched world
+    (`envs.vector_env.DisksVectorEnv`)."""
+    from gpg_mujoco.envs.vector_env import DisksVectorEnv
+
     ids = []
     for task in domain_tasks("disks"):
         env_id = f"gpg_mujoco/disks-{task}-v0"
         if env_id not in gym.registry:
             gym.register(env_id, entry_point=DisksGymEnv, kwargs={"task": task},
-                         disable_env_checker=True)
+                         vector_entry_point=DisksVectorEnv, disable_env_checker=True)
         ids.append(env_id)
     return ids
