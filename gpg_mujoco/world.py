@@ -17,6 +17,7 @@ start, so that pair *is* the whole state: an episode restored from it continues 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import mujoco
 import mujoco.rollout
@@ -94,7 +95,7 @@ class DiskWorld:
 
     def __init__(self, config: WorldConfig, batch_size: int = 1, seed: int | None = None,
                  goals: np.ndarray | None = None, starts: np.ndarray | None = None,
-                 threads: int = 1) -> None:
+                 threads: int = 1, obstacles: np.ndarray | None = None) -> None:
         for name, value in (("batch_size", batch_size), ("threads", threads)):
             if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < 1:
                 raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
@@ -110,6 +111,16 @@ class DiskWorld:
         self._fixed_starts = None if starts is None else validate_positions(
             starts, n, config.start_separation, name="starts", dim=d)
         k = config.n_obstacles
+        self._fixed_obstacles = None
+        if obstacles is not None:
+            fixed = np.asarray(obstacles, dtype=np.float64)
+            if fixed.ndim != 2 or fixed.shape[1] != d or not np.isfinite(fixed).all():
+                raise ValueError(f"obstacles must be a finite (K, {d}) array of centres, got "
+                                 f"shape {fixed.shape}")
+            if len(fixed) != k:
+                raise ValueError(f"obstacles: {len(fixed)} given but the scene has "
+                                 f"n_obstacles={k}; set n_obstacles={len(fixed)}")
+            self._fixed_obstacles = fixed
         self.goals = np.zeros((b, n, d))
         self.obstacles = np.zeros((b, k, d))
         self.steps = np.zeros(b, dtype=np.int64)
@@ -219,7 +230,8 @@ class DiskWorld:
                                   f"{cfg.goals.name!r} and starts {cfg.starts.name!r} gave "
                                   f"{goals.shape[1]}-D and {starts.shape[1]}-D points")
             self.goals[e] = goals
-            self.obstacles[e] = self._sample_obstacles(goals, starts, rng)
+            self.obstacles[e] = (self._fixed_obstacles if self._fixed_obstacles is not None
+                                 else self._sample_obstacles(goals, starts, rng))
             self.episode_seed[e] = rng.integers(2 ** 62)
             self._state[e] = 0.0
             self._qpos[e] = starts
@@ -262,6 +274,16 @@ class DiskWorld:
             ids = self.scene.obstacle_mocap
             mocap[:, ids, :2] = self.obstacles[e]
             mocap[:, ids, 2] = self.config.robot_radius
+
+    def scene_state(self, episode: int) -> dict[str, Any]:
+        """What every adapter exposes beside the local view: absolute positions and
+        velocities (N, d), goals (N, d), obstacles (K, d) and the radii, for episode
+        `episode` (copies)."""
+        cfg = self.config
+        return {"positions": self._qpos[episode].copy(), "velocities": self._qvel[episode].copy(),
+                "goals": self.goals[episode].copy(), "obstacles": self.obstacles[episode].copy(),
+                "robot_radius": cfg.robot_radius, "goal_radius": cfg.goal_radius,
+                "obstacle_radius": cfg.obstacle_radius}
 
     def set_obstacles(self, episode: int, obstacles: np.ndarray) -> None:
         """Place episode `episode`'s obstacles by hand (K, 2), e.g. for hand-made scenes."""

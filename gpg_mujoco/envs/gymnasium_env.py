@@ -1,7 +1,8 @@
 """Gymnasium interface: Box (N, d) observations, Box (N, dim) actions, scalar team reward.
 
-The graph and per-robot details (positions, goals, contacts) travel in `info`, since a
-gymnasium observation is one array. Ids are registered as `gpg_mujoco/disks-<task>-v0`.
+The graph and the scene (absolute positions and velocities, goals, obstacles, radii:
+`DiskWorld.scene_state`) travel in `info`, with the step's contacts, since a gymnasium
+observation is one array. Ids are registered as `gpg_mujoco/disks-<task>-v0`.
 """
 
 from __future__ import annotations
@@ -23,7 +24,10 @@ class DisksGymEnv(gym.Env):
 
     def __init__(self, task: str | None = None, config: WorldConfig | None = None,
                  render_mode: str | None = None, goals: np.ndarray | None = None,
-                 starts: np.ndarray | None = None, **overrides: Any) -> None:
+                 starts: np.ndarray | None = None, obstacles: np.ndarray | None = None,
+                 **overrides: Any) -> None:
+        if obstacles is not None:   # the scene is compiled with one body per obstacle
+            overrides.setdefault("n_obstacles", len(obstacles))
         if config is None:
             config = task_config("disks", task or "single_integrator_5", **overrides)
         elif overrides:
@@ -34,7 +38,7 @@ class DisksGymEnv(gym.Env):
         self.task = task or ""
         self.render_mode = render_mode
         self.metadata = {**self.metadata, "render_fps": round(1.0 / config.control_timestep)}
-        self.world = DiskWorld(config, 1, goals=goals, starts=starts)
+        self.world = DiskWorld(config, 1, goals=goals, starts=starts, obstacles=obstacles)
         n = config.n_robots
         self.observation_space = gym.spaces.Box(-np.inf, np.inf, (n, self.world.layout.size),
                                                 np.float32)
@@ -43,11 +47,7 @@ class DisksGymEnv(gym.Env):
 
     def _info(self, step_info: dict[str, np.ndarray] | None) -> dict[str, Any]:
         obs = self.world.observation
-        info: dict[str, Any] = {
-            "graph": obs["graph"][0].copy(),
-            "positions": self.world.positions[0],
-            "goals": self.world.goals[0].copy(),
-        }
+        info: dict[str, Any] = {"graph": obs["graph"][0].copy(), **self.world.scene_state(0)}
         if step_info is not None:
             info.update({k: (v[0].item() if np.ndim(v[0]) == 0 else v[0].copy())
                          for k, v in step_info.items()})

@@ -23,9 +23,12 @@ class DisksParallelEnv(ParallelEnv):
     metadata = {"render_modes": [], "name": "gpg_mujoco_disks_v0", "is_parallelizable": True}
 
     def __init__(self, task: str = "single_integrator_5", config: WorldConfig | None = None,
-                 **overrides: Any) -> None:
+                 goals: np.ndarray | None = None, starts: np.ndarray | None = None,
+                 obstacles: np.ndarray | None = None, **overrides: Any) -> None:
+        if obstacles is not None:   # the scene is compiled with one body per obstacle
+            overrides.setdefault("n_obstacles", len(obstacles))
         self.config = config or task_config("disks", task, **overrides)
-        self.world = DiskWorld(self.config, 1)
+        self.world = DiskWorld(self.config, 1, goals=goals, starts=starts, obstacles=obstacles)
         self.possible_agents = [f"robot_{i}" for i in range(self.config.n_robots)]
         self.agents: list[str] = []
         d = self.world.layout.size
@@ -41,6 +44,15 @@ class DisksParallelEnv(ParallelEnv):
     def _split(self, features: np.ndarray) -> dict[str, np.ndarray]:
         return {a: features[i].copy() for i, a in enumerate(self.possible_agents)}
 
+    def _infos(self, extra: dict[str, Any]) -> dict[str, dict[str, Any]]:
+        """Per agent: its neighbours, own position and velocity; and the scene (goals,
+        obstacles, every robot's position, radii), one array shared by all agents' infos."""
+        graph = self.world.observation["graph"][0]
+        scene = self.world.scene_state(0)
+        return {a: {"neighbours": graph[i].copy(), "position": scene["positions"][i],
+                    "velocity": scene["velocities"][i], "scene": scene, **extra}
+                for i, a in enumerate(self.possible_agents)}
+
     def reset(self, seed: int | None = None, options: dict[str, Any] | None = None
               ) -> tuple[dict[str, np.ndarray], dict[str, dict]]:
         if seed is not None:
@@ -49,9 +61,7 @@ class DisksParallelEnv(ParallelEnv):
             self._obs_space.seed(seed)
         self.agents = list(self.possible_agents)
         obs = self.world.reset()
-        graph = obs["graph"][0]
-        return self._split(obs["features"][0]), {
-            a: {"neighbours": graph[i].copy()} for i, a in enumerate(self.possible_agents)}
+        return self._split(obs["features"][0]), self._infos({})
 
     def step(self, actions: dict[str, np.ndarray]):
         """One control step; `actions` holds exactly one (dim,) action per live agent, so a
@@ -95,10 +105,7 @@ class DisksParallelEnv(ParallelEnv):
         reward = float(result.reward[0])
         term = bool(result.info["physics_unstable"][0])
         trunc = bool(result.done[0]) and not term
-        graph = result.observation["graph"][0]
-        infos = {name: {"neighbours": graph[i].copy(),
-                        "coverage": float(result.info["coverage"][0])}
-                 for i, name in enumerate(self.possible_agents)}
+        infos = self._infos({"coverage": float(result.info["coverage"][0])})
         rewards = dict.fromkeys(self.possible_agents, reward)
         terms = dict.fromkeys(self.possible_agents, term)
         truncs = dict.fromkeys(self.possible_agents, trunc)

@@ -11,7 +11,8 @@ that sub-env's action, resets it and returns its first observation with reward 0
 are (s, 0) ... (s, B - 1), and each autoreset takes the next number, in sub-env order.
 
 Per-robot data travel in `info` as (B, ...) arrays, each with its gymnasium `_key` mask:
-"graph", "positions", "goals", "obstacles" and the world's step info.
+"graph" and the scene (`DiskWorld.scene_state`, batched: positions, velocities, goals,
+obstacles, radii) and the world's step info.
 """
 
 from __future__ import annotations
@@ -61,8 +62,13 @@ class DisksVectorEnv(gym.vector.VectorEnv):
 
     def _info(self, step_info: dict[str, np.ndarray] | None) -> dict[str, Any]:
         w, ones = self.world, np.ones(self.num_envs, dtype=bool)
+        cfg, b = self.config, self.num_envs
         info: dict[str, Any] = {"graph": w.observation["graph"].copy(), "positions": w.positions,
-                                "goals": w.goals.copy(), "obstacles": w.obstacles.copy()}
+                                "velocities": w.velocities, "goals": w.goals.copy(),
+                                "obstacles": w.obstacles.copy(),
+                                "robot_radius": np.full(b, cfg.robot_radius),
+                                "goal_radius": np.full(b, cfg.goal_radius),
+                                "obstacle_radius": np.full(b, cfg.obstacle_radius)}
         info.update(step_info or {})
         for key in list(info):
             info[f"_{key}"] = ones

@@ -22,11 +22,14 @@ SUITE = containers.TaggedTasks()
 
 def _loader(task: str) -> Callable[..., DisksEnvironment]:
     def load(goals: np.ndarray | None = None, starts: np.ndarray | None = None,
+             obstacles: np.ndarray | None = None,
              environment_kwargs: dict[str, Any] | None = None,
              **overrides: Any) -> DisksEnvironment:
+        if obstacles is not None:   # the scene is compiled with one body per obstacle
+            overrides.setdefault("n_obstacles", len(obstacles))
         config = task_config(DOMAIN, task, **overrides)
-        return DisksEnvironment(config, goals=goals, starts=starts, task_name=task,
-                                **(environment_kwargs or {}))
+        return DisksEnvironment(config, goals=goals, starts=starts, obstacles=obstacles,
+                                task_name=task, **(environment_kwargs or {}))
 
     load.__name__ = task
     load.__doc__ = f"Load the `{DOMAIN}/{task}` task."

@@ -23,10 +23,11 @@ class DisksEnvironment(dm_env.Environment):
 
     def __init__(self, config: WorldConfig, seed: int | None = None,
                  goals: np.ndarray | None = None, starts: np.ndarray | None = None,
-                 task_name: str = "") -> None:
+                 task_name: str = "", obstacles: np.ndarray | None = None) -> None:
         self.config = config
         self.task_name = task_name
-        self.world = DiskWorld(config, batch_size=1, seed=seed, goals=goals, starts=starts)
+        self.world = DiskWorld(config, batch_size=1, seed=seed, goals=goals, starts=starts,
+                               obstacles=obstacles)
         self.last_info: dict[str, Any] = {}
         self._needs_reset = True
 
@@ -34,6 +35,11 @@ class DisksEnvironment(dm_env.Environment):
     def physics(self) -> DiskWorld:
         """The underlying world (model, per-episode state, goals), e.g. for rendering."""
         return self.world
+
+    def scene_state(self) -> dict[str, Any]:
+        """Absolute positions, velocities, goals, obstacles and radii of the episode (what
+        the gymnasium and PettingZoo adapters put in `info`)."""
+        return self.world.scene_state(0)
 
     def _obs(self, obs: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
         return {k: v[0].copy() for k, v in obs.items()}
