@@ -441,10 +441,67 @@ def load_controller(spec: str, config: WorldConfig) -> Controller:
     return controller
 
 
+def load_points(path: str | Path, name: str = "--goals") -> np.ndarray:
+    """An (N, 2) or (N, 3) array of positions from a .npy file or a .csv (comma-separated,
+    one point per row, `#` comments)."""
+    path = Path(path)
+    try:
+        if path.suffix == ".npy":
+            pts = np.load(path, allow_pickle=False)
+        elif path.suffix == ".csv":
+            pts = np.loadtxt(path, delimiter=",", ndmin=2, comments="#")
+        else:
+            raise ValueError(f"{name} {path}: give a .npy or .csv file")
+    except OSError as exc:
+        raise ValueError(f"{name} {path}: cannot read it ({exc.strerror or exc})") from exc
+    pts = np.asarray(pts, dtype=np.float64)
+    if pts.ndim != 2 or pts.shape[1] not in (2, 3) or len(pts) < 1 or not np.isfinite(
+            pts).all():
+        raise ValueError(f"{name} {path}: must hold N x 2 or N x 3 finite numbers, got shape "
+                         f"{pts.shape}")
+    return pts
+
+
+def custom_layout(config: WorldConfig, goals: np.ndarray, starts: np.ndarray | None = None,
+                  crossings: float | None = None
+                  ) -> tuple[WorldConfig, np.ndarray | Callable]:
+    """A task on your own goals, set up as the transfer study sets up its formations:
+    n_robots from the goals; starts, unless given, a compact block below the goals drawn per
+    episode (`transfer.start_block`), so none falls inside the goal area; the horizon long
+    enough to cross the layout `crossings` times (`transfer.episode_steps`).
+
+        config, starts = custom_layout(load_task("disks/single_integrator_5"), goals)
+        records = rollout(controller, config, 20, seed, goals=goals, starts=starts)
+    """
+    from gpg_mujoco import transfer
+
+    goals = np.asarray(goals, dtype=np.float64)
+    if goals.ndim != 2 or goals.shape[1] != config.dim:
+        raise ValueError(f"goals must be (N, {config.dim}) for this {config.dim}-D task, got "
+                         f"{goals.shape}")
+    config = config.replace(n_robots=len(goals))
+    if starts is None:
+        rule = lambda g, rng: transfer.start_block(g, rng, config)  # noqa: E731
+        probe = transfer.start_block(goals, np.random.default_rng(0), config)
+    else:
+        rule = probe = np.asarray(starts, dtype=np.float64)
+        if rule.shape != goals.shape:
+            raise ValueError(f"starts must match the goals' shape {goals.shape}, got "
+                             f"{rule.shape}")
+    steps = transfer.episode_steps(goals, probe, config, crossings or transfer.CROSSINGS)
+    config = config.replace(episode_steps=steps)
+    # Walled tasks: the arena must hold the layout (the block may be drawn up to a quarter
+    # of the goals' width sideways).
+    reach = float(max(np.abs(goals).max(), np.abs(probe).max()) + 0.25 * np.ptp(goals[:, 0]))
+    if config.walls and 2 * reach + 1.0 > config.arena:
+        config = config.replace(arena_size=2 * reach + 1.0)
+    return config, rule
+
+
 def rollout(controller: Controller, config: WorldConfig, episodes: int = 100, seed: int = 0,
             batch_size: int = 50, method: str = "controller", task: str | None = None,
             progress: bool = False, goals: np.ndarray | None = None,
-            starts: np.ndarray | None = None, trace_every: int = 0,
+            starts: np.ndarray | Callable | None = None, trace_every: int = 0,
             coverage_at: tuple[int, ...] = ()) -> list[dict[str, Any]]:
     """Run `episodes` episodes of `config` (unshaped reward) and return one record each.
 
@@ -640,6 +697,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="your own controller, judged like the built-in ones: "
                              "FACTORY(config) returns (obs, world) -> actions "
                              "(docs/controllers.md); needs --task")
+    parser.add_argument("--goals", default=None, metavar="FILE",
+                        help="your own goals (.npy or .csv, N x 2): N robots start in a block "
+                             "below them, drawn per episode, with a horizon scaled to the "
+                             "layout, as in the transfer study")
+    parser.add_argument("--starts", default=None, metavar="FILE",
+                        help="fixed starts for --goals (same format and N)")
     parser.add_argument("--stochastic", action="store_true", help="sample policy actions")
     parser.add_argument("--json", default=None, help="write summary + records here")
 
@@ -671,6 +734,17 @@ def run(args: argparse.Namespace) -> int:
     if args.n_robots is not None:
         overrides["n_robots"] = args.n_robots
     config = load_task(task, **overrides)
+    own: dict[str, Any] = {}   # the user's goals (and starts), if any
+    if args.starts is not None and args.goals is None:
+        raise ValueError("--starts needs --goals")
+    if args.goals is not None:
+        goals = load_points(args.goals, "--goals")
+        if args.n_robots is not None and args.n_robots != len(goals):
+            raise ValueError(f"--n-robots {args.n_robots} but --goals holds {len(goals)} "
+                             f"goals; leave --n-robots out")
+        starts = None if args.starts is None else load_points(args.starts, "--starts")
+        config, starts = custom_layout(config, goals, starts)
+        own = {"goals": goals, "starts": starts}
     if args.controller is not None:
         if args.policy is not None:
             raise ValueError("--controller and --policy are exclusive: a controller loads "
@@ -688,7 +762,7 @@ def run(args: argparse.Namespace) -> int:
         method = args.method
     seed = split_seed(args.split) if args.seed is None else args.seed
     records = rollout(controller, config, args.episodes, seed, args.batch_size,
-                      method=method, task=task, progress=True)
+                      method=method, task=task, progress=True, **own)
     summary = summarize(records)
     summary["split"] = args.split if args.seed is None else "explicit seed"
     summary["task_overrides"] = overrides

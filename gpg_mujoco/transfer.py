@@ -68,18 +68,32 @@ def layout(formation: str, n: int, seed: int, config: WorldConfig, gap: float = 
     spec = FormationSpec.from_dict(FORMATIONS[formation][1])
     goals = sample_formation(spec, n, rng=rng, min_separation=config.goal_separation,
                              default_scale=config.default_scale)
-    block = sample_formation(FormationSpec(name="grid", params={"spacing": 0.4}), n, rng=rng,
-                             min_separation=config.start_separation,
-                             default_scale=config.default_scale)
-    if formation == "random":  # constant density: starts and goals share the square
-        block = sample_formation(FormationSpec(name="random"), n, rng=rng,
-                                 min_separation=config.start_separation,
-                                 default_scale=config.default_scale)
-        return goals, block
+    if formation != "random":
+        return goals, start_block(goals, rng, config, gap)
+    _block(len(goals), rng, config)  # drawn as for the others, so the streams stay aligned
+    block = sample_formation(FormationSpec(name="random"), n, rng=rng,  # constant density:
+                             min_separation=config.start_separation,  # starts and goals
+                             default_scale=config.default_scale)      # share the square
+    return goals, block
+
+
+def _block(n: int, rng: np.random.Generator, config: WorldConfig) -> np.ndarray:
+    return sample_formation(FormationSpec(name="grid", params={"spacing": 0.4}), n, rng=rng,
+                            min_separation=config.start_separation,
+                            default_scale=config.default_scale)
+
+
+def start_block(goals: np.ndarray, rng: np.random.Generator, config: WorldConfig,
+                gap: float = 2.0) -> np.ndarray:
+    """The transfer study's starts for any goals: a compact grid block (0.4 m spacing) `gap`
+    metres below the lowest goal, shifted sideways by up to a quarter of the goals' width
+    (drawn from rng), so no start falls inside the goal area whatever its shape."""
+    if goals.shape[1] != 2:
+        raise ValueError(f"start_block places planar starts; goals are {goals.shape[1]}-D")
+    block = _block(len(goals), rng, config)
     shift = goals[:, 1].min() - gap - block[:, 1].max()
     side = rng.uniform(-0.25, 0.25) * float(np.ptp(goals[:, 0]))
-    block = block + [goals[:, 0].mean() - block[:, 0].mean() + side, shift]
-    return goals, block
+    return block + [goals[:, 0].mean() - block[:, 0].mean() + side, shift]
 
 
 CROSSINGS = 4.0  # default horizon: time to cross the whole layout this many times (+ 10 s)

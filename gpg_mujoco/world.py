@@ -16,6 +16,7 @@ start, so that pair *is* the whole state: an episode restored from it continues 
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -94,8 +95,9 @@ class DiskWorld:
     """
 
     def __init__(self, config: WorldConfig, batch_size: int = 1, seed: int | None = None,
-                 goals: np.ndarray | None = None, starts: np.ndarray | None = None,
-                 threads: int = 1, obstacles: np.ndarray | None = None) -> None:
+                 goals: np.ndarray | None = None,
+                 starts: np.ndarray | Callable[[np.ndarray, np.random.Generator], np.ndarray]
+                 | None = None, threads: int = 1, obstacles: np.ndarray | None = None) -> None:
         for name, value in (("batch_size", batch_size), ("threads", threads)):
             if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < 1:
                 raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
@@ -108,7 +110,10 @@ class DiskWorld:
         d = self.dim = config.dim
         self._fixed_goals = None if goals is None else validate_positions(
             goals, n, config.goal_separation, name="goals", dim=d)
-        self._fixed_starts = None if starts is None else validate_positions(
+        # `starts` may also be a rule, starts(goals, rng) -> (N, d), drawn per episode from the
+        # episode's own generator (e.g. `transfer.start_block`: clear of any goals).
+        self._starts_rule = starts if callable(starts) else None
+        self._fixed_starts = None if starts is None or callable(starts) else validate_positions(
             starts, n, config.start_separation, name="starts", dim=d)
         k = config.n_obstacles
         self._fixed_obstacles = None
@@ -222,9 +227,15 @@ class DiskWorld:
             goals = self._fixed_goals if self._fixed_goals is not None else sample_formation(
                 cfg.goals, n, rng=rng, min_separation=cfg.goal_separation,
                 default_scale=cfg.default_scale, dim=self.dim)
-            starts = self._fixed_starts if self._fixed_starts is not None else sample_formation(
-                cfg.starts, n, rng=rng, min_separation=cfg.start_separation,
-                default_scale=cfg.default_scale, dim=self.dim)
+            if self._starts_rule is not None:
+                starts = validate_positions(self._starts_rule(goals, rng), n,
+                                            cfg.start_separation, name="starts", dim=self.dim)
+            elif self._fixed_starts is not None:
+                starts = self._fixed_starts
+            else:
+                starts = sample_formation(cfg.starts, n, rng=rng,
+                                          min_separation=cfg.start_separation,
+                                          default_scale=cfg.default_scale, dim=self.dim)
             if goals.shape[1] != self.dim or starts.shape[1] != self.dim:
                 raise ConfigError(f"formations must be {self.dim}-D for dim={self.dim}: goals "
                                   f"{cfg.goals.name!r} and starts {cfg.starts.name!r} gave "
