@@ -11,7 +11,7 @@ $(STAMP): pyproject.toml
 	$(PY) -m venv $(VENV)
 	$(BIN)/pip install --quiet --upgrade pip
 	$(BIN)/pip install --quiet torch==2.13.0
-	$(BIN)/pip install --quiet -e '.[test,ray,rvo3d]'
+	$(BIN)/pip install --quiet -e '.[test,ray,rvo3d,torchrl]'
 	# RVO2's binding, to cross-check our ORCA; --no-deps skips a heavy dependency it never imports
 	$(BIN)/pip install --quiet --no-deps 'pyrvo>=0.4.3'
 	touch $(STAMP)

@@ -12,7 +12,9 @@ For each B x N it measures, in the same run and on the same compiled scene:
   steps (how `training.py` collects batches);
 - vector env (B > 1): the same staggered episodes through the gymnasium vector env
   (`envs.vector_env.DisksVectorEnv`, NEXT_STEP autoreset, info arrays), as a user's own RL
-  loop sees the world; "vec/e2e" is its rate over the bare world's.
+  loop sees the world; "vec/e2e" is its rate over the bare world's;
+- TorchRL env (B > 1, when the `torchrl` extra is installed): the same through
+  `envs.torchrl_env.DisksTorchRLEnv.step_and_maybe_reset`; "trl/e2e" likewise.
 Prints a table and writes JSON (default results/bench_world.json). One thread throughout,
 unless `--threads K` gives the world's physics K threads.
 
@@ -116,6 +118,27 @@ def bench(batch: int, n: int, min_time: float, threads: int = 1) -> dict:
         env.reset(seed=0)
         env.world.steps[:] = rng.integers(0, cfg.episode_steps, batch)
         t_vec = _time(lambda: env.step(actions), min_time)
+    t_trl = None
+    if batch > 1:
+        try:
+            import torch
+
+            from gpg_mujoco.envs.torchrl_env import DisksTorchRLEnv
+        except ImportError:
+            pass
+        else:
+            tenv = DisksTorchRLEnv(config=cfg, num_envs=batch, threads=threads)
+            tenv.set_seed(0)
+            td = tenv.reset()
+            tenv.world.steps[:] = rng.integers(0, cfg.episode_steps, batch)
+            act = torch.as_tensor(actions, dtype=torch.float32)
+
+            def trl_step() -> None:
+                nonlocal td
+                td.set(("robots", "action"), act)
+                _, td = tenv.step_and_maybe_reset(td)
+
+            t_trl = _time(trl_step, min_time)
     robots = batch * n
     return {"batch": batch, "n_robots": n, "threads": threads, "compile_s": compile_s,
             "physics_ms": 1e3 * t_phys, "end_to_end_ms": 1e3 * t_e2e,
@@ -125,6 +148,8 @@ def bench(batch: int, n: int, min_time: float, threads: int = 1) -> dict:
             "one_model_physics_rate": robots / joint if joint else None,
             "vector_env_rate": robots / t_vec if t_vec else None,
             "vector_env_over_end_to_end": t_e2e / t_vec if t_vec else None,
+            "torchrl_env_rate": robots / t_trl if t_trl else None,
+            "torchrl_env_over_end_to_end": t_e2e / t_trl if t_trl else None,
             "physics_over_one_model": t_phys / joint if joint else None,
             "memory_arena_mb": world.model.narena / 1e6}  # one scratch MjData per world
 
@@ -141,6 +166,7 @@ def main() -> None:
     rows = []
     print(f"{'B x N':>12} {'physics/s':>12} {'1-model/s':>11} {'e2e/s':>12} {'e2e/phys':>9} "
           f"{'sync e2e/s':>11} {'sync/phys':>9} {'vec env/s':>11} {'vec/e2e':>8} "
+          f"{'trl env/s':>11} {'trl/e2e':>8} "
           f"{'ms/step':>8} {'us/robot':>9} {'compile s':>9}")
     for b, n in sizes:
         r = bench(b, n, min_time, args.threads)
@@ -148,6 +174,8 @@ def main() -> None:
         joint = f"{r['one_model_physics_rate']:>11,.0f}" if b > 1 else f"{'-':>11}"
         vec = (f"{r['vector_env_rate']:>11,.0f} {r['vector_env_over_end_to_end']:>8.2f}"
                if b > 1 else f"{'-':>11} {'-':>8}")
+        vec += (f" {r['torchrl_env_rate']:>11,.0f} {r['torchrl_env_over_end_to_end']:>8.2f}"
+                if r["torchrl_env_rate"] else f" {'-':>11} {'-':>8}")
         print(f"{b:>5} x {n:<5} {r['physics_rate']:>12,.0f} {joint} "
               f"{r['end_to_end_rate']:>12,.0f} "
               f"{r['ratio']:>9.2f} {r['end_to_end_sync_rate']:>11,.0f} "
