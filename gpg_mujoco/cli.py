@@ -23,6 +23,8 @@ VERBS: dict[str, tuple[str, str]] = {
     "demo": ("gpg_mujoco.demo", "render the shipped policies to videos/"),
     "study": ("gpg_mujoco.studies", "regenerate the paper's comparison tables and plots"),
     "transfer": ("gpg_mujoco.transfer", "zero-shot transfer study to large swarms"),
+    "benchmark": ("gpg_mujoco.benchmark", "the fixed protocol: every method on every "
+                  "benchmarking task, test split"),
 }
 
 

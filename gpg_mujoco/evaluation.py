@@ -502,9 +502,12 @@ def rollout(controller: Controller, config: WorldConfig, episodes: int = 100, se
             batch_size: int = 50, method: str = "controller", task: str | None = None,
             progress: bool = False, goals: np.ndarray | None = None,
             starts: np.ndarray | Callable | None = None, trace_every: int = 0,
-            coverage_at: tuple[int, ...] = ()) -> list[dict[str, Any]]:
+            coverage_at: tuple[int, ...] = (), first_episode: int = 0
+            ) -> list[dict[str, Any]]:
     """Run `episodes` episodes of `config` (unshaped reward) and return one record each.
 
+    The episodes are first_episode, first_episode + 1, ... of `seed` (default from 0), so a
+    long evaluation can be cut into chunks that give the same records as one run.
     Episodes are run in chunks of `batch_size` in one DiskWorld seeded with `seed`, so episode
     i is laid out from (seed, i) whatever the batch size, every method meets the same layouts,
     and `suite.load(..., task_kwargs={"seed": seed})` or a gymnasium `reset(seed=seed)` starts
@@ -519,6 +522,7 @@ def rollout(controller: Controller, config: WorldConfig, episodes: int = 100, se
     batch_size = max(1, min(batch_size, episodes))
     layouts = {k: v for k, v in (("goals", goals), ("starts", starts)) if v is not None}
     world = DiskWorld(cfg, batch_size=batch_size, seed=seed, **layouts)
+    world.seed_episodes(seed, first_episode)
     dt = cfg.control_timestep
     version = code_version()
     records: list[dict[str, Any]] = []
@@ -534,6 +538,8 @@ def rollout(controller: Controller, config: WorldConfig, episodes: int = 100, se
         robot_coll = np.zeros(b, dtype=np.int64)
         obst_coll = np.zeros(b, dtype=np.int64)
         touched = np.zeros((b, cfg.n_robots), dtype=bool)  # robots in >= 1 contact onset
+        path = np.zeros(b)       # mean distance a robot travels (control-step displacements)
+        pos = world.positions
         trace: list[np.ndarray] = []
         at: dict[int, np.ndarray] = {}
         wall = 0.0
@@ -550,6 +556,8 @@ def rollout(controller: Controller, config: WorldConfig, episodes: int = 100, se
             obs = res.observation
             info = res.info
             live = ~finished
+            prev, pos = pos, world.positions
+            path += np.where(live, np.linalg.norm(pos - prev, axis=2).mean(axis=1), 0.0)
             robot_coll += np.where(live, info["collisions"], 0)
             obst_coll += np.where(live, info["obstacle_collisions"], 0)
             touched |= live[:, None] & (info["collisions_per_robot"] > 0)
@@ -577,7 +585,7 @@ def rollout(controller: Controller, config: WorldConfig, episodes: int = 100, se
             collisions = int(robot_coll[e] + obst_coll[e])
             records.append({
                 "method": method, "task": task, "n_robots": cfg.n_robots,
-                "seed": seed, "chunk": chunk, "episode": len(records),
+                "seed": seed, "chunk": chunk, "episode": first_episode + len(records),
                 "coverage_success": covered,
                 "strict_success": covered and collisions == 0,
                 "coverage": float(final["coverage"][e]),
@@ -590,6 +598,7 @@ def rollout(controller: Controller, config: WorldConfig, episodes: int = 100, se
                 "robots_touched": float(touched[e].mean()),
                 "time_to_goals": float(first_cover[e]),
                 "time_to_95": float(first_95[e]),
+                "path_length": float(path[e]),
                 "interventions": (int(interventions[e]) if interventions is not None
                                   and len(interventions) == b else 0),
                 "decision_time": wall / calls,
@@ -648,8 +657,9 @@ def summarize(records: list[dict[str, Any]]) -> dict[str, Any]:
         k = sum(bool(r[key]) for r in records)
         out[key] = {"mean": k / n, "ci95": list(wilson(k, n)), "n": n}
     for key in ("coverage", "collisions", "robot_collisions", "obstacle_collisions",
-                "collided_pairs", "time_to_goals", "interventions", "decision_time",
-                "decision_time_per_episode"):  # records written before a metric: no mean
+                "collided_pairs", "time_to_goals", "time_to_95", "path_length",
+                "interventions", "decision_time", "decision_time_per_episode"):
+        # records written before a metric existed have no mean of it
         out[key] = mean_ci(np.array([r.get(key, math.nan) for r in records],
                                      dtype=np.float64))
     out["time_to_goals"]["never_covered"] = int(

@@ -162,15 +162,18 @@ class DiskWorld:
         self.observation: dict[str, np.ndarray] = {}
         self._goal_trees: list = []   # per-episode PointIndex of the (static) goals, large N
 
-    def seed_episodes(self, seed: int | list[int] | tuple[int, ...]) -> None:
-        """Number the episodes reset from now on 0, 1, ... under `seed` (an int >= 0 or a
-        sequence of them): episode k is laid out from the generator seeded (*seed, k)."""
+    def seed_episodes(self, seed: int | list[int] | tuple[int, ...], first: int = 0) -> None:
+        """Number the episodes reset from now on first, first + 1, ... under `seed` (an
+        int >= 0 or a sequence of them): episode k is laid out from the generator seeded
+        (*seed, k), so a chunk of an evaluation can start at its own episode."""
         values = list(seed) if isinstance(seed, list | tuple | np.ndarray) else [seed]
         if not values or not all(isinstance(v, int | np.integer) and not isinstance(v, bool)
                                  and v >= 0 for v in values):
             raise ValueError(f"seed must be an integer >= 0 or a sequence of them, got {seed!r}")
+        if isinstance(first, bool) or not isinstance(first, int | np.integer) or first < 0:
+            raise ValueError(f"first must be an integer >= 0 (an episode index), got {first!r}")
         self._seed = [int(v) for v in values]
-        self._episodes_started = 0
+        self._episodes_started = int(first)
 
     # State views ---------------------------------------------------------------------
     @property

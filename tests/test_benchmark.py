@@ -1,0 +1,63 @@
+"""`gpg-mujoco benchmark`: every row on the same test episodes, chunks that give the records
+of one long run, a resumable sweep, and the table, JSON and plot."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+
+from gpg_mujoco import benchmark, cli
+from gpg_mujoco.evaluation import make_controller, rollout
+from gpg_mujoco.protocol import TEST_SEED
+
+TASK = "disks/single_integrator_3"
+TIMING = ("decision_time", "decision_time_per_episode")
+
+
+def _plain(records):
+    return [{k: v for k, v in r.items() if k not in TIMING + ("chunk",)} for r in records]
+
+
+def test_chunks_give_the_records_of_one_run_and_a_rerun_resumes(tmp_path, monkeypatch):
+    monkeypatch.setattr(benchmark, "CHUNK", 2)
+    data = benchmark.run_benchmark(tmp_path, methods=("capt", "gpg"), episodes=5,
+                                   task_names=[TASK], progress=False)
+    cells = [json.loads(line) for line in (tmp_path / "cells.jsonl").read_text().splitlines()]
+    assert len(cells) == 2 * 3                       # 2 methods x chunks of 2, 2, 1
+    capt = [r for c in cells if c["cell"]["method"] == "capt" for r in c["record"]["records"]]
+    whole = rollout(make_controller("capt"), benchmark._task_config(TASK), 5, TEST_SEED, 5,
+                    method="capt", task=TASK)
+    assert _plain(capt) == _plain(whole)
+    assert [r["episode"] for r in capt] == [0, 1, 2, 3, 4]
+    rows = {r["method"]: r for r in data["rows"]}
+    assert rows["capt"]["episodes"] == 5 and rows["capt"]["seed"] == TEST_SEED
+    assert rows["capt"]["path_length_per_robot"]["mean"] > 0
+    # A second run evaluates nothing: the cells file is unchanged and so are the rows.
+    before = (tmp_path / "cells.jsonl").read_text()
+    again = benchmark.run_benchmark(tmp_path, methods=("capt", "gpg"), episodes=5,
+                                    task_names=[TASK], progress=False)
+    assert (tmp_path / "cells.jsonl").read_text() == before
+    assert json.dumps(again["rows"]) == json.dumps(data["rows"])
+    md = (tmp_path / "benchmark.md").read_text()
+    assert "| single_integrator_3 | CAPT |" in md and "| single_integrator_3 | GPG |" in md
+    assert (tmp_path / "benchmark.png").stat().st_size > 0
+    np.testing.assert_equal(json.loads((tmp_path / "benchmark.json").read_text())["rows"][0][
+        "task"], TASK)
+
+
+def test_cli_adds_a_users_controller_as_a_row(tmp_path, monkeypatch, capsys):
+    (tmp_path / "mine.py").write_text(
+        "from gpg_mujoco.evaluation import hungarian_controller\n"
+        "def make(config):\n    return lambda obs, world: hungarian_controller(world)\n")
+    monkeypatch.chdir(tmp_path)
+    assert cli.main(["benchmark", "--tasks", TASK, "--methods", "hungarian", "--episodes",
+                     "2", "--controller", "mine:make", "--out", "b", "--no-progress"]) == 0
+    rows = json.loads((tmp_path / "b" / "benchmark.json").read_text())["rows"]
+    assert [r["method"] for r in rows] == ["hungarian", "mine:make"]
+    # the same controller plugged in scores what the built-in one does
+    a, b = (rows[0][k]["mean"] for k in ("strict_success", "time_to_goals")), (
+        rows[1][k]["mean"] for k in ("strict_success", "time_to_goals"))
+    assert list(a) == list(b)
+    assert cli.main(["benchmark", "--tasks", "disks/nowhere", "--out", "b"]) == 2
+    assert "not benchmarking tasks" in capsys.readouterr().err
