@@ -135,6 +135,10 @@ def _resolve(policy_path: str | None) -> str | None:
     if policy_path is None:
         return None
     path = Path(policy_path)
+    if not path.exists() and path.name == str(policy_path):  # a shipped policy's name
+        from gpg_mujoco.resources import shipped_policy
+
+        return str(shipped_policy(str(policy_path)))
     return str(path / "policy.pt" if path.is_dir() else path)
 
 

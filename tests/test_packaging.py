@@ -92,3 +92,11 @@ def test_render_and_studies_find_shipped_policies_from_anywhere(monkeypatch, tmp
     with pytest.raises(FileNotFoundError, match="no policy checkpoint at"):
         render.resolve_policy_path("missing/policy.pt")
     assert studies.policy_path().is_file() and studies.POLICY_DIR == resources.policies_dir()
+
+
+def test_transfer_takes_a_shipped_policys_name(monkeypatch, tmp_path):
+    monkeypatch.chdir(tmp_path)
+    assert transfer._resolve("transfer_free_goals") == str(
+        resources.policies_dir() / "transfer_free_goals" / "policy.pt")
+    with pytest.raises(FileNotFoundError, match="shipped policies: "):
+        transfer._resolve("transfer_free_goals_7")
