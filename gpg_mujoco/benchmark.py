@@ -46,9 +46,11 @@ CHUNK = 50          # episodes per sweep cell
 
 
 def tasks() -> list[str]:
+    """The disks tasks tagged `benchmarking`: the ones with a shipped policy each (the
+    quadrotor tasks tagged so are benchmarked by benchmarks/bench_quadrotor.py)."""
     from gpg_mujoco import suite
 
-    return [f"{d}/{t}" for d, t in suite.BENCHMARKING]
+    return [f"{d}/{t}" for d, t in suite.BENCHMARKING if d == "disks"]
 
 
 def _task_config(task: str) -> Any:
@@ -179,8 +181,8 @@ def plot(rows: list[dict[str, Any]], path: Path) -> None:
             v = r["strict_success"]
             xs.append(i + (j - (len(method_names) - 1) / 2) * w)
             ys.append(v["mean"])
-            errs[0].append(v["mean"] - v["ci95"][0])
-            errs[1].append(v["ci95"][1] - v["mean"])
+            errs[0].append(max(0.0, v["mean"] - v["ci95"][0]))  # rounding at 0 and 1
+            errs[1].append(max(0.0, v["ci95"][1] - v["mean"]))
         ax.bar(xs, ys, w, yerr=np.array(errs), capsize=2, label=LABELS.get(m, m))
     ax.set_xticks(range(len(task_names)), [t.split("/", 1)[1] for t in task_names],
                   rotation=30, ha="right")

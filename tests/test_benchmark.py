@@ -61,3 +61,11 @@ def test_cli_adds_a_users_controller_as_a_row(tmp_path, monkeypatch, capsys):
     assert list(a) == list(b)
     assert cli.main(["benchmark", "--tasks", "disks/nowhere", "--out", "b"]) == 2
     assert "not benchmarking tasks" in capsys.readouterr().err
+
+
+def test_every_benchmarking_task_has_its_shipped_policy():
+    from gpg_mujoco.resources import policies_dir
+
+    names = [t.split("/", 1)[1] for t in benchmark.tasks()]
+    assert len(names) == 9 and all(t.startswith("disks/") for t in benchmark.tasks())
+    assert all((policies_dir() / n / "policy.pt").is_file() for n in names)
