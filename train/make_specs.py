@@ -69,7 +69,10 @@ FREE_GOALS = TEN_ROBOTS
 # collided. Stage evaluations after the first GPG stage, coverage / strict, plain -> weighted:
 # point mass 0.99/0.57 -> 0.94/0.69, obstacles 1.00/0.44 -> 0.99/0.64. Weight 30 was worse
 # for the point mass (0.88/0.65), and a 0.3 m gap worse for obstacles (0.99/0.57).
-NEAR = TEN_ROBOTS
+# At 5 robots, once contacts between control steps counted, the plain students missed the
+# strict target; weighted (validation split, 200 episodes, strict plain -> weighted): single
+# integrator 0.78 -> 0.92, point mass 0.69 -> 0.92.
+NEAR = TEN_ROBOTS | {("single_integrator", 5), ("point_mass", 5)}
 # GPG stages that keep a behaviour-cloning anchor in their loss (TrainConfig.bc, DAPG-style):
 # the policy's own sampled episodes, labelled by the DAgger expert, with the anchor's squared
 # error (near-contact weighted as in NEAR) added at `coef` x. Tried on the 10-robot students
