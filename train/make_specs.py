@@ -71,8 +71,8 @@ FREE_GOALS = TEN_ROBOTS
 # for the point mass (0.88/0.65), and a 0.3 m gap worse for obstacles (0.99/0.57).
 # At 5 robots, once contacts between control steps counted, the plain students missed the
 # strict target; weighted (validation split, 200 episodes, strict plain -> weighted): single
-# integrator 0.78 -> 0.92, point mass 0.69 -> 0.92.
-NEAR = TEN_ROBOTS | {("single_integrator", 5), ("point_mass", 5)}
+# integrator 0.78 -> 0.92, point mass 0.69 -> 0.92, obstacles 0.81 -> 0.89.
+NEAR = TEN_ROBOTS | {(setting, 5) for setting in SETTINGS}
 # GPG stages that keep a behaviour-cloning anchor in their loss (TrainConfig.bc, DAPG-style):
 # the policy's own sampled episodes, labelled by the DAgger expert, with the anchor's squared
 # error (near-contact weighted as in NEAR) added at `coef` x. Tried on the 10-robot students
