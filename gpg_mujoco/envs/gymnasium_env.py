@@ -13,7 +13,8 @@ import gymnasium as gym
 import numpy as np
 
 from gpg_mujoco.config import WorldConfig
-from gpg_mujoco.tasks import domain_tasks, task_config
+from gpg_mujoco.envs.common import env_config
+from gpg_mujoco.tasks import domain_tasks
 from gpg_mujoco.world import DiskWorld
 
 
@@ -26,12 +27,7 @@ class DisksGymEnv(gym.Env):
                  render_mode: str | None = None, goals: np.ndarray | None = None,
                  starts: np.ndarray | None = None, obstacles: np.ndarray | None = None,
                  **overrides: Any) -> None:
-        if obstacles is not None:   # the scene is compiled with one body per obstacle
-            overrides.setdefault("n_obstacles", len(obstacles))
-        if config is None:
-            config = task_config("disks", task or "single_integrator_5", **overrides)
-        elif overrides:
-            config = config.replace(**overrides)
+        config = env_config(task, config, overrides, obstacles)
         if render_mode not in (None, "rgb_array"):
             raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
         self.config = config

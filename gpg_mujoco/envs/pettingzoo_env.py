@@ -13,7 +13,7 @@ import numpy as np
 from pettingzoo import ParallelEnv
 
 from gpg_mujoco.config import WorldConfig
-from gpg_mujoco.tasks import task_config
+from gpg_mujoco.envs.common import env_config
 from gpg_mujoco.world import DiskWorld
 
 
@@ -25,9 +25,7 @@ class DisksParallelEnv(ParallelEnv):
     def __init__(self, task: str = "single_integrator_5", config: WorldConfig | None = None,
                  goals: np.ndarray | None = None, starts: np.ndarray | None = None,
                  obstacles: np.ndarray | None = None, **overrides: Any) -> None:
-        if obstacles is not None:   # the scene is compiled with one body per obstacle
-            overrides.setdefault("n_obstacles", len(obstacles))
-        self.config = config or task_config("disks", task, **overrides)
+        self.config = env_config(task, config, overrides, obstacles)
         self.world = DiskWorld(self.config, 1, goals=goals, starts=starts, obstacles=obstacles)
         self.possible_agents = [f"robot_{i}" for i in range(self.config.n_robots)]
         self.agents: list[str] = []

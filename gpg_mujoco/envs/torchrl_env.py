@@ -21,7 +21,7 @@ from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
 from gpg_mujoco.config import WorldConfig
-from gpg_mujoco.tasks import task_config
+from gpg_mujoco.envs.common import check_num_envs, env_config
 from gpg_mujoco.world import DiskWorld
 
 GROUP = "robots"
@@ -33,17 +33,12 @@ class DisksTorchRLEnv(EnvBase):
     def __init__(self, task: str | None = None, num_envs: int = 1,
                  config: WorldConfig | None = None, device: str | torch.device = "cpu",
                  threads: int = 1, **overrides: Any) -> None:
-        if isinstance(num_envs, bool) or not isinstance(num_envs, int | np.integer) or (
-                num_envs < 1):
-            raise ValueError(f"num_envs must be an integer >= 1, got {num_envs!r}")
-        if config is None:
-            config = task_config("disks", task or "single_integrator_5", **overrides)
-        elif overrides:
-            config = config.replace(**overrides)
-        super().__init__(device=device, batch_size=torch.Size([int(num_envs)]))
+        num_envs = check_num_envs(num_envs)
+        config = env_config(task, config, overrides)
+        super().__init__(device=device, batch_size=torch.Size([num_envs]))
         self.config = config
-        self.world = DiskWorld(config, int(num_envs), threads=threads)
-        b, n, d = int(num_envs), config.n_robots, config.dim
+        self.world = DiskWorld(config, num_envs, threads=threads)
+        b, n, d = num_envs, config.n_robots, config.dim
         f = self.world.layout.size
         self.observation_spec = Composite(
             {GROUP: Composite(

@@ -25,7 +25,7 @@ from gymnasium.vector import AutoresetMode
 from gymnasium.vector.utils import batch_space
 
 from gpg_mujoco.config import WorldConfig
-from gpg_mujoco.tasks import task_config
+from gpg_mujoco.envs.common import check_num_envs, env_config
 from gpg_mujoco.world import DiskWorld
 
 
@@ -37,17 +37,12 @@ class DisksVectorEnv(gym.vector.VectorEnv):
     def __init__(self, task: str | None = None, num_envs: int = 1,
                  config: WorldConfig | None = None, render_mode: str | None = None,
                  threads: int = 1, **overrides: Any) -> None:
-        if isinstance(num_envs, bool) or not isinstance(num_envs, int | np.integer) or (
-                num_envs < 1):
-            raise ValueError(f"num_envs must be an integer >= 1, got {num_envs!r}")
+        num_envs = check_num_envs(num_envs)
         if render_mode not in (None, "rgb_array"):
             raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
-        if config is None:
-            config = task_config("disks", task or "single_integrator_5", **overrides)
-        elif overrides:
-            config = config.replace(**overrides)
+        config = env_config(task, config, overrides)
         self.config = config
-        self.num_envs = int(num_envs)
+        self.num_envs = num_envs
         self.render_mode = render_mode
         self.world = DiskWorld(config, self.num_envs, threads=threads)
         n, d = config.n_robots, config.dim
