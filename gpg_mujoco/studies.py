@@ -9,8 +9,9 @@ a re-run with the same ``--out`` resumes, and ``--ray`` runs them as Ray tasks, 
 
 * ``table1``: 30 robots, line to circle (``disks/line_to_circle``) for three circle sizes
   R1 < R2 < R3 (goal spacing 0.6 / 0.8 / 1.0 m), time to goals T and collisions C of CAPT,
-  GPG and GPG+VO over 20 runs (means with 95% intervals). The runs differ by the circle's
-  phase, uniform in [0, 2 pi / N); every method sees the same 20 layouts.
+  GPG and GPG+VO over 20 runs (means with 95% intervals). Run k is episode k of the seed;
+  the runs differ by the circle's phase, uniform in [0, 2 pi / N); every method sees the same
+  layouts.
 * ``formations``: time to goals for formations F1 < F2 < F3 (the goal grid 2 / 5 / 10 m
   beyond the start block) vs number of robots, CAPT vs GPG.
 * ``planning``: planning time vs N (10 ... 10,000): CAPT assignment + plan vs one GPG
@@ -83,6 +84,7 @@ POLICY_DIR = policies_dir()
 DEFAULT_POLICY = "transfer_free_goals_crowd_push"
 # Table 1's own policy: trained on the 30-robot line -> circle layout (train/table1_*.toml).
 TABLE1_POLICY = "table1_line_to_circle"
+TABLE1_CHUNK = 50  # Table 1 episodes per sweep cell, batched in one world
 STUDIES = ("table1", "formations", "planning", "km")
 
 
@@ -239,24 +241,28 @@ def _policy_fields(path: Path) -> dict[str, str]:
 
 
 def table1_cell(cell: dict[str, Any]) -> dict[str, Any]:
-    """One Table 1 episode: `cell` = method, spacing, run, phase (+ policy, vo for GPG)."""
+    """Episodes first ... first + episodes - 1 of one (method, circle spacing), batched in one
+    world: episodes never share physics, so the records are those of one run per episode."""
     method = cell["method"]
     cfg0 = load_task("disks/line_to_circle", n_robots=cell["n_robots"],
                      episode_steps=cell["episode_steps"])
     policy = None
     if method != "capt":
         policy, cfg0 = _cached_gpg(cell["policy"], cfg0)
-    goals = FormationSpec.from_dict(
-        {**dict(cfg0.goals.params), "name": cfg0.goals.name, "center": list(cfg0.goals.center),
-         "spacing": cell["spacing"], "phase": cell["phase"]})
     ctrl = _method_controller(method, policy, cell.get("vo") or {})
-    rec = rollout(ctrl, cfg0.replace(goals=goals), episodes=1, seed=cell["seed"] + cell["run"],
-                  batch_size=1, method=method, task="disks/line_to_circle")[0]
-    rec["run"] = cell["run"]
-    rec["phase"] = cell["phase"]
-    if isinstance(ctrl, VOSafetyLayer):
-        rec["interventions"] = int(ctrl.episode_interventions[0])
-    return rec
+    recs = rollout(ctrl, table1_config(cfg0, cell["spacing"]), episodes=cell["episodes"],
+                   seed=cell["seed"], batch_size=cell["episodes"], method=method,
+                   task="disks/line_to_circle", first_episode=cell["first"])
+    return {"records": recs}
+
+
+def table1_config(config: WorldConfig, spacing: float) -> WorldConfig:
+    """Table 1's layout: the task's circle at goal `spacing`, turned by a uniform random angle
+    per episode. Goals are unlabeled, so that is a uniform phase in [0, 2 pi / N)."""
+    g = config.goals
+    goals = FormationSpec.from_dict({**dict(g.params), "name": g.name, "center": list(g.center),
+                                     "scale": g.scale, "spacing": spacing, "rotate": True})
+    return config.replace(goals=goals)
 
 
 def formations_cell(cell: dict[str, Any]) -> dict[str, Any]:
@@ -286,7 +292,8 @@ def table1_study(out: str | os.PathLike[str], *, runs: int = 20, n_robots: int =
                  progress: bool = True, backend: str = "inprocess") -> dict[str, Any]:
     """The paper's Table 1 on `disks/line_to_circle` (see the module docstring).
 
-    One sweep cell per (circle size, method, run); finished cells are kept in
+    Run k is episode k of `seed` (its own circle phase), the same for every method. One sweep
+    cell per (circle size, method, chunk of TABLE1_CHUNK runs); finished cells are kept in
     ``<out>/table1_cells.jsonl``, so a re-run with the same `out` evaluates only the rest.
     """
     out = Path(out)
@@ -296,17 +303,18 @@ def table1_study(out: str | os.PathLike[str], *, runs: int = 20, n_robots: int =
     uses_gpg = any(m != "capt" for m in methods)
     if uses_gpg:
         load_gpg(ppath, base_cfg)  # fail now, naming the file, not inside a worker
-    phases = np.random.default_rng(seed).uniform(0, 2 * math.pi / n_robots, runs)
     common = {"study": "table1", "n_robots": n_robots, "episode_steps": episode_steps,
               "seed": seed, "code": code_version()}
     gpg_fields = _policy_fields(ppath) if uses_gpg else {}
-    cells = [{**common, "method": method, "spacing": float(spacing), "run": run,
-              "phase": float(phase), **(gpg_fields if method != "capt" else {}),
+    cells = [{**common, "method": method, "spacing": float(spacing), "first": first,
+              "episodes": min(TABLE1_CHUNK, runs - first),
+              **(gpg_fields if method != "capt" else {}),
               **({"vo": vo} if method == "gpg_vo" else {})}
              for spacing in spacings for method in methods
-             for run, phase in enumerate(phases)]
-    recs = iter(run_sweep(cells, table1_cell, out / "table1_cells.jsonl", backend=backend,
-                          progress=progress, desc="table1"))
+             for first in range(0, runs, TABLE1_CHUNK)]
+    chunks = run_sweep(cells, table1_cell, out / "table1_cells.jsonl", backend=backend,
+                       progress=progress, desc="table1")
+    recs = iter([r for chunk in chunks for r in chunk["records"]])
     results: dict[str, Any] = {}
     for r_idx, spacing in enumerate(spacings):
         row: dict[str, Any] = {"goal_spacing": spacing,
@@ -334,7 +342,7 @@ def table1_study(out: str | os.PathLike[str], *, runs: int = 20, n_robots: int =
     md = _header("Table 1: line to circle", quick)
     split = "test split" if seed == TEST_SEED else "validation: not the test seed"
     md += [f"{n_robots} robots, `disks/line_to_circle`, {runs} runs per cell, seed {seed} "
-           f"({split}; run k is episode seed + k; the runs differ "
+           f"({split}; run k is episode k of the seed: the runs differ "
            f"by the goal circle's phase, uniform in [0, 2 pi/{n_robots})). T: time until every "
            f"goal is covered (s, mean [95% interval], runs that never covered all goals "
            f"excluded and counted in 'never'); C: collision onsets per run (robot-robot + "

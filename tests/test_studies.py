@@ -69,6 +69,22 @@ def test_table1_capt_only(tmp_path: Path) -> None:
     json.loads((tmp_path / "table1.json").read_text())
 
 
+def test_table1_runs_do_not_depend_on_the_chunking(tmp_path: Path,
+                                                   monkeypatch: pytest.MonkeyPatch) -> None:
+    """Run k is episode k of the seed whether the cells hold 2 runs or all of them, and the
+    runs differ by the circle's phase."""
+    kw = {"runs": 3, "n_robots": 10, "spacings": (0.6,), "methods": ("capt",),
+          "episode_steps": 120, "progress": False}
+    whole = studies.table1_study(tmp_path / "a", **kw)["rows"]["R1"]["capt"]["records"]
+    monkeypatch.setattr(studies, "TABLE1_CHUNK", 2)
+    cut = studies.table1_study(tmp_path / "b", **kw)["rows"]["R1"]["capt"]["records"]
+    assert len((tmp_path / "b" / "table1_cells.jsonl").read_text().splitlines()) == 2
+    drop = {"decision_time", "decision_time_per_episode", "chunk"}
+    assert ([{k: v for k, v in r.items() if k not in drop} for r in whole]
+            == [{k: v for k, v in r.items() if k not in drop} for r in cut])
+    assert len({r["path_length"] for r in whole}) == 3
+
+
 def test_table1_with_gpg_and_vo(tmp_path: Path) -> None:
     ckpt = make_checkpoint(tmp_path / "pol" / "policy.pt")
     data = studies.table1_study(tmp_path / "out", runs=1, n_robots=10, spacings=(0.6,),

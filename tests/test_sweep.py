@@ -80,7 +80,7 @@ def test_table1_study_on_ray_matches_inprocess(tmp_path: Path, ray_local) -> Non
     b = studies.table1_study(tmp_path / "b", backend="ray", **kw)
     assert _strip_wall_time(a["rows"]) == _strip_wall_time(b["rows"])
     assert (tmp_path / "b" / "table1.md").exists()
-    assert len((tmp_path / "b" / "table1_cells.jsonl").read_text().splitlines()) == 4
+    assert len((tmp_path / "b" / "table1_cells.jsonl").read_text().splitlines()) == 2
 
 
 def test_resume_skips_finished_cells_and_a_torn_line(tmp_path: Path) -> None:
