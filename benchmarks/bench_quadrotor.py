@@ -95,7 +95,7 @@ def transfer(policy_path: str | None, n: int, seeds: int, safety: str | None = N
             overrides["goals"] = {"name": "text", "text": "W", "scale": max(8.0, 0.15 * n)}
         cfg = task_config(task, **overrides)
         if policy is not None:
-            from gpg_mujoco.evaluation import policy_controller
+            from gpg_mujoco.controllers import policy_controller
             from gpg_mujoco.observation import ObservationLayout
 
             layout = ObservationLayout.from_config(cfg.world)

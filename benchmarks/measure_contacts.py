@@ -20,7 +20,8 @@ import numpy as np
 import torch
 
 from gpg_mujoco import contacts as ct
-from gpg_mujoco.evaluation import load_task, policy_controller
+from gpg_mujoco.controllers import policy_controller
+from gpg_mujoco.evaluation import load_task
 from gpg_mujoco.policy import load_policy
 from gpg_mujoco.protocol import VALIDATION_SEED
 from gpg_mujoco.world import DiskWorld

@@ -149,7 +149,7 @@ def render_quadrotor_demo(task: str, n_robots: int, steps: int, policy_dir: Path
                           stride: int = 2, seed: int = 0, progress: bool = True
                           ) -> dict[str, Any]:
     """Fly one quadrotor task with the 3-D policy (+ 3-D ORCA safety layer) into out_dir."""
-    from gpg_mujoco.evaluation import policy_controller
+    from gpg_mujoco.controllers import policy_controller
     from gpg_mujoco.policy import load_policy
     from gpg_mujoco.quadrotor.orca3d import SWARM_ORCA, ORCA3DFilter
     from gpg_mujoco.quadrotor.render import quadrotor_video

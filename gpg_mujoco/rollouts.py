@@ -27,28 +27,12 @@ import torch
 
 from gpg_mujoco import reward as rw
 from gpg_mujoco.config import WorldConfig
-from gpg_mujoco.evaluation import (
-    capt_replan_expert,
-    greedy_controller,
-    hungarian_controller,
-    local_greedy_controller,
-    local_greedy_vo_expert,
-)
+from gpg_mujoco.controllers import expert as expert_labels
 from gpg_mujoco.observation import DENSE_MAX, sensed_surfaces
 from gpg_mujoco.safety import VOSafetyLayer
 from gpg_mujoco.tasks import sensing_world
 from gpg_mujoco.world import DiskWorld
 
-EXPERTS = {  # name -> f(world, **expert_kwargs) -> normalised actions (B, N, dim)
-    "capt_replan": lambda world, **kw: capt_replan_expert(world, **kw),
-    "hungarian": lambda world, **kw: hungarian_controller(world, **kw),
-    "greedy": lambda world, **kw: greedy_controller(world, **kw),
-    "safe_hungarian": lambda world, **kw: capt_replan_expert(world, shared=False, **kw),
-    "safe_greedy": lambda world, **kw: capt_replan_expert(world, shared=False, greedy=True,
-                                                          **kw),
-    "local_greedy": lambda world, **kw: local_greedy_controller(world, **kw),
-    "local_greedy_vo": lambda world, **kw: local_greedy_vo_expert(world, **kw),
-}
 BACKENDS = ("inprocess", "ray")
 ACTOR_RESTARTS = 3  # per Ray rollout actor and stage; one more death ends the run
 
@@ -144,7 +128,7 @@ def collect(policy: torch.nn.Module, world: DiskWorld, seed: list[int],
             if expert is None or sample:
                 a = policy.act(f, g, deterministic=False, generator=gen).numpy()
             if expert is not None:
-                label = EXPERTS[expert](world, **(expert_kwargs or {}))
+                label = expert_labels(expert)(world, **(expert_kwargs or {}))
                 if not sample:
                     mean = policy.act(f, g, deterministic=True).numpy()
                     a = np.where(use_expert[:, None, None], label, mean)

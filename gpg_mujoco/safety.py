@@ -43,8 +43,7 @@ from __future__ import annotations
 
 import inspect
 import math
-from collections.abc import Callable
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -52,9 +51,10 @@ from gpg_mujoco.baselines.orca import ORCAParams, orca_lines, solve_lines
 from gpg_mujoco.observation import DENSE_MAX, dot_last, kdtree, per_axis, row_norm
 from gpg_mujoco.world import saturate, servo_lag
 
-__all__ = ["VOSafetyLayer", "check_layer_options", "time_to_collision"]
+if TYPE_CHECKING:
+    from gpg_mujoco.controllers import Controller
 
-Controller = Callable[[dict[str, np.ndarray], Any], np.ndarray]
+__all__ = ["VOSafetyLayer", "check_layer_options", "time_to_collision"]
 
 
 def time_to_collision(rel_pos: np.ndarray, rel_vel: np.ndarray, radius: np.ndarray | float

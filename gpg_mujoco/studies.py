@@ -47,19 +47,10 @@ from tqdm import tqdm
 
 from gpg_mujoco.baselines.capt import assign, make_plan
 from gpg_mujoco.config import FormationSpec, WorldConfig
-from gpg_mujoco.evaluation import (
-    code_version,
-    load_task,
-    make_controller,
-    mean_ci,
-    policy_controller,
-    rollout,
-    summarize,
-    wilson,
-)
+from gpg_mujoco.controllers import Controller, make_controller, policy_controller
+from gpg_mujoco.evaluation import code_version, load_task, mean_ci, rollout, summarize, wilson
 from gpg_mujoco.protocol import TEST_SEED
 from gpg_mujoco.resources import policies_dir
-from gpg_mujoco.safety import VOSafetyLayer
 from gpg_mujoco.sweep import run_sweep
 from gpg_mujoco.tasks import sensing_of, trained_world
 
@@ -195,24 +186,15 @@ def _plt():
     return plt
 
 
-Controller = Callable[[dict[str, np.ndarray], Any], np.ndarray]
+LABELS = {"capt": "CAPT", "gpg": "GPG", "gpg_vo": "GPG+VO"}
 
 
 def _method_controller(method: str, policy: torch.nn.Module | None, vo: dict[str, Any]
                        ) -> Controller:
-    if method == "capt":
-        return make_controller("capt")
-    if policy is None:
-        raise ValueError(f"method {method!r} needs a GPG policy")
-    base = policy_controller(policy, deterministic=True)
-    if method == "gpg":
-        return base
-    if method == "gpg_vo":
-        return VOSafetyLayer(base, **vo)
-    raise ValueError(f"unknown method {method!r}; choose from capt, gpg, gpg_vo")
-
-
-LABELS = {"capt": "CAPT", "gpg": "GPG", "gpg_vo": "GPG+VO"}
+    """The studies' methods: CAPT, and the GPG policy alone or behind the VO layer."""
+    if method not in LABELS:
+        raise ValueError(f"unknown method {method!r}; choose from {', '.join(LABELS)}")
+    return make_controller(method, policy, vo=vo if method == "gpg_vo" else None)
 
 # ------------------------------------------------------------------------------------------
 # Sweep cells: plain parameters in, one JSON record out (see gpg_mujoco.sweep)

@@ -56,18 +56,12 @@ import torch
 from tqdm import tqdm
 
 from gpg_mujoco.config import ConfigError, WorldConfig, is_finite_number, is_integer, load_toml
-from gpg_mujoco.evaluation import (
-    code_version,
-    parse_task,
-    policy_controller,
-    rollout,
-    summarize,
-)
+from gpg_mujoco.controllers import EXPERTS, policy_controller
+from gpg_mujoco.evaluation import code_version, parse_task, rollout, summarize
 from gpg_mujoco.observation import DENSE_MAX, ObservationLayout
 from gpg_mujoco.policy import PolicyConfig, atomic_torch_save, build_policy, save_policy
 from gpg_mujoco.rollouts import (
     BACKENDS,
-    EXPERTS,
     make_backend,
     make_world,
     plan_chunks,
@@ -141,7 +135,7 @@ class _NearContactWeighting:
 
 @dataclass
 class ImitationConfig(_NearContactWeighting):
-    """DAgger warm start towards `expert` (a key of EXPERTS)."""
+    """DAgger warm start towards `expert` (one of `controllers.EXPERTS`)."""
 
     expert: str = "capt_replan"
     expert_kwargs: dict[str, Any] = field(default_factory=dict)  # e.g. {tau = 0.2}

@@ -244,7 +244,8 @@ def test_cubic_plan_with_drag_uses_the_whole_actuator(drag: float, a_max: float)
 
 
 def test_capt_baseline_plans_at_the_robots_own_limits() -> None:
-    from gpg_mujoco.evaluation import CAPTBaseline, load_task
+    from gpg_mujoco.controllers.scripted import CAPTBaseline
+    from gpg_mujoco.evaluation import load_task
     from gpg_mujoco.world import DiskWorld
 
     for task in ("disks/line_to_circle", "disks/point_mass_5"):

@@ -21,7 +21,8 @@ from gpg_mujoco.baselines.capt import (
     separation_ok,
 )
 from gpg_mujoco.config import WorldConfig
-from gpg_mujoco.evaluation import make_controller, rollout, summarize
+from gpg_mujoco.controllers import make_controller
+from gpg_mujoco.evaluation import rollout, summarize
 from gpg_mujoco.world import DiskWorld
 
 R = 0.1

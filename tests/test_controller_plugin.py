@@ -11,7 +11,8 @@ import numpy as np
 import pytest
 
 from gpg_mujoco import cli
-from gpg_mujoco.evaluation import hungarian_controller, load_task, rollout
+from gpg_mujoco.controllers.scripted import hungarian_controller
+from gpg_mujoco.evaluation import load_task, rollout
 
 ROOT = Path(__file__).resolve().parents[1]
 TIMING = ("decision_time", "decision_time_per_episode")
@@ -25,7 +26,7 @@ def test_a_plugged_in_controller_gets_the_built_in_methods_numbers(tmp_path, mon
     # The Hungarian controller plugged in from a user's module scores exactly what the
     # built-in --method hungarian scores on the same episodes: one judge for every method.
     (tmp_path / "my_planner.py").write_text(
-        "from gpg_mujoco.evaluation import hungarian_controller\n"
+        "from gpg_mujoco.controllers.scripted import hungarian_controller\n"
         "def make(config):\n"
         "    return lambda obs, world: hungarian_controller(world)\n")
     monkeypatch.chdir(tmp_path)
@@ -46,7 +47,7 @@ def test_a_plugged_in_controller_gets_the_built_in_methods_numbers(tmp_path, mon
 def test_the_shipped_example_controller_covers_goals(monkeypatch):
     monkeypatch.chdir(ROOT)
     monkeypatch.setattr(sys, "path", list(sys.path))
-    from gpg_mujoco.evaluation import load_controller
+    from gpg_mujoco.controllers import load_controller
 
     cfg = load_task("disks/single_integrator_3")
     records = rollout(load_controller("examples.nearest_goal:make_controller", cfg), cfg, 4, 0)

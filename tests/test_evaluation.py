@@ -10,14 +10,8 @@ import pytest
 import torch
 
 from gpg_mujoco import cli
-from gpg_mujoco.evaluation import (
-    load_task,
-    make_controller,
-    policy_controller,
-    rollout,
-    summarize,
-    wilson,
-)
+from gpg_mujoco.controllers import make_controller, policy_controller
+from gpg_mujoco.evaluation import load_task, rollout, summarize, wilson
 from gpg_mujoco.observation import ObservationLayout
 from gpg_mujoco.policy import PolicyConfig, build_policy, save_policy
 
@@ -124,7 +118,7 @@ def test_robot_separation_push_restores_a_gap_and_removal_alone_does_not():
     gap, zero at the margin) and leaves robots beyond it alone."""
     from types import SimpleNamespace
 
-    from gpg_mujoco.evaluation import separate_robots
+    from gpg_mujoco.controllers.scripted import separate_robots
 
     cfg = load_task("disks/single_integrator_3")
     r = cfg.robot_radius
@@ -147,7 +141,7 @@ def test_robot_separation_push_restores_a_gap_and_removal_alone_does_not():
 def test_obstacle_push_moves_a_resting_robot_out_of_the_margin():
     from types import SimpleNamespace
 
-    from gpg_mujoco.evaluation import avoid_obstacles
+    from gpg_mujoco.controllers.scripted import avoid_obstacles
 
     cfg = load_task("disks/obstacles_5")
     gap = 0.1  # robot 0 rests 10 cm from the first obstacle's surface; robot 1 is far away
@@ -286,7 +280,7 @@ def test_vo_options_reach_the_layer_and_bad_ones_are_refused(tmp_path):
     import json
 
     from gpg_mujoco import transfer
-    from gpg_mujoco.evaluation import make_controller
+    from gpg_mujoco.controllers import make_controller
     from gpg_mujoco.safety import VOSafetyLayer
 
     assert transfer.parse_options(["lag_compensation=false", "horizon=0.5"]) == {

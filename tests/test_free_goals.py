@@ -7,7 +7,8 @@ import pytest
 
 from gpg_mujoco import observation
 from gpg_mujoco.config import WorldConfig
-from gpg_mujoco.evaluation import local_greedy_controller, rollout
+from gpg_mujoco.controllers.scripted import local_greedy_controller
+from gpg_mujoco.evaluation import rollout
 from gpg_mujoco.observation import ObservationLayout, neighbourhoods, observe
 
 

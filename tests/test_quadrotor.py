@@ -242,7 +242,7 @@ def test_registry_loads_tasks():
 
 def test_point_mass_policy_runs_on_quadrotor_observations():
     torch = pytest.importorskip("torch")
-    from gpg_mujoco.evaluation import policy_controller
+    from gpg_mujoco.controllers import policy_controller
     from gpg_mujoco.policy import PolicyConfig, build_policy
 
     pm = disk_task_config("disks", "point_mass_3d_5")

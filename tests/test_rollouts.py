@@ -157,7 +157,7 @@ def test_vo_expert_labels_are_bounded_and_steer_apart():
     """local_greedy_vo as a DAgger expert: unit-bounded labels, and for two robots closing in
     on each other at speed (0.7 m apart, 2 m/s) it changes what the plain rule commands."""
     from gpg_mujoco.config import WorldConfig
-    from gpg_mujoco.rollouts import EXPERTS
+    from gpg_mujoco.controllers import expert
     from gpg_mujoco.world import DiskWorld
 
     cfg = WorldConfig(n_robots=2, sense_robots=1, degree=1, sense_free_goals=True,
@@ -167,8 +167,8 @@ def test_vo_expert_labels_are_bounded_and_steer_apart():
     world.reset()
     for _ in range(3):  # both robots gather speed towards each other
         world.step(np.array([[1.0, 0.0], [-1.0, 0.0]]))
-    plain = EXPERTS["local_greedy"](world)
-    vo = EXPERTS["local_greedy_vo"](world)
+    plain = expert("local_greedy")(world)
+    vo = expert("local_greedy_vo")(world)
     assert vo.shape == plain.shape == (1, 2, 2) and np.isfinite(vo).all()
     assert np.linalg.norm(vo, axis=-1).max() <= 1.0 + 1e-9
     assert np.abs(vo - plain).max() > 0.05

@@ -221,10 +221,10 @@ def test_near_contact_weighted_dagger_trains_end_to_end(tmp_path):
 
 
 def test_bc_anchor_batch_is_the_policys_own_episode_labelled_by_the_expert():
+    from gpg_mujoco.controllers import expert
     from gpg_mujoco.evaluation import load_task
     from gpg_mujoco.observation import ObservationLayout
     from gpg_mujoco.policy import PolicyConfig, build_policy
-    from gpg_mujoco.rollouts import EXPERTS
     from gpg_mujoco.world import DiskWorld
 
     cfg = load_task("disks/single_integrator_3", episode_steps=5)
@@ -240,7 +240,7 @@ def test_bc_anchor_batch_is_the_policys_own_episode_labelled_by_the_expert():
     # ... plus the expert's action in each visited state (not executed)
     world.seed_episodes([7])
     world.reset()
-    first = EXPERTS["safe_hungarian"](world)
+    first = expert("safe_hungarian")(world)
     np.testing.assert_allclose(anchored["labels"][0].numpy(), first.astype(np.float32))
     assert not torch.allclose(anchored["labels"], anchored["actions"])
 

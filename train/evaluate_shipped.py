@@ -25,7 +25,8 @@ from pathlib import Path
 import torch
 from tqdm import tqdm
 
-from gpg_mujoco.evaluation import load_task, make_controller, rollout, summarize
+from gpg_mujoco.controllers import make_controller
+from gpg_mujoco.evaluation import load_task, rollout, summarize
 from gpg_mujoco.observation import ObservationLayout
 from gpg_mujoco.policy import load_policy
 from gpg_mujoco.protocol import TEST_EPISODES, TEST_SEED

@@ -35,7 +35,7 @@ from scipy.spatial import cKDTree  # noqa: E402
 from tqdm import tqdm  # noqa: E402
 
 from gpg_mujoco import transfer  # noqa: E402
-from gpg_mujoco.evaluation import make_controller  # noqa: E402
+from gpg_mujoco.controllers import make_controller  # noqa: E402
 from gpg_mujoco.world import DiskWorld  # noqa: E402
 
 

@@ -18,7 +18,8 @@ from pathlib import Path
 
 import torch
 
-from gpg_mujoco.evaluation import load_task, policy_controller, rollout, summarize
+from gpg_mujoco.controllers import policy_controller
+from gpg_mujoco.evaluation import load_task, rollout, summarize
 from gpg_mujoco.observation import ObservationLayout
 from gpg_mujoco.policy import load_policy
 from gpg_mujoco.protocol import VALIDATION_SEED
