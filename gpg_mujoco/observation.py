@@ -12,6 +12,7 @@ N = 10^4; scipy for the rare all-pairs query), so cost per robot stays flat as N
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -40,17 +41,21 @@ class ObservationLayout:
                    config.sense_free_goals, config.sense_robot_velocities)
 
     @property
+    def shapes(self) -> dict[str, tuple[int, ...]]:
+        """Each block's shape per robot, in feature order: the one statement of the layout
+        that `blocks`, `observe`'s flat features and the dm_env spec are read from."""
+        d, mr, mg, mo = self.dim, self.sense_robots, self.sense_goals, self.sense_obstacles
+        shapes = {"velocity": (d,), "robots": (mr, d), "robots_mask": (mr,),
+                  "goals": (mg, d), "goals_mask": (mg,),
+                  "obstacles": (mo, d), "obstacles_mask": (mo,)}
+        if self.robot_velocities:  # the sensed robots' velocities relative to the robot's own
+            shapes["robots_velocity"] = (mr, d)
+        return shapes
+
+    @property
     def blocks(self) -> list[tuple[str, int]]:
-        """(name, width) of each block, in order: velocity, robots, goals, obstacles + masks."""
-        d = self.dim
-        blocks = [("velocity", d),
-                  ("robots", d * self.sense_robots), ("robots_mask", self.sense_robots),
-                  ("goals", d * self.sense_goals), ("goals_mask", self.sense_goals),
-                  ("obstacles", d * self.sense_obstacles),
-                  ("obstacles_mask", self.sense_obstacles)]
-        if self.robot_velocities:
-            blocks.append(("robots_velocity", d * self.sense_robots))
-        return blocks
+        """(name, width) of each block of the flat feature vector, in order."""
+        return [(name, math.prod(shape)) for name, shape in self.shapes.items()]
 
     @property
     def size(self) -> int:
@@ -388,8 +393,6 @@ def observe(config: WorldConfig, positions: np.ndarray, velocities: np.ndarray,
     obst, obst_mask = _relative(obstacles, nb.obstacle_idx, nb.obstacle_dist, positions, config)
     graph = np.concatenate([np.broadcast_to(np.arange(n), (b, n))[..., None],
                             nb.robot_idx[:, :, :config.degree]], axis=2)
-    blocks = [velocities, rob.reshape(b, n, -1), rob_mask, goal.reshape(b, n, -1), goal_mask,
-              obst.reshape(b, n, -1), obst_mask]
     out = {"velocity": velocities, "robots": rob, "robots_mask": rob_mask, "goals": goal,
            "goals_mask": goal_mask, "obstacles": obst, "obstacles_mask": obst_mask,
            "graph": graph}
@@ -398,6 +401,7 @@ def observe(config: WorldConfig, positions: np.ndarray, velocities: np.ndarray,
         rel_vel -= per_slot(velocities, ms)
         rel_vel *= per_axis(rob_mask, velocities.shape[2])
         out["robots_velocity"] = rel_vel
-        blocks.append(rel_vel.reshape(b, n, -1))
-    out["features"] = np.concatenate(blocks, axis=2, dtype=np.float32)
+    blocks = ObservationLayout.from_config(config).shapes
+    out["features"] = np.concatenate([out[name].reshape(b, n, -1) for name in blocks], axis=2,
+                                     dtype=np.float32)
     return out

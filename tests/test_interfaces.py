@@ -45,6 +45,28 @@ def test_every_paper_task_loads_and_steps(domain, task):
     assert ts.last()
 
 
+@pytest.mark.parametrize("task,kwargs", [
+    ("obstacles_5", {}),
+    ("obstacles_5", {"sense_robot_velocities": True, "sense_free_goals": True}),
+    ("point_mass_3d_5", {"sense_robot_velocities": True})])
+def test_dm_env_spec_and_features_follow_the_observation_layout(task, kwargs):
+    """The spec lists exactly the observation's blocks, and the flat features are those
+    blocks in `ObservationLayout` order (the one place the layout is written)."""
+    env = suite.load("disks", task, task_kwargs={"episode_steps": 3, **kwargs})
+    env.reset()
+    rng = np.random.default_rng(0)
+    ts = env.step(rng.uniform(-1, 1, env.action_spec().shape))
+    spec = env.observation_spec()
+    assert set(spec) == set(ts.observation)
+    for key, s in spec.items():
+        s.validate(ts.observation[key])
+    n = env.config.n_robots
+    flat = np.concatenate([ts.observation[name].reshape(n, -1)
+                           for name, _ in env.world.layout.blocks], axis=1)
+    np.testing.assert_array_equal(ts.observation["features"], flat.astype(np.float32))
+    assert flat.shape[1] == env.world.layout.size
+
+
 def test_task_kwargs_override_and_fixed_layouts():
     env = suite.load("disks", "block_to_word", task_kwargs={"n_robots": 40, "seed": 3})
     env.reset()

@@ -65,19 +65,16 @@ class DisksEnvironment(dm_env.Environment):
         return dm_env.transition(reward, obs)
 
     def observation_spec(self) -> dict[str, specs.Array]:
-        cfg, n, d = self.config, self.config.n_robots, self.config.dim
-        f = np.float64
-        return {
-            "velocity": specs.Array((n, d), f, "velocity"),
-            "robots": specs.Array((n, cfg.sense_robots, d), f, "robots"),
-            "robots_mask": specs.Array((n, cfg.sense_robots), f, "robots_mask"),
-            "goals": specs.Array((n, cfg.sense_goals, d), f, "goals"),
-            "goals_mask": specs.Array((n, cfg.sense_goals), f, "goals_mask"),
-            "obstacles": specs.Array((n, cfg.sense_obstacles, d), f, "obstacles"),
-            "obstacles_mask": specs.Array((n, cfg.sense_obstacles), f, "obstacles_mask"),
-            "graph": specs.BoundedArray((n, cfg.degree + 1), np.int64, 0, n - 1, "graph"),
-            "features": specs.Array((n, self.world.layout.size), np.float32, "features"),
-        }
+        """The observation's blocks (`ObservationLayout.shapes`), the graph and the flat
+        features, for one episode of N robots."""
+        n = self.config.n_robots
+        spec: dict[str, specs.Array] = {
+            name: specs.Array((n, *shape), np.float64, name)
+            for name, shape in self.world.layout.shapes.items()}
+        spec["graph"] = specs.BoundedArray((n, self.config.degree + 1), np.int64, 0, n - 1,
+                                           "graph")
+        spec["features"] = specs.Array((n, self.world.layout.size), np.float32, "features")
+        return spec
 
     def action_spec(self) -> specs.BoundedArray:
         n = self.config.n_robots
