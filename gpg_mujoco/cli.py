@@ -7,12 +7,20 @@ them up, so `gpg-mujoco --help` lists exactly what is installed.
 from __future__ import annotations
 
 import argparse
+import hashlib
 import importlib
 import math
 import os
 import sys
 from collections.abc import Callable
-from typing import NoReturn
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING, Any, NoReturn
+
+if TYPE_CHECKING:
+    import numpy as np
+
+    from gpg_mujoco.config import WorldConfig
 
 # verb -> (module, one-line help). Modules are imported lazily so `list` stays instant.
 VERBS: dict[str, tuple[str, str]] = {
@@ -85,6 +93,120 @@ def number_above(lo: float) -> Callable[[str], float]:
 
     parse.__name__ = f"number > {lo:g}"
     return parse
+
+
+# Your own goals: --goals FILE [--starts FILE], shared by evaluate's siblings (render,
+# transfer, benchmark) so every verb reads, checks and names them alike.
+
+
+def add_layout_arguments(parser: argparse.ArgumentParser, goals_help: str) -> None:
+    """The --goals FILE [--starts FILE] options (.npy or .csv, N x 2 or N x 3)."""
+    parser.add_argument("--goals", default=None, metavar="FILE", help=goals_help)
+    parser.add_argument("--starts", default=None, metavar="FILE",
+                        help="fixed starts for --goals (same format and N); default: a block "
+                             "below the goals, drawn per episode, as in the transfer study")
+
+
+def _read_points(path: str, option: str) -> np.ndarray:
+    from gpg_mujoco.evaluation import load_points
+
+    try:
+        return load_points(path, option)
+    except ValueError as exc:  # e.g. a .csv cell that is not a number
+        if str(exc).startswith(option):
+            raise
+        raise ValueError(f"{option} {path}: {exc}") from exc
+
+
+def points_digest(points: np.ndarray) -> str:
+    """First 16 hex digits of the sha256 of the points (float64, with their shape): a sweep
+    cell on an edited file is a new cell, never a stale hit."""
+    import numpy as np
+
+    arr = np.ascontiguousarray(points, dtype=np.float64)
+    return hashlib.sha256(repr(arr.shape).encode() + arr.tobytes()).hexdigest()[:16]
+
+
+@dataclass(frozen=True)
+class OwnLayout:
+    """A user's goals (and starts) as read from --goals / --starts."""
+
+    goals_path: str
+    goals: np.ndarray
+    starts_path: str | None = None
+    starts: np.ndarray | None = None
+
+    @classmethod
+    def read(cls, goals: str | os.PathLike[str] | None,
+             starts: str | os.PathLike[str] | None = None) -> OwnLayout | None:
+        """The files' points; None without --goals (--starts alone is refused)."""
+        if goals is None:
+            if starts is not None:
+                raise ValueError("--starts needs --goals")
+            return None
+        return cls(str(goals), _read_points(str(goals), "--goals"),
+                   None if starts is None else str(starts),
+                   None if starts is None else _read_points(str(starts), "--starts"))
+
+    @property
+    def name(self) -> str:
+        """The goals file's stem (my_goals.csv -> my_goals): the layout's name in tables."""
+        return Path(self.goals_path).stem
+
+    @property
+    def n(self) -> int:
+        return len(self.goals)
+
+    def cell_fields(self) -> dict[str, str]:
+        """Sweep-cell fields naming the files and the digests of their points."""
+        out = {"goals": self.goals_path, "goals_sha": points_digest(self.goals)}
+        if self.starts is not None:
+            out |= {"starts": str(self.starts_path), "starts_sha": points_digest(self.starts)}
+        return out
+
+    @classmethod
+    def from_cell(cls, cell: dict[str, Any]) -> OwnLayout:
+        """Re-read a cell's files, refusing any whose points changed since the cell was made
+        (its records would be filed under the old layout)."""
+        own = cls.read(cell["goals"], cell.get("starts"))
+        assert own is not None
+        for key, now in own.cell_fields().items():
+            if cell.get(key) != now:
+                option = "--starts" if key.startswith("starts") else "--goals"
+                raise ValueError(f"{option} {cell.get(key.removesuffix('_sha'))}: its points "
+                                 f"changed during the run (sha {cell.get(key)}, now {now}); "
+                                 f"restore the file or use another --out")
+        return own
+
+    def fit(self, config: WorldConfig, *, task: str | None = None, n_robots: int | None = None,
+            crossings: float | None = None
+            ) -> tuple[WorldConfig, np.ndarray | Callable[..., np.ndarray]]:
+        """`evaluation.custom_layout` on these points, every refusal one line naming the
+        option: returns (config for N robots, starts array or per-episode rule)."""
+        from gpg_mujoco.evaluation import custom_layout
+        from gpg_mujoco.formations import validate_positions
+
+        what = task or "this task"
+        if n_robots is not None and n_robots != self.n:
+            raise ValueError(f"--n-robots {n_robots} but --goals holds {self.n} goals; leave "
+                             f"--n-robots out")
+        if self.goals.shape[1] != config.dim:
+            raise ValueError(f"--goals {self.goals_path}: holds {self.goals.shape[1]}-D points "
+                             f"but {what} is {config.dim}-D; give N x {config.dim}")
+        if self.starts is not None and self.starts.shape != self.goals.shape:
+            raise ValueError(f"--starts {self.starts_path}: holds {self.starts.shape[0]} x "
+                             f"{self.starts.shape[1]} points; --goals holds {self.n} x "
+                             f"{self.goals.shape[1]}: give one start per goal")
+        try:
+            config, starts = custom_layout(config, self.goals, self.starts, crossings)
+        except ValueError as exc:
+            raise ValueError(f"--goals {self.goals_path}: {exc}") from exc
+        validate_positions(self.goals, self.n, config.goal_separation,
+                           name=f"--goals {self.goals_path}", dim=config.dim)
+        if self.starts is not None:
+            validate_positions(self.starts, self.n, config.start_separation,
+                               name=f"--starts {self.starts_path}", dim=config.dim)
+        return config, starts
 
 
 # What a user can get wrong: a value, a file, a path. Anything else is a bug and keeps its

@@ -607,7 +607,7 @@ def rollout_video(world: DiskWorld, controller: Controller, steps: int | None = 
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from gpg_mujoco.cli import int_at_least, number_above
+    from gpg_mujoco.cli import add_layout_arguments, int_at_least, number_above
 
     parser.add_argument("--task", default="disks/block_to_word",
                         help="domain/task (see `gpg-mujoco list`), default disks/block_to_word")
@@ -620,13 +620,17 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--n-robots", type=int_at_least(1), default=None,
                         help="override the task's N")
     parser.add_argument("--seed", type=int_at_least(0), default=0)
+    add_layout_arguments(parser, "your own goals (.npy or .csv, N x 2): N robots on the task's "
+                                 "dynamics, starting in a block below them, for a horizon "
+                                 "scaled to the layout (as evaluate --goals)")
     parser.add_argument("--steps", type=int_at_least(0), default=None,
                         help="control steps (default: the task's episode length)")
     parser.add_argument("--stride", type=int_at_least(1), default=2,
                         help="render every K control steps")
     parser.add_argument("--fps", type=number_above(0), default=None, help="default: real time")
     parser.add_argument("--out", default=None,
-                        help="output .mp4 or .gif (default videos/<task>_<method>.mp4)")
+                        help="output .mp4 or .gif (default videos/<task, or the --goals file's "
+                             "name>_<method>.mp4)")
     parser.add_argument("--still", default=None, help="also save the last frame (.png)")
     parser.add_argument("--width", type=int, default=480, help="multiple of 16")
     parser.add_argument("--height", type=int, default=480, help="multiple of 16")
@@ -660,6 +664,7 @@ def check_output_path(path: str | os.PathLike[str], option: str) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from gpg_mujoco.cli import OwnLayout
     from gpg_mujoco.tasks import task_config
 
     domain, name = _split_task(args.task)
@@ -682,7 +687,12 @@ def run(args: argparse.Namespace) -> int:
 
         overrides.update(sensing_of(load_policy(resolve_policy_path(args.policy))[1]["metadata"]))
     config = task_config(domain, name, **overrides)
-    world = DiskWorld(config, batch_size=1, seed=args.seed)
+    own = OwnLayout.read(args.goals, args.starts)
+    layouts: dict[str, Any] = {}
+    if own is not None:
+        config, starts = own.fit(config, task=args.task, n_robots=args.n_robots)
+        layouts = {"goals": own.goals, "starts": starts}
+    world = DiskWorld(config, batch_size=1, seed=args.seed, **layouts)
     world.reset()
     if args.policy is not None:
         controller = policy_controller(args.policy, world)
@@ -690,11 +700,12 @@ def run(args: argparse.Namespace) -> int:
     else:
         label = args.method or "capt"
         controller = method_controller(world, label)
-    out = args.out or f"videos/{name}_{label}.mp4"
+    where = f"{domain}/{name}" if own is None else f"{own.name} ({domain}/{name})"
+    out = args.out or f"videos/{name if own is None else own.name}_{label}.mp4"
     info = rollout_video(world, controller, steps=args.steps, out_path=out, fps=args.fps,
                          stride=args.stride, width=args.width, height=args.height,
                          trails=args.trails, progress=not args.quiet,
-                         title=f"{domain}/{name}  [{label}]", caption=not args.no_caption,
+                         title=f"{where}  [{label}]", caption=not args.no_caption,
                          still_path=args.still)
     print(f"wrote {info['path']}: {info['frames']} frames {info['width']}x{info['height']} "
           f"@ {info['fps']:.1f} fps, {info['steps']} steps, coverage "

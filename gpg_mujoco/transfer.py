@@ -11,6 +11,10 @@ much of the driving the backup, rather than the policy, did.
 
     python -m gpg_mujoco.transfer --policy assets/policies/transfer_free_goals_crowd_push \
         --out results/transfer
+
+`--goals my_goals.csv [--starts FILE]` adds your own layout as a formation named after the
+file, at its own N, on the physics of the block formations (`OWN_TASK`); its cells carry the
+digest of the points, so an edited file is new cells, never a resumed old one.
 """
 
 from __future__ import annotations
@@ -25,6 +29,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from gpg_mujoco.cli import OwnLayout
 from gpg_mujoco.config import FormationSpec, WorldConfig
 from gpg_mujoco.evaluation import VO_METHODS, code_version, make_controller, rollout
 from gpg_mujoco.formations import sample_formation
@@ -46,6 +51,9 @@ FORMATIONS: dict[str, tuple[str, dict[str, Any]]] = {
     "clusters": ("block_to_clusters", {"name": "clusters"}),
 }
 SIZES = (10, 30, 100, 300, 1000)
+# Your own layout's physics: the block formations' (all formation tasks share the dynamics;
+# sensing comes from the policy either way).
+OWN_TASK = "block_to_grid"
 CAPT_MAX_N = 1000   # the squared-distance assignment stays under a second up to here
 # The greedy heuristic re-solves an O(N^2) matching every control step: ~0.45 s a step at
 # N = 1000, i.e. over an hour for one circle episode, so by default it stops at 300.
@@ -149,20 +157,34 @@ def base_config(formation: str, n: int, meta: dict[str, Any] | None) -> WorldCon
     return task_config("disks", FORMATIONS[formation][0], n_robots=n, **overrides)
 
 
+def own_config(own: OwnLayout, meta: dict[str, Any] | None, crossings: float
+               ) -> tuple[WorldConfig, Any]:
+    """(config, starts) of your layout on `OWN_TASK`'s physics, sensing what the policy was
+    trained with; N, starts and horizon as `evaluation.custom_layout` sets them."""
+    overrides = sensing_of(meta) if meta is not None else {}
+    return own.fit(task_config("disks", OWN_TASK, **overrides), crossings=crossings)
+
+
 def transfer_cell(cell: dict[str, Any]) -> dict[str, Any]:
     """One episode: `cell` = formation, n_robots, method, seed (+ policy path)."""
     formation, n, method, seed = (cell["formation"], cell["n_robots"], cell["method"],
                                   cell["seed"])
     policy, meta = _policy(cell["policy"]) if cell.get("policy") else (None, None)
-    base = base_config(formation, n, meta)
-    goals, starts = layout(formation, n, seed, base)
     crossings = float(cell.get("crossings", 2.0))
-    cfg = base.replace(episode_steps=episode_steps(goals, starts, base, crossings))
+    if "goals" in cell:  # your own layout: starts given, or drawn per seed by the study's rule
+        own = OwnLayout.from_cell(cell)
+        cfg, starts = own_config(own, meta, crossings)
+        goals = own.goals
+        short = own_config(own, meta, min(2.0, crossings))[0].episode_steps
+    else:
+        base = base_config(formation, n, meta)
+        goals, starts = layout(formation, n, seed, base)
+        cfg = base.replace(episode_steps=episode_steps(goals, starts, base, crossings))
+        # Coverage after 2 crossings: the horizon of earlier versions of this study.
+        short = episode_steps(goals, starts, base, min(2.0, crossings))
     controller = make_controller(method, policy if method in POLICY_METHODS else None,
                                  vo=cell.get("vo"))
     every = max(1, round(TRACE_SECONDS / cfg.control_timestep))
-    # Coverage after 2 crossings: the horizon of earlier versions of this study.
-    short = episode_steps(goals, starts, base, min(2.0, crossings))
     record = rollout(controller, cfg, episodes=1, seed=seed, batch_size=1, method=method,
                      task=f"transfer/{formation}", goals=goals, starts=starts,
                      trace_every=every, coverage_at=(short,))[0]
@@ -199,30 +221,41 @@ def run_study(policy_path: str | None, formations: list[str], sizes: list[int], 
               methods: list[str], out: Path, progress: bool = True,
               backend: str = "inprocess", greedy_max_n: int = GREEDY_MAX_N,
               crossings: float = CROSSINGS, vo: dict[str, Any] | None = None,
-              first_seed: int = 0) -> list[dict[str, Any]]:
+              first_seed: int = 0, own: OwnLayout | None = None) -> list[dict[str, Any]]:
     """One sweep cell per (formation, N, method, seed) episode, seeds first_seed, ... (the
     split's: `protocol.TRANSFER_FIRST_SEED`), kept in
     ``<out>/cells.jsonl`` as each finishes (a re-run with the same `out` resumes); `backend`
     "ray" runs them as Ray tasks. Rows, transfer.json/.md and the plot come from the records.
-    `vo`: VO safety layer options for the gpg_vo and local_greedy_vo cells.
+    `vo`: VO safety layer options for the gpg_vo and local_greedy_vo cells. `own`: your own
+    layout, one more formation (named after its file) at its own N; `sizes` are the built-in
+    formations'.
     """
     torch.set_num_threads(1)
     out = Path(out)
+    if own is not None:
+        if own.name in FORMATIONS:
+            raise ValueError(f"--goals {own.goals_path}: its name {own.name!r} is a built-in "
+                             f"formation's; rename the file")
+        own_config(own, None, crossings)  # refuse a bad file now, not inside a worker
     path = _resolve(policy_path)
     policy_fields: dict[str, Any] = {}
     if path is not None:
         _, meta = _policy(path)
         policy_fields = {"policy": path, "policy_sha": file_digest(path)}
         if set(methods) & set(POLICY_METHODS):  # fail now, not inside a worker
-            for formation in formations:
-                for n in sizes:
-                    expected = ObservationLayout.from_config(
-                        base_config(formation, n, meta)).to_dict()
-                    saved = meta.get("observation_layout")
-                    if saved != expected:
-                        raise ValueError(f"policy observation layout {saved} does not match "
-                                         f"the transfer task's {expected}")
-    groups = [(f, n, m) for f in formations for n in sizes for m in methods
+            configs = [base_config(f, n, meta) for f in formations for n in sizes]
+            if own is not None:
+                configs.append(own_config(own, meta, crossings)[0])
+            for config in configs:
+                expected = ObservationLayout.from_config(config).to_dict()
+                saved = meta.get("observation_layout")
+                if saved != expected:
+                    raise ValueError(f"policy observation layout {saved} does not match "
+                                     f"the transfer task's {expected}")
+    at = [(f, n) for f in formations for n in sizes]
+    if own is not None:
+        at.append((own.name, own.n))
+    groups = [(f, n, m) for f, n in at for m in methods
               if not (m == "capt" and n > CAPT_MAX_N)
               and not (m == "greedy" and n > greedy_max_n)]
     if vo:
@@ -230,9 +263,11 @@ def run_study(policy_path: str | None, formations: list[str], sizes: list[int], 
             raise ValueError(f"vo options {sorted(vo)} need a method among {VO_METHODS}")
         for m in set(methods) & set(VO_METHODS):  # fail now on an unknown option
             make_controller(m, _policy(path)[0] if m in POLICY_METHODS else None, vo=vo)
+    own_fields = own.cell_fields() if own is not None else {}
     cells = [{"study": "transfer", "formation": f, "n_robots": n, "method": m, "seed": seed,
               "crossings": crossings, "code": code_version(), **policy_fields,
-              **({"vo": dict(vo)} if vo and m in VO_METHODS else {})}
+              **({"vo": dict(vo)} if vo and m in VO_METHODS else {}),
+              **(own_fields if own is not None and f == own.name else {})}
              for f, n, m in groups for seed in range(first_seed, first_seed + seeds)]
     out.mkdir(parents=True, exist_ok=True)
     results = iter(run_sweep(cells, transfer_cell, out / "cells.jsonl", backend=backend,
@@ -243,7 +278,10 @@ def run_study(policy_path: str | None, formations: list[str], sizes: list[int], 
         rows.append(summarize_cell(formation, n, method, records))
     (out / "transfer.json").write_text(json.dumps({"rows": rows, "policy": policy_path,
                                                    "crossings": crossings, "vo": vo or {},
-                                                   "first_seed": first_seed}, indent=1))
+                                                   "first_seed": first_seed,
+                                                   "own_layout": None if own is None else {
+                                                       "name": own.name, "n_robots": own.n,
+                                                       **own_fields}}, indent=1))
     write_outputs(rows, out)
     return rows
 
@@ -299,14 +337,17 @@ def write_outputs(rows: list[dict[str, Any]], out: Path) -> None:
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    from gpg_mujoco.cli import int_at_least, number_above
+    from gpg_mujoco.cli import add_layout_arguments, int_at_least, number_above
 
     p.add_argument("--policy", default=DEFAULT_POLICY,
                    help="policy checkpoint or folder (default: the shipped "
                         f"{DEFAULT_POLICY_NAME}, found beside the package)")
-    p.add_argument("--formations", nargs="+", default=list(FORMATIONS),
-                   choices=list(FORMATIONS))
-    p.add_argument("--sizes", nargs="+", type=int_at_least(1), default=list(SIZES))
+    p.add_argument("--formations", nargs="+", default=None, choices=list(FORMATIONS),
+                   help="built-in formations (default: all of them, or none with --goals)")
+    p.add_argument("--sizes", nargs="+", type=int_at_least(1), default=list(SIZES),
+                   help="N of the built-in formations (--goals runs at its own N)")
+    add_layout_arguments(p, "your own goals (.npy or .csv, N x 2): one more formation, named "
+                            "after the file, run at N = its rows")
     p.add_argument("--seeds", type=int_at_least(1), default=3, help="episodes per cell")
     p.add_argument("--split", choices=sorted(TRANSFER_FIRST_SEED), default="validation",
                    help="seed split (gpg_mujoco/protocol.py): 'validation' runs seeds 0, 1, "
@@ -348,11 +389,15 @@ def parse_options(pairs: list[str]) -> dict[str, Any]:
 
 def run(args: argparse.Namespace) -> int:
     uses_policy = bool(set(args.methods) & set(POLICY_METHODS))
-    run_study(args.policy if uses_policy else None, args.formations, args.sizes, args.seeds,
+    own = OwnLayout.read(args.goals, args.starts)
+    formations = args.formations
+    if formations is None:
+        formations = [] if own is not None else list(FORMATIONS)
+    run_study(args.policy if uses_policy else None, formations, args.sizes, args.seeds,
               args.methods, Path(args.out), progress=not args.no_progress,
               backend="ray" if args.ray else "inprocess", greedy_max_n=args.greedy_max_n,
               crossings=args.crossings, vo=parse_options(args.vo),
-              first_seed=TRANSFER_FIRST_SEED[args.split])
+              first_seed=TRANSFER_FIRST_SEED[args.split], own=own)
     print(Path(args.out, "transfer.md").read_text())
     return 0
 

@@ -272,3 +272,64 @@ def test_quadrotor_video_orbits_and_shows_goals(tmp_path):
     with QuadrotorRenderer(world, 96, 96) as renderer:
         renderer.render()
         assert renderer.camera.azimuth != az0   # later in the episode: camera has orbited
+
+
+# Your own goals: `render --goals FILE [--starts FILE]` draws exactly those goals.
+OWN = np.c_[np.linspace(-2.0, 2.0, 6), [2.0, 3.0, 2.0, 3.0, 2.0, 3.0]]
+
+
+def _own_files(tmp_path):
+    np.savetxt(tmp_path / "my_goals.csv", OWN, delimiter=",", header="x,y")
+    np.save(tmp_path / "starts.npy", OWN - [0.0, 5.0])
+    return str(tmp_path / "my_goals.csv"), str(tmp_path / "starts.npy")
+
+
+def test_cli_render_draws_your_goals_from_your_or_the_rules_starts(tmp_path, monkeypatch):
+    seen = []
+    real = rd.rollout_video
+
+    def spy(world, controller, **kw):
+        seen.append((world.goals[0].copy(), world.positions[0].copy(), kw["title"]))
+        return real(world, controller, **kw)
+
+    monkeypatch.setattr(rd, "rollout_video", spy)
+    goals, starts = _own_files(tmp_path)
+    base = ["render", "--task", "disks/single_integrator_5", "--method", "capt", "--goals",
+            goals, "--steps", "2", "--width", "64", "--height", "64", "--quiet"]
+    assert cli.main([*base, "--out", str(tmp_path / "a.gif")]) == 0
+    assert cli.main([*base, "--starts", starts, "--out", str(tmp_path / "b.gif")]) == 0
+    (g_rule, p_rule, title), (g_given, p_given, _) = seen
+    np.testing.assert_allclose(g_rule, OWN)
+    np.testing.assert_allclose(g_given, OWN)
+    assert p_rule.shape == (6, 2) and p_rule[:, 1].max() < OWN[:, 1].min() - 1.9  # the block
+    np.testing.assert_array_equal(p_given, OWN - [0.0, 5.0])
+    assert title.startswith("my_goals (disks/single_integrator_5)")
+    assert (tmp_path / "a.gif").exists() and (tmp_path / "b.gif").exists()
+
+
+@pytest.mark.parametrize("goals, starts, message", [
+    (None, "starts.npy", "--starts needs --goals"),
+    ("g3.csv", None, "--goals"),
+    ("my_goals.csv", "five.csv", "--starts"),
+    ("missing.csv", None, "cannot read it"),
+    ("wide.csv", None, "N x 2 or N x 3"),
+])
+def test_cli_render_refuses_a_bad_layout_in_one_line(goals, starts, message, tmp_path,
+                                                     capsys):
+    _own_files(tmp_path)
+    np.savetxt(tmp_path / "g3.csv", np.c_[OWN, np.ones(6)], delimiter=",")
+    np.savetxt(tmp_path / "five.csv", OWN[:5] - [0.0, 5.0], delimiter=",")
+    np.savetxt(tmp_path / "wide.csv", np.ones((6, 4)), delimiter=",")
+    argv = ["render", "--task", "disks/single_integrator_5", "--method", "capt",
+            "--out", str(tmp_path / "v.gif"), "--quiet"]
+    for option, name in (("--goals", goals), ("--starts", starts)):
+        if name is not None:
+            argv += [option, str(tmp_path / name)]
+    assert cli.main(argv) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and message in err, err
+    if goals == "g3.csv":
+        assert "3-D" in err and "2-D" in err
+    if starts == "five.csv":
+        assert "5 x 2" in err and "6 x 2" in err
+    assert not (tmp_path / "v.gif").exists()
