@@ -34,14 +34,8 @@ from typing import Any
 import numpy as np
 
 from gpg_mujoco.cli import OwnLayout
-from gpg_mujoco.evaluation import (
-    code_version,
-    load_controller,
-    load_task,
-    make_controller,
-    rollout,
-    summarize,
-)
+from gpg_mujoco.controllers import load_controller, make_controller
+from gpg_mujoco.evaluation import code_version, load_task, rollout, summarize
 from gpg_mujoco.protocol import TEST_EPISODES, TEST_SEED
 from gpg_mujoco.resources import policies_dir
 from gpg_mujoco.sweep import run_sweep

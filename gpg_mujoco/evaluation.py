@@ -39,14 +39,7 @@ import torch
 from tqdm import tqdm
 
 from gpg_mujoco.config import WorldConfig
-from gpg_mujoco.controllers import (  # noqa: F401  (VO_METHODS, policy_controller: transition)
-    METHODS,
-    VO_METHODS,
-    Controller,
-    load_controller,
-    make_controller,
-    policy_controller,
-)
+from gpg_mujoco.controllers import METHODS, Controller, load_controller, make_controller
 from gpg_mujoco.protocol import SPLITS, split_seed
 from gpg_mujoco.world import DiskWorld
 

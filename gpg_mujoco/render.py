@@ -36,6 +36,7 @@ import mujoco
 import numpy as np
 from scipy.spatial import cKDTree
 
+from gpg_mujoco.controllers import Controller
 from gpg_mujoco.scene import ROBOT_RGBA
 from gpg_mujoco.world import DiskWorld
 
@@ -50,7 +51,6 @@ __all__ = [
     "rollout_video",
 ]
 
-Controller = Callable[[dict[str, np.ndarray], DiskWorld], np.ndarray]
 
 # Opaque colours (transparency costs a second, depth-sorted pass in software GL).
 GOAL_UNCOVERED_RGBA = (0.98, 0.55, 0.35, 1.0)   # the scene's orange goal, made opaque
@@ -437,7 +437,7 @@ def method_controller(world: DiskWorld, method: str) -> Controller:
     capt plans once per episode at its reset (squared-distance assignment, one shared time
     scaling; cubic profile for point masses); greedy / hungarian are the experts.
     """
-    from gpg_mujoco.evaluation import make_controller
+    from gpg_mujoco.controllers import make_controller
 
     if method not in METHODS:
         raise ValueError(f"unknown method {method!r}; choose one of {METHODS}")
@@ -461,13 +461,13 @@ def resolve_policy_path(path: str | os.PathLike[str]) -> Path:
 
 def policy_controller(path: str | os.PathLike[str], world: DiskWorld) -> Controller:
     """Deterministic (mean) actions of a saved policy; checks its observation layout."""
-    from gpg_mujoco import evaluation
+    from gpg_mujoco import controllers
     from gpg_mujoco.policy import load_policy
 
     policy, _ = load_policy(resolve_policy_path(path), expected_obs_dim=world.layout.size,
                             expected_layout=world.layout.to_dict())
     policy.eval()
-    return evaluation.policy_controller(policy, deterministic=True)
+    return controllers.policy_controller(policy, deterministic=True)
 
 
 # --------------------------------------------------------------------------------------------

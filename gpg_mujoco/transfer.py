@@ -31,7 +31,8 @@ import torch
 
 from gpg_mujoco.cli import OwnLayout
 from gpg_mujoco.config import FormationSpec, WorldConfig
-from gpg_mujoco.evaluation import VO_METHODS, code_version, make_controller, rollout
+from gpg_mujoco.controllers import VO_METHODS, make_controller
+from gpg_mujoco.evaluation import code_version, rollout
 from gpg_mujoco.formations import sample_formation
 from gpg_mujoco.observation import ObservationLayout
 from gpg_mujoco.policy import load_policy

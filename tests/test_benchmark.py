@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 
 from gpg_mujoco import benchmark, cli
-from gpg_mujoco.evaluation import make_controller, rollout
+from gpg_mujoco.controllers import make_controller
+from gpg_mujoco.evaluation import rollout
 from gpg_mujoco.protocol import TEST_SEED
 
 TASK = "disks/single_integrator_3"

@@ -11,7 +11,8 @@ import pytest
 
 from gpg_mujoco import cli, transfer
 from gpg_mujoco.cli import OwnLayout, points_digest
-from gpg_mujoco.evaluation import custom_layout, load_task, make_controller, rollout
+from gpg_mujoco.controllers import make_controller
+from gpg_mujoco.evaluation import custom_layout, load_task, rollout
 
 OWN = np.c_[np.linspace(-2.0, 2.0, 6), [2.0, 3.0, 2.0, 3.0, 2.0, 3.0]]
 ARGS = ["--methods", "capt", "--seeds", "1", "--crossings", "1", "--no-progress"]
