@@ -43,6 +43,7 @@ import argparse
 import copy
 import csv
 import dataclasses
+import functools
 import json
 import os
 import time
@@ -70,6 +71,17 @@ from gpg_mujoco.rollouts import (
 from gpg_mujoco.tasks import any_task_config, sensing_world
 
 CHECKPOINT_FORMAT = "gpg-mujoco-train-state"
+# Training defaults of a stage's world: the dense shaped reward with a unit penalty per
+# collision onset (evaluation always judges with eq. 2, `evaluation.rollout`).
+TRAIN_WORLD: dict[str, Any] = {"reward": "shaped", "collision_penalty": 1.0}
+
+
+@functools.cache
+def world_fields() -> frozenset[str]:
+    """What a stage's `world` table may set: WorldConfig's fields, and a QuadrotorConfig's."""
+    from gpg_mujoco.quadrotor.config import QuadrotorConfig
+
+    return frozenset(f.name for c in (WorldConfig, QuadrotorConfig) for f in dataclasses.fields(c))
 BASELINES = ("time", "hold", "none")  # see `advantages`
 CREDITS = ("team", "difference", "free_progress")  # see `pg_update`
 # The per-robot record (`rollouts.collect` extras) each per-robot credit is computed from.
@@ -259,21 +271,15 @@ class TrainConfig:
     policy: dict[str, Any] = field(default_factory=dict)  # PolicyConfig fields
     batch_episodes: int = 64
     iterations: int = 100
-    episode_steps: int | None = None   # training horizon (None: the task's)
     lr: float = 3e-4
     gamma: float = 0.95
     max_grad_norm: float = 1.0
     seed: int = 0
     entropy_coef: float = 0.0
-    reward: str = "shaped"             # "shaped" (dense) or "coverage" (eq. 2)
-    collision_penalty: float = 1.0
-    # Per robot-step, times how hard the robot drives into sensed neighbours within
-    # `push_margin` m of contact (WorldConfig.push_penalty): charges pressing into a jam,
-    # which the onset penalty charges only when the pair parts and touches again.
-    push_penalty: float = 0.0
-    push_margin: float = 0.1
-    push_headway: float = 0.0          # s: time-to-contact horizon (reward.push_into_neighbours)
-    push_moving_speed: float = 0.0     # m/s: ... charged only towards neighbours this fast
+    # WorldConfig fields this stage trains with, over the task and `task_overrides`: the
+    # training horizon (episode_steps), the reward and its penalties (reward, collision_penalty,
+    # push_*). Evaluation runs the task without them. Unset fields default to TRAIN_WORLD.
+    world: dict[str, Any] = field(default_factory=dict)
     baseline: str = "time"             # "time" (batch mean per step), "hold" or "none"
     credit: str = "team"               # "team" (the paper's), "difference", "free_progress"
     log_std: float | None = None       # reset log_std to this at the start of the stage
@@ -290,31 +296,34 @@ class TrainConfig:
         self.bc = _table(BCConfig, self.bc, "bc")
         self.safety = _table(SafetyConfig, self.safety, "safety")
         self._check_fields()
-        if self.reward not in ("shaped", "coverage"):
-            raise ConfigError(f"reward must be 'shaped' or 'coverage', got {self.reward!r}")
+        self.world = {**TRAIN_WORLD, **self.world}
+        unknown = sorted(set(self.world) - world_fields())
+        if unknown:
+            raise ConfigError(f"world: unknown field(s) {unknown}; a stage's world table sets "
+                              f"WorldConfig fields (gpg_mujoco/config.py), e.g. episode_steps, "
+                              f"reward, collision_penalty, push_penalty")
+        shaped = self.world["reward"] == "shaped"
         if self.baseline not in BASELINES:
             raise ConfigError(f"baseline must be one of {BASELINES}, got {self.baseline!r}")
         if self.credit not in CREDITS:
             raise ConfigError(f"credit must be one of {CREDITS}, got {self.credit!r}")
-        if self.credit != "team" and self.reward != "shaped":
-            raise ConfigError(f"credit {self.credit!r} splits the shaped reward; set reward = "
-                              "'shaped'")
-        if not (is_finite_number(self.push_penalty) and self.push_penalty >= 0.0):
-            raise ConfigError(f"push_penalty must be a finite number >= 0, "
-                              f"got {self.push_penalty!r}")
-        if self.push_penalty and self.reward != "shaped":
-            raise ConfigError("push_penalty is part of the shaped reward; set reward = 'shaped'")
+        if self.credit != "team" and not shaped:
+            raise ConfigError(f"credit {self.credit!r} splits the shaped reward; set world.reward "
+                              "= 'shaped'")
+        if self.world.get("push_penalty") and not shaped:
+            raise ConfigError("world.push_penalty is part of the shaped reward; set world.reward "
+                              "= 'shaped'")
         if self.imitation is not None and self.imitation.expert not in EXPERTS:
             raise ConfigError(f"unknown expert {self.imitation.expert!r}; "
                               f"choose from {sorted(EXPERTS)}")
 
     def _check_fields(self) -> None:
         """Kinds and ranges of the plain fields: a spec typo fails here, before any episode."""
-        for name in ("name", "task", "reward", "baseline", "credit"):
+        for name in ("name", "task", "baseline", "credit"):
             if not isinstance(getattr(self, name), str) or not getattr(self, name):
                 raise ConfigError(f"{name} must be a non-empty string, "
                                   f"got {getattr(self, name)!r}")
-        for name in ("task_overrides", "policy"):
+        for name in ("task_overrides", "policy", "world"):
             if not isinstance(getattr(self, name), dict):
                 raise ConfigError(f"{name} must be a table, got {getattr(self, name)!r}")
         if not (isinstance(self.tasks, list) and all(isinstance(t, str) for t in self.tasks)):
@@ -324,13 +333,10 @@ class TrainConfig:
             _check_int(getattr(self, name), name, 1)
         _check_int(self.seed, "seed", 0)
         _check_int(self.eval_episodes, "eval_episodes", 0)
-        if self.episode_steps is not None:
-            _check_int(self.episode_steps, "episode_steps", 1)
         _check_number(self.lr, "lr", "> 0", lambda v: v > 0)
         _check_number(self.gamma, "gamma", "in (0, 1] (the discount)", lambda v: 0 < v <= 1)
         _check_number(self.max_grad_norm, "max_grad_norm", "> 0", lambda v: v > 0)
-        for name in ("entropy_coef", "collision_penalty"):
-            _check_number(getattr(self, name), name, ">= 0", lambda v: v >= 0)
+        _check_number(self.entropy_coef, "entropy_coef", ">= 0", lambda v: v >= 0)
         if self.log_std is not None:
             _check_number(self.log_std, "log_std", "(or unset)")
         if self.iterations == 0 and (self.imitation is None or self.imitation.iterations == 0):
@@ -338,16 +344,8 @@ class TrainConfig:
                               "or give it an imitation table with iterations > 0")
 
     def world_config(self, task: str | None = None) -> Any:
-        overrides = dict(self.task_overrides)
-        overrides.update(reward=self.reward, collision_penalty=self.collision_penalty)
-        if self.push_penalty:  # disk worlds only; off, older specs build the same worlds
-            overrides.update(push_penalty=self.push_penalty, push_margin=self.push_margin)
-            if self.push_headway:
-                overrides["push_headway"] = self.push_headway
-                overrides["push_moving_speed"] = self.push_moving_speed
-        if self.episode_steps is not None:
-            overrides["episode_steps"] = self.episode_steps
-        return load_any_task(task or self.task, **overrides)
+        """The world a training episode runs in: the task, its overrides, then `world`."""
+        return load_any_task(task or self.task, **{**self.task_overrides, **self.world})
 
     def world_configs(self) -> list[Any]:
         """The training tasks of this stage (one, or several for a mixed-layout batch)."""
@@ -653,6 +651,29 @@ def load_state(path: Path, expected_layout: dict[str, int] | None = None) -> dic
     return state
 
 
+def stage_with_world(stage: dict[str, Any]) -> dict[str, Any]:
+    """A saved stage in today's form. Stages saved before the `world` table kept its fields
+    beside the others, and applied the push_* ones only with a push_penalty (and headway);
+    the shipped policies carry such stages, so `spec_diff` compares them in this form."""
+    if "world" in stage:
+        return stage
+    out = {k: v for k, v in stage.items() if k not in _FLAT_WORLD}
+    world = {k: stage[k] for k in ("reward", "collision_penalty") if k in stage}
+    if stage.get("push_penalty"):
+        world.update(push_penalty=stage["push_penalty"], push_margin=stage.get("push_margin", 0.1))
+        if stage.get("push_headway"):
+            world.update(push_headway=stage["push_headway"],
+                         push_moving_speed=stage.get("push_moving_speed", 0.0))
+    if stage.get("episode_steps") is not None:
+        world["episode_steps"] = stage["episode_steps"]
+    out["world"] = {**TRAIN_WORLD, **world}
+    return out
+
+
+_FLAT_WORLD = ("episode_steps", "reward", "collision_penalty", "push_penalty", "push_margin",
+               "push_headway", "push_moving_speed")
+
+
 def spec_diff(saved: list[dict[str, Any]], current: list[dict[str, Any]]) -> list[str]:
     """The fields (stage.field: checkpoint vs spec) in which two curricula differ.
 
@@ -667,6 +688,7 @@ def spec_diff(saved: list[dict[str, Any]], current: list[dict[str, Any]]) -> lis
 
     if len(saved) != len(current):
         return [f"{len(saved)} stage(s) in the checkpoint vs {len(current)} in the spec"]
+    saved = [stage_with_world(a) for a in saved]
     defaults = TrainConfig().to_dict()
     out = []
     for i, (a, b) in enumerate(zip(saved, current, strict=True)):
@@ -767,7 +789,7 @@ def train(stages: list[TrainConfig], out: str | os.PathLike[str], resume: bool =
                 raise ValueError(f"stage {i} ({st.name}): imitation and bc need a disks task "
                                  f"(the experts drive DiskWorlds); quadrotor stages are GPG "
                                  f"only")
-            if st.push_penalty and not isinstance(wc, WorldConfig):
+            if st.world.get("push_penalty") and not isinstance(wc, WorldConfig):
                 raise ValueError(f"stage {i} ({st.name}): push_penalty is charged by disk "
                                  f"worlds; quadrotor stages train without it")
             if st.credit != "team" and not supports_robot_credit(wc):
@@ -907,7 +929,7 @@ def train(stages: list[TrainConfig], out: str | os.PathLike[str], resume: bool =
                     "loss": loss,
                     "bc_loss": bc_loss,
                     "interventions": batch["interventions"] if cfg.safety else None,
-                    "push": batch["push"] if cfg.push_penalty else None,
+                    "push": batch["push"] if cfg.world.get("push_penalty") else None,
                     "steps_per_s": cfg.batch_episodes * steps / dt,
                 }
                 logger.write(row)
@@ -915,7 +937,8 @@ def train(stages: list[TrainConfig], out: str | os.PathLike[str], resume: bool =
                                 strict=f"{row['strict_success']:.2f}",
                                 coll=f"{row['collisions']:.2f}",
                                 **({"vo": f"{row['interventions']:.0f}"} if cfg.safety else {}),
-                                **({"push": f"{row['push']:.3f}"} if cfg.push_penalty else {}))
+                                **({"push": f"{row['push']:.3f}"}
+                                   if cfg.world.get("push_penalty") else {}))
                 bar.update(1)
                 if pos["iteration"] % cfg.checkpoint_every == 0 or pos["iteration"] == n_iter:
                     checkpoint(optimizer)

@@ -67,7 +67,7 @@ def test_chunks_are_seeded_apart_and_merged_in_order():
 def test_mixed_layout_stage_trains_on_every_task(tmp_path):
     spec = {"defaults": {"task": "disks/single_integrator_3",
                          "tasks": ["disks/single_integrator_3", "disks/point_mass_3"],
-                         "batch_episodes": 4, "episode_steps": 5, "iterations": 1,
+                         "batch_episodes": 4, "world": {"episode_steps": 5}, "iterations": 1,
                          "policy": {"kind": "gnn", "hidden": [8], "taps": 2}}}
     stages = load_spec(spec)
     assert [c.dynamics for c in stages[0].world_configs()] == ["single_integrator",
@@ -104,7 +104,7 @@ def test_ray_rollouts_equal_in_process(local_ray):
 
 def test_training_on_ray_gives_the_same_weights(local_ray, tmp_path):
     spec = {"defaults": {"task": "disks/single_integrator_3", "batch_episodes": 4,
-                         "rollout_chunks": 2, "episode_steps": 5, "iterations": 2,
+                         "rollout_chunks": 2, "world": {"episode_steps": 5}, "iterations": 2,
                          "seed": 4, "policy": {"kind": "gnn", "hidden": [8], "taps": 2}}}
     a = train(load_spec(spec), tmp_path / "a", progress=False)
     b = train(load_spec(spec), tmp_path / "b", progress=False, backend="ray", actors=2)
@@ -135,7 +135,7 @@ def test_training_on_ray_survives_a_dead_actor(local_ray, tmp_path, monkeypatch)
     from ray import cloudpickle
 
     spec = {"defaults": {"task": "disks/single_integrator_3", "batch_episodes": 4,
-                         "rollout_chunks": 2, "episode_steps": 5, "iterations": 3,
+                         "rollout_chunks": 2, "world": {"episode_steps": 5}, "iterations": 3,
                          "seed": 4, "policy": {"kind": "gnn", "hidden": [8], "taps": 2}}}
     calm = train(load_spec(spec), tmp_path / "calm", progress=False)
     flag = tmp_path / "die"

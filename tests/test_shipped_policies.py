@@ -1,8 +1,8 @@
 """Every shipped policy (and every experiment's) loads against the sensing its metadata names
-and acts finitely, and every shipped recipe is the committed spec of the same name (up to
-comments and number spelling), so `recipe.toml` and `train/<name>.toml` cannot drift apart."""
+and acts finitely, and every shipped policy was trained by the committed spec of its name:
+the curriculum policy.pt carries is `train/<name>.toml`'s, field for field."""
 
-import tomllib
+import json
 from pathlib import Path
 
 import pytest
@@ -11,6 +11,7 @@ import torch
 from gpg_mujoco.observation import ObservationLayout
 from gpg_mujoco.policy import load_policy
 from gpg_mujoco.tasks import trained_world
+from gpg_mujoco.training import load_spec, spec_diff
 
 ROOT = Path(__file__).resolve().parents[1]
 SHIPPED = sorted(p.parent for p in (ROOT / "assets" / "policies").glob("*/policy.pt"))
@@ -26,8 +27,10 @@ USER_POLICIES = {f"{s}_{n}" for s in ("single_integrator", "point_mass", "obstac
 def test_the_shipped_policies_are_the_ones_users_need():
     assert {p.name for p in SHIPPED} == USER_POLICIES
     assert EXPERIMENTS and not {p.name for p in EXPERIMENTS} & USER_POLICIES
-    for folder in SHIPPED:    # recipe, provenance and the reproduce command ship with each
-        assert (folder / "recipe.toml").is_file() and (folder / "metadata.json").is_file()
+    for folder in SHIPPED:    # provenance and the reproduce command ship with each
+        meta = json.loads((folder / "metadata.json").read_text())
+        assert meta["reproduce_train"].startswith(f"gpg-mujoco train train/{folder.name}.toml")
+        assert not (folder / "recipe.toml").exists()  # one copy of a recipe: train/
 
 
 @pytest.mark.parametrize("folder", SHIPPED + EXPERIMENTS,
@@ -45,9 +48,9 @@ def test_shipped_policy_loads_on_its_sensing_and_acts(folder):
     assert action.shape == (1, n, layout.dim) and torch.isfinite(action).all()
 
 
-@pytest.mark.parametrize("folder", [p for p in SHIPPED if (p / "recipe.toml").exists() and (
-    ROOT / "train" / f"{p.name}.toml").exists()], ids=lambda p: p.name)
-def test_shipped_recipe_is_the_committed_spec(folder):
-    shipped = tomllib.loads((folder / "recipe.toml").read_text())
-    committed = tomllib.loads((ROOT / "train" / f"{folder.name}.toml").read_text())
-    assert shipped == committed
+@pytest.mark.parametrize("folder", SHIPPED, ids=[p.name for p in SHIPPED])
+def test_shipped_policy_was_trained_by_its_committed_spec(folder):
+    saved = torch.load(folder / "policy.pt", map_location="cpu",
+                       weights_only=False)["metadata"]["spec"]
+    spec = [s.to_dict() for s in load_spec(ROOT / "train" / f"{folder.name}.toml")]
+    assert spec_diff(saved, spec) == []

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 
@@ -9,6 +10,7 @@ import numpy as np
 import pytest
 import torch
 
+from gpg_mujoco.config import WorldConfig
 from gpg_mujoco.policy import load_policy
 from gpg_mujoco.reward import difference_reward, hold_reward
 from gpg_mujoco.rollouts import clearance, collect
@@ -29,11 +31,17 @@ from gpg_mujoco.training import (
 torch.set_num_threads(1)
 
 
+WORLD_KEYS = ({f.name for f in dataclasses.fields(WorldConfig)}
+              - {f.name for f in dataclasses.fields(TrainConfig)})
+
+
 def tiny_spec(**over) -> dict:
+    """A few-second spec; WorldConfig-only fields among `over` go to its world table."""
+    world = {"episode_steps": 8, **{k: over.pop(k) for k in list(over) if k in WORLD_KEYS}}
     defaults = {
         "task": "disks/single_integrator_3",
         "batch_episodes": 4,
-        "episode_steps": 8,
+        "world": world,
         "seed": 3,
         "policy": {"kind": "gnn", "hidden": [8], "taps": 2},
         "iterations": 2,
@@ -313,9 +321,9 @@ def test_difference_credit_trains_and_differs_from_team_credit(tmp_path, ppo):
         assert all(torch.isfinite(v).all() for v in prog.values())
         assert not all(torch.equal(prog[k], diff[k]) for k in diff)
     with pytest.raises(ValueError, match="difference"):
-        TrainConfig(credit="difference", reward="coverage")
+        TrainConfig(credit="difference", world={"reward": "coverage"})
     with pytest.raises(ValueError, match="free_progress"):
-        TrainConfig(credit="free_progress", reward="coverage")
+        TrainConfig(credit="free_progress", world={"reward": "coverage"})
     with pytest.raises(ValueError, match="credit must be one of"):
         TrainConfig(credit="shared")
     # an unsupported stage fails before any rollout, naming the limits
@@ -375,16 +383,18 @@ def test_push_penalty_stage_trains_logs_push_and_is_validated(tmp_path):
     assert not all(torch.equal(bare[k], pushed[k]) for k in bare)
     rows = list(csv.DictReader(open(tmp_path / "push" / "log.csv")))
     assert len(rows) == 2 and all(float(r["push"]) >= 0 for r in rows)
-    assert TrainConfig(push_penalty=1.0).world_config().push_penalty == 1.0
+    assert TrainConfig(world={"push_penalty": 1.0}).world_config().push_penalty == 1.0
     assert TrainConfig().world_config().push_penalty == 0.0
-    assert TrainConfig(push_penalty=1.0, push_headway=0.2, task_overrides={
+    assert TrainConfig(world={"push_penalty": 1.0, "push_headway": 0.2}, task_overrides={
         "sense_robot_velocities": True}).world_config().push_headway == 0.2
     with pytest.raises(ValueError, match="push_penalty must be a finite number >= 0"):
-        TrainConfig(push_penalty=float("nan"))
+        TrainConfig(world={"push_penalty": float("nan")}).world_config()
     with pytest.raises(ValueError, match="push_penalty is part of the shaped reward"):
-        TrainConfig(push_penalty=1.0, reward="coverage")
+        TrainConfig(world={"push_penalty": 1.0, "reward": "coverage"})
     with pytest.raises(ValueError, match="push_margin"):
-        TrainConfig(push_penalty=1.0, push_margin=-0.1).world_config()
+        TrainConfig(world={"push_penalty": 1.0, "push_margin": -0.1}).world_config()
+    with pytest.raises(ValueError, match=r"world: unknown field\(s\) \['push'\]"):
+        TrainConfig(world={"push": 1.0})
     quad = tiny_spec(task="quadrotors/random_10", push_penalty=1.0,
                      task_overrides={"n_robots": 3, "sense_robots": 2, "sense_goals": 2,
                                      "degree": 2})

@@ -22,7 +22,8 @@ _spec.loader.exec_module(widen_policy)
 
 
 def spec(**over) -> dict:
-    defaults = {"task": "disks/single_integrator_3", "batch_episodes": 2, "episode_steps": 6,
+    defaults = {"task": "disks/single_integrator_3", "batch_episodes": 2,
+                "world": {"episode_steps": 6},
                 "seed": 1, "policy": {"kind": "gnn", "hidden": [8], "taps": 2},
                 "iterations": 1, "lr": 1e-2}
     defaults.update(over)

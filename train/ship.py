@@ -3,7 +3,8 @@
     python train/ship.py train/single_integrator_5.toml [--skip-train]
 
 Writes results/training/<name>/ (run dir: log.csv, tb/, checkpoint.pt) and
-assets/policies/<name>/{policy.pt, recipe.toml, metadata.json}. The check printed is
+assets/policies/<name>/{policy.pt, metadata.json}: the recipe is the spec itself, whose
+stages policy.pt carries (tests/test_shipped_policies.py checks they agree). The check printed is
 `gpg-mujoco evaluate --policy assets/policies/<name> --episodes 100` (validation seeds);
 the numbers a policy is reported with come from `train/evaluate_shipped.py` (test seeds).
 """
@@ -33,8 +34,9 @@ def describe(stage) -> str:
         parts.append(f"DAgger {im.iterations} it to {im.expert} {im.expert_kwargs}")
     if stage.iterations:
         parts.append(f"GPG policy gradient {stage.iterations} it x {stage.batch_episodes} "
-                     f"episodes, lr {stage.lr}, {stage.reward} reward, collision penalty "
-                     f"{stage.collision_penalty}, {stage.baseline} baseline, {stage.credit} "
+                     f"episodes, lr {stage.lr}, {stage.world['reward']} reward, collision "
+                     f"penalty {stage.world['collision_penalty']}, {stage.baseline} baseline, "
+                     f"{stage.credit} "
                      f"credit" + (", PPO" if stage.ppo else "")
                      + (f", behaviour-cloning anchor {stage.bc.coef} x MSE to {stage.bc.expert}"
                         if stage.bc else "")
@@ -61,7 +63,6 @@ def main() -> None:
     ship = Path("assets/policies") / name
     ship.mkdir(parents=True, exist_ok=True)
     shutil.copy(run / "policy.pt", ship / "policy.pt")
-    shutil.copy(spec, ship / "recipe.toml")
     last = stages[-1]
     cfg = load_task(last.task, **last.task_overrides)
     policy, ckpt = load_policy(ship / "policy.pt",
@@ -73,7 +74,7 @@ def main() -> None:
     out = {
         "name": name, "task": last.task, "task_overrides": dict(last.task_overrides),
         "policy_config": ckpt["policy_config"], "observation_layout": meta["observation_layout"],
-        "recipe": "see recipe.toml: " + " -> ".join(describe(st) for st in stages),
+        "recipe": f"{spec.as_posix()}: " + " -> ".join(describe(st) for st in stages),
         "training_wall_s": meta["training_wall_s"],
         "code_version": meta["code_version"],  # the code it was trained at
         "reproduce_train": f"gpg-mujoco train {spec.as_posix()} --out results/training/{name}",

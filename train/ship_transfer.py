@@ -1,13 +1,14 @@
-"""Ship a transfer policy: copy a run's policy.pt and recipe, record its provenance.
+"""Ship a transfer policy: copy a run's policy.pt, record its provenance.
 
     python train/ship_transfer.py RUN_DIR SPEC --name NAME [--note TEXT]
         [--init POLICY]   (the warm start RUN_DIR was trained from, for the reproduce line)
         [--reproduce-eval CMD ...]   (the commands that measure it)
 
 RUN_DIR holds the policy.pt written by `gpg-mujoco train SPEC --out RUN_DIR`.
-Writes assets/policies/NAME/{policy.pt, recipe.toml, metadata.json}. metadata.json holds
-provenance and the reproduce commands only; the measured tables are the study's own files
-(`gpg-mujoco transfer --out DIR` writes transfer.md and transfer.json).
+Writes assets/policies/NAME/{policy.pt, metadata.json}. metadata.json holds provenance (the
+recipe is SPEC, whose stages policy.pt also carries) and the reproduce commands only; the
+measured tables are the study's own files (`gpg-mujoco transfer --out DIR` writes transfer.md
+and transfer.json).
 """
 
 from __future__ import annotations
@@ -40,7 +41,6 @@ def main() -> None:
     ship = Path("assets/policies") / args.name
     ship.mkdir(parents=True, exist_ok=True)
     shutil.copy(run / "policy.pt", ship / "policy.pt")
-    shutil.copy(spec, ship / "recipe.toml")
     ckpt = torch.load(ship / "policy.pt", map_location="cpu", weights_only=False)
     meta = ckpt["metadata"]
     out = {
@@ -48,7 +48,7 @@ def main() -> None:
         "task": meta.get("task"), "task_overrides": meta.get("task_overrides"),
         "policy_config": ckpt.get("policy_config"),
         "observation_layout": meta.get("observation_layout"),
-        "recipe": "see recipe.toml: " + " -> ".join(describe(st) for st in load_spec(spec)),
+        "recipe": f"{spec.as_posix()}: " + " -> ".join(describe(st) for st in load_spec(spec)),
         "training_wall_s": meta.get("training_wall_s"),
         "code_version": code_version(),
         "note": args.note,
