@@ -764,6 +764,118 @@ class Logger:
             self.tb.close()
 
 
+def log_row(cfg: TrainConfig, policy: torch.nn.Module, batch: dict[str, Any],
+            pos: dict[str, int], phase: str, it: int, n: int, loss: float,
+            bc_loss: float | None, wall_s: float, steps_per_s: float) -> dict[str, Any]:
+    """One log.csv / TensorBoard row: the batch's statistics after an iteration."""
+    return {
+        "global_iter": pos["global_iter"], "stage": cfg.name, "phase": phase,
+        "iteration": it,
+        "wall_s": round(wall_s, 3),
+        "return": float(batch["rewards"].sum(0).mean()),
+        "final_coverage": batch["final_coverage"],
+        "coverage_success": batch["coverage_success"],
+        "strict_success": batch["strict_success"],
+        "collisions": batch["collisions"],
+        "entropy": float(policy.entropy(n).detach()),
+        "log_std": float(policy.log_std.detach().mean()),
+        "loss": loss,
+        "bc_loss": bc_loss,
+        "interventions": batch["interventions"] if cfg.safety else None,
+        "push": batch["push"] if cfg.world.get("push_penalty") else None,
+        "steps_per_s": steps_per_s,
+    }
+
+
+def progress_fields(cfg: TrainConfig, row: dict[str, Any]) -> dict[str, str]:
+    """What the progress bar shows of a row."""
+    fields = {"cov": f"{row['coverage_success']:.2f}", "strict": f"{row['strict_success']:.2f}",
+              "coll": f"{row['collisions']:.2f}"}
+    if cfg.safety:
+        fields["vo"] = f"{row['interventions']:.0f}"
+    if cfg.world.get("push_penalty"):
+        fields["push"] = f"{row['push']:.3f}"
+    return fields
+
+
+def check_stages(stages: list[TrainConfig]) -> dict[str, int]:
+    """Refuse a curriculum whose stages cannot run together, before any episode; returns the
+    observation layout they share."""
+    layout = ObservationLayout.from_config(sensing_world(stages[0].world_config())).to_dict()
+    for i, st in enumerate(stages):
+        for wc in st.world_configs():
+            if (st.imitation is not None or st.bc is not None) and not isinstance(
+                    wc, WorldConfig):
+                raise ValueError(f"stage {i} ({st.name}): imitation and bc need a disks task "
+                                 f"(the experts drive DiskWorlds); quadrotor stages are GPG "
+                                 f"only")
+            if st.world.get("push_penalty") and not isinstance(wc, WorldConfig):
+                raise ValueError(f"stage {i} ({st.name}): push_penalty is charged by disk "
+                                 f"worlds; quadrotor stages train without it")
+            if st.safety is not None and not isinstance(wc, WorldConfig):
+                raise ValueError(f"stage {st.name!r}: safety (the VO layer in the loop) needs "
+                                 "disk tasks; quadrotor stages fly without it")
+            if st.credit != "team" and not supports_robot_credit(wc):
+                raise ValueError(f"stage {i} ({st.name}): credit {st.credit!r} needs a disks "
+                                 f"task with the shaped reward and 2..{DENSE_MAX} robots")
+            lay = ObservationLayout.from_config(sensing_world(wc)).to_dict()
+            if lay != layout:
+                raise ValueError(f"stage {i} ({st.name}) has observation layout {lay}, "
+                                 f"stage 0 has {layout}: all stages must share one layout")
+    return layout
+
+
+def warm_start(policy: torch.nn.Module, pcfg: PolicyConfig, init_policy: str,
+               layout: dict[str, int]) -> None:
+    """Load another run's weights (`--init`); a policy of another output map is refused."""
+    from gpg_mujoco.policy import load_policy
+
+    loaded, init_ckpt = load_policy(init_policy, expected_layout=layout)
+    init_squash = bool(init_ckpt["policy_config"].get("squash", False))
+    if init_squash != pcfg.squash:  # same weights, another function: refuse
+        raise ValueError(f"--init {init_policy} has policy.squash = {init_squash} but the "
+                         f"spec says {pcfg.squash}; set policy.squash to match")
+    policy.load_state_dict(loaded.state_dict())
+
+
+def stage_extras(cfg: TrainConfig) -> tuple[str, ...]:
+    """The per-step records a stage's estimator needs beyond the batch's usual ones."""
+    extras = ((CREDIT_EXTRAS[cfg.credit],) if cfg.credit in CREDIT_EXTRAS
+              else ("hold",) if cfg.baseline == "hold" else ())
+    if any(c is not None and c.weighted for c in (cfg.imitation, cfg.bc)):
+        extras += ("clearance",)  # for a near-contact weighted imitation or bc loss
+    return extras
+
+
+def imitation_iteration(policy: torch.nn.Module, optimizer: torch.optim.Optimizer,
+                        rollouts: Any, im: ImitationConfig, buffer: list[dict[str, Any]],
+                        it: int, n_iter: int, seed: int) -> tuple[dict[str, Any], float]:
+    """One DAgger iteration: roll out the beta-mixture of expert and policy, add the expert's
+    labels to the buffer (the last `im.buffer` iterations), fit the policy to them."""
+    beta = im.beta_start + (im.beta_end - im.beta_start) * it / max(1, n_iter - 1)
+    batch = rollouts.collect(policy, seed, expert=im.expert, beta=beta,
+                             expert_kwargs=im.expert_kwargs)
+    buffer.append({k: batch[k] for k in ("features", "graph", "labels", "clearance")
+                   if batch[k] is not None})
+    del buffer[:-im.buffer]
+    data = {k: torch.cat([d[k] for d in buffer], dim=1) for k in buffer[0]}
+    return batch, imitation_update(policy, optimizer, data, im, seed)
+
+
+def pg_iteration(policy: torch.nn.Module, optimizer: torch.optim.Optimizer, rollouts: Any,
+                 cfg: TrainConfig, seed: int, n: int
+                 ) -> tuple[dict[str, Any], float, float | None]:
+    """One policy-gradient iteration on the policy's own episodes (labelled by the anchor's
+    expert when the stage has a behaviour-cloning anchor)."""
+    if cfg.bc is None:
+        batch = rollouts.collect(policy, seed)
+    else:
+        batch = rollouts.collect(policy, seed, expert=cfg.bc.expert,
+                                 expert_kwargs=cfg.bc.expert_kwargs, sample=True)
+    upd = pg_update(policy, optimizer, batch, cfg, n)
+    return batch, upd["loss"], upd["bc_loss"] if cfg.bc is not None else None
+
+
 def train(stages: list[TrainConfig], out: str | os.PathLike[str], resume: bool = False,
           progress: bool = True, init_policy: str | None = None,
           max_iterations: int | None = None, backend: str = "inprocess",
@@ -780,30 +892,14 @@ def train(stages: list[TrainConfig], out: str | os.PathLike[str], resume: bool =
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     ckpt_path = out / "checkpoint.pt"
+    layout = check_stages(stages)
     first = stages[0]
-    layout = ObservationLayout.from_config(sensing_world(first.world_config())).to_dict()
-    for i, st in enumerate(stages):
-        for wc in st.world_configs():
-            if (st.imitation is not None or st.bc is not None) and not isinstance(
-                    wc, WorldConfig):
-                raise ValueError(f"stage {i} ({st.name}): imitation and bc need a disks task "
-                                 f"(the experts drive DiskWorlds); quadrotor stages are GPG "
-                                 f"only")
-            if st.world.get("push_penalty") and not isinstance(wc, WorldConfig):
-                raise ValueError(f"stage {i} ({st.name}): push_penalty is charged by disk "
-                                 f"worlds; quadrotor stages train without it")
-            if st.credit != "team" and not supports_robot_credit(wc):
-                raise ValueError(f"stage {i} ({st.name}): credit {st.credit!r} needs a disks "
-                                 f"task with the shaped reward and 2..{DENSE_MAX} robots")
-            lay = ObservationLayout.from_config(sensing_world(wc)).to_dict()
-            if lay != layout:
-                raise ValueError(f"stage {i} ({st.name}) has observation layout {lay}, "
-                                 f"stage 0 has {layout}: all stages must share one layout")
     pcfg = PolicyConfig.from_dict(first.policy)
     torch.manual_seed(first.seed)
     world0 = make_world(first.world_config(), batch_size=1, seed=first.seed)
     obs_dim = world0.reset()["features"].shape[-1]
-    policy = build_policy(pcfg, obs_dim, stages[0].world_config().dim)
+    policy = build_policy(pcfg, obs_dim, first.world_config().dim)
+    # Where the run stands: a finished curriculum has stage == len(stages).
     pos = {"stage": 0, "phase": 0, "iteration": 0, "global_iter": 0}
     wall_before = 0.0
     optim_state = None
@@ -823,13 +919,7 @@ def train(stages: list[TrainConfig], out: str | os.PathLike[str], resume: bool =
         torch.set_rng_state(state["rng"]["torch"])
         buffer = list(state.get("dagger_buffer") or [])
     elif init_policy is not None:
-        from gpg_mujoco.policy import load_policy
-        loaded, init_ckpt = load_policy(init_policy, expected_layout=layout)
-        init_squash = bool(init_ckpt["policy_config"].get("squash", False))
-        if init_squash != pcfg.squash:  # same weights, another function: refuse
-            raise ValueError(f"--init {init_policy} has policy.squash = {init_squash} but the "
-                             f"spec says {pcfg.squash}; set policy.squash to match")
-        policy.load_state_dict(loaded.state_dict())
+        warm_start(policy, pcfg, init_policy, layout)
     logger = Logger(out, resume=resume, global_iter=pos["global_iter"])
     t_start = time.perf_counter()
     done_this_call = 0
@@ -848,22 +938,12 @@ def train(stages: list[TrainConfig], out: str | os.PathLike[str], resume: bool =
     for s_idx in range(pos["stage"], len(stages)):
         cfg = stages[s_idx]
         chunks = plan_chunks(cfg.world_configs(), cfg.batch_episodes, cfg.rollout_chunks)
-        if cfg.safety is not None and not all(isinstance(c.config, WorldConfig) for c in chunks):
-            raise ValueError(f"stage {cfg.name!r}: safety (the VO layer in the loop) needs disk "
-                             "tasks; quadrotor stages fly without it")
-        # Records only the stage's estimator needs (per-robot ones carry their own rest values).
-        extras = ((CREDIT_EXTRAS[cfg.credit],) if cfg.credit in CREDIT_EXTRAS
-                  else ("hold",) if cfg.baseline == "hold" else ())
-        if any(c is not None and c.weighted for c in (cfg.imitation, cfg.bc)):
-            extras += ("clearance",)  # for a near-contact weighted imitation or bc loss
         rollouts = make_backend(backend, chunks, policy, seed=cfg.seed, actors=actors,
-                                extras=extras,
+                                extras=stage_extras(cfg),
                                 safety=None if cfg.safety is None else cfg.safety.layer_kwargs())
-        n = chunks[0].config.n_robots
-        steps = chunks[0].config.episode_steps
-        phases = []
-        if cfg.imitation is not None:
-            phases.append(("imitation", cfg.imitation.iterations, cfg.imitation.lr))
+        n, steps = chunks[0].config.n_robots, chunks[0].config.episode_steps
+        phases = [("imitation", cfg.imitation.iterations, cfg.imitation.lr)] if cfg.imitation \
+            else []
         phases.append(("pg", cfg.iterations, cfg.lr))
         for ph_idx in range(pos["phase"] if s_idx == pos["stage"] else 0, len(phases)):
             phase, n_iter, lr = phases[ph_idx]
@@ -889,56 +969,21 @@ def train(stages: list[TrainConfig], out: str | os.PathLike[str], resume: bool =
                 seed = seeds_for(cfg, s_idx, ph_idx, it)
                 t0 = time.perf_counter()
                 if phase == "imitation":
-                    im = cfg.imitation
-                    assert im is not None
-                    frac = it / max(1, n_iter - 1)
-                    beta = im.beta_start + (im.beta_end - im.beta_start) * frac
-                    batch = rollouts.collect(policy, seed, expert=im.expert, beta=beta,
-                                             expert_kwargs=im.expert_kwargs)
-                    buffer.append({k: batch[k] for k in ("features", "graph", "labels",
-                                                         "clearance") if batch[k] is not None})
-                    del buffer[:-im.buffer]
-                    data = {k: torch.cat([d[k] for d in buffer], dim=1) for k in buffer[0]}
-                    loss = imitation_update(policy, optimizer, data, im, seed)
+                    batch, loss = imitation_iteration(policy, optimizer, rollouts,
+                                                      cfg.imitation, buffer, it, n_iter, seed)
                     bc_loss = None
                 else:
-                    if cfg.bc is None:
-                        batch = rollouts.collect(policy, seed)
-                    else:  # the policy's own episodes, labelled by the anchor's expert
-                        batch = rollouts.collect(policy, seed, expert=cfg.bc.expert,
-                                                 expert_kwargs=cfg.bc.expert_kwargs,
-                                                 sample=True)
-                    upd = pg_update(policy, optimizer, batch, cfg, n)
-                    loss = upd["loss"]
-                    bc_loss = upd["bc_loss"] if cfg.bc is not None else None
+                    batch, loss, bc_loss = pg_iteration(policy, optimizer, rollouts, cfg, seed,
+                                                        n)
                 dt = time.perf_counter() - t0
                 pos["iteration"] += 1
                 pos["global_iter"] += 1
                 done_this_call += 1
-                row = {
-                    "global_iter": pos["global_iter"], "stage": cfg.name, "phase": phase,
-                    "iteration": it,
-                    "wall_s": round(wall_before + time.perf_counter() - t_start, 3),
-                    "return": float(batch["rewards"].sum(0).mean()),
-                    "final_coverage": batch["final_coverage"],
-                    "coverage_success": batch["coverage_success"],
-                    "strict_success": batch["strict_success"],
-                    "collisions": batch["collisions"],
-                    "entropy": float(policy.entropy(n).detach()),
-                    "log_std": float(policy.log_std.detach().mean()),
-                    "loss": loss,
-                    "bc_loss": bc_loss,
-                    "interventions": batch["interventions"] if cfg.safety else None,
-                    "push": batch["push"] if cfg.world.get("push_penalty") else None,
-                    "steps_per_s": cfg.batch_episodes * steps / dt,
-                }
+                row = log_row(cfg, policy, batch, pos, phase, it, n, loss, bc_loss,
+                              wall_before + time.perf_counter() - t_start,
+                              cfg.batch_episodes * steps / dt)
                 logger.write(row)
-                bar.set_postfix(cov=f"{row['coverage_success']:.2f}",
-                                strict=f"{row['strict_success']:.2f}",
-                                coll=f"{row['collisions']:.2f}",
-                                **({"vo": f"{row['interventions']:.0f}"} if cfg.safety else {}),
-                                **({"push": f"{row['push']:.3f}"}
-                                   if cfg.world.get("push_penalty") else {}))
+                bar.set_postfix(progress_fields(cfg, row))
                 bar.update(1)
                 if pos["iteration"] % cfg.checkpoint_every == 0 or pos["iteration"] == n_iter:
                     checkpoint(optimizer)
@@ -947,7 +992,7 @@ def train(stages: list[TrainConfig], out: str | os.PathLike[str], resume: bool =
                 break
             if ph_idx + 1 < len(phases):
                 pos.update(phase=ph_idx + 1, iteration=0)
-            else:  # stage == len(stages) marks a finished curriculum
+            else:
                 pos.update(stage=s_idx + 1, phase=0, iteration=0)
             checkpoint(None)  # at a phase boundary the next phase starts a fresh optimiser
         rollouts.close()
