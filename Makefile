@@ -11,9 +11,11 @@ $(STAMP): pyproject.toml
 	$(PY) -m venv $(VENV)
 	$(BIN)/pip install --quiet --upgrade pip
 	$(BIN)/pip install --quiet torch==2.13.0
-	$(BIN)/pip install --quiet -e '.[test,ray,rvo3d,torchrl]'
+	$(BIN)/pip install --quiet -e '.[test,ray,rvo3d,torchrl,benchmarl]'
 	# RVO2's binding, to cross-check our ORCA; --no-deps skips a heavy dependency it never imports
 	$(BIN)/pip install --quiet --no-deps 'pyrvo>=0.4.3'
+	# BenchMARL, for tests/test_benchmarl.py; --no-deps keeps torch and torchrl (pyproject.toml)
+	$(BIN)/pip install --quiet --no-deps 'benchmarl==1.5.2'
 	touch $(STAMP)
 
 setup: $(STAMP)
