@@ -5,7 +5,7 @@ For each N (random starts and goals at density 0.5, pairwise > 2 sqrt(2) R apart
 - gpg_decision: kNN sensing + communication graph + one policy forward for all N robots;
 - gpg_forward: the policy forward alone.
 One thread throughout; best of a few repeats (one at N >= 3000). Prints a table, writes JSON.
-The same loop backs `python -m gpg_mujoco.studies --study planning` (plus its plot).
+The same loop backs `python -m gpg_mujoco.studies.paper --study planning` (plus its plot).
 
     python benchmarks/bench_planning.py [--quick] [--policy PATH] [--capt-only]
         [--solvers scipy lap] [--ns 10 100 1000] [--json results/bench_planning.json]
@@ -25,7 +25,7 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 import torch  # noqa: E402
 
 from gpg_mujoco.evaluation import code_version, load_task  # noqa: E402
-from gpg_mujoco.studies import MissingPolicyError, load_gpg, planning_times, policy_path  # noqa: E402
+from gpg_mujoco.studies.paper import MissingPolicyError, load_gpg, planning_times, policy_path  # noqa: E402
 
 FULL = [10, 30, 100, 300, 1000, 3000, 10000]
 QUICK = [10, 100, 1000]

@@ -83,7 +83,7 @@ def transfer(policy_path: str | None, n: int, seeds: int, safety: str | None = N
     results = {}
     policy = sensing = None
     if policy_path:
-        from gpg_mujoco.policy import load_policy
+        from gpg_mujoco.gpg.policy import load_policy
         from gpg_mujoco.tasks import sensing_of
 
         policy, ckpt = load_policy(policy_path)
@@ -96,7 +96,7 @@ def transfer(policy_path: str | None, n: int, seeds: int, safety: str | None = N
         cfg = task_config(task, **overrides)
         if policy is not None:
             from gpg_mujoco.controllers import policy_controller
-            from gpg_mujoco.observation import ObservationLayout
+            from gpg_mujoco.sim.observation import ObservationLayout
 
             layout = ObservationLayout.from_config(cfg.world)
             saved = ckpt["metadata"].get("observation_layout")

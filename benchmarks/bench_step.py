@@ -38,10 +38,10 @@ import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
 from gpg_mujoco.evaluation import code_version, load_task  # noqa: E402
-from gpg_mujoco.policy import load_policy  # noqa: E402
+from gpg_mujoco.gpg.policy import load_policy  # noqa: E402
+from gpg_mujoco.sim.world import DiskWorld  # noqa: E402
+from gpg_mujoco.studies.transfer import DEFAULT_POLICY as TRANSFER_POLICY  # noqa: E402
 from gpg_mujoco.tasks import sensing_of  # noqa: E402
-from gpg_mujoco.transfer import DEFAULT_POLICY as TRANSFER_POLICY  # noqa: E402
-from gpg_mujoco.world import DiskWorld  # noqa: E402
 
 DEFAULT_POLICY = f"{TRANSFER_POLICY}/policy.pt"
 TARGETS_MS = {1000: 5.0, 10000: 60.0}

@@ -30,9 +30,10 @@ from typing import Any
 import numpy as np
 import torch
 
-from gpg_mujoco import studies, transfer
 from gpg_mujoco.controllers import make_controller
 from gpg_mujoco.evaluation import load_task, rollout
+from gpg_mujoco.studies import paper as studies
+from gpg_mujoco.studies import transfer
 from gpg_mujoco.sweep import WALL_TIME_FIELDS, run_sweep
 
 ROOT = Path(__file__).resolve().parent.parent

@@ -38,11 +38,11 @@ import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
 from gpg_mujoco.evaluation import code_version, load_task  # noqa: E402
-from gpg_mujoco.policy import load_policy  # noqa: E402
-from gpg_mujoco.rollouts import collect  # noqa: E402
+from gpg_mujoco.gpg.policy import load_policy  # noqa: E402
+from gpg_mujoco.gpg.rollouts import collect  # noqa: E402
 from gpg_mujoco.safety import VOSafetyLayer, check_layer_options  # noqa: E402
-from gpg_mujoco.transfer import DEFAULT_POLICY, base_config, layout, parse_options  # noqa: E402
-from gpg_mujoco.world import DiskWorld  # noqa: E402
+from gpg_mujoco.sim.world import DiskWorld  # noqa: E402
+from gpg_mujoco.studies.transfer import DEFAULT_POLICY, base_config, layout, parse_options  # noqa: E402
 
 VO_POLICY = "assets/policies/transfer_free_goals/policy.pt"  # the best policy behind the layer
 

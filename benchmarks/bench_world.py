@@ -79,11 +79,11 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
 
-from gpg_mujoco.config import WorldConfig  # noqa: E402
 from gpg_mujoco.envs.vector_env import DisksVectorEnv  # noqa: E402
-from gpg_mujoco.scene import build_spec  # noqa: E402
+from gpg_mujoco.sim.config import WorldConfig  # noqa: E402
+from gpg_mujoco.sim.scene import build_spec  # noqa: E402
+from gpg_mujoco.sim.world import DiskWorld  # noqa: E402
 from gpg_mujoco.tasks import task_config  # noqa: E402
-from gpg_mujoco.world import DiskWorld  # noqa: E402
 
 SIZES = [(256, 5), (256, 10), (1, 100), (1, 1000), (1, 10000)]
 PEER_SIZE = (256, 10)  # envs x agents of the VMAS comparison

@@ -19,12 +19,12 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from gpg_mujoco import contacts as ct
 from gpg_mujoco.controllers import policy_controller
 from gpg_mujoco.evaluation import load_task
-from gpg_mujoco.policy import load_policy
+from gpg_mujoco.gpg.policy import load_policy
 from gpg_mujoco.protocol import VALIDATION_SEED
-from gpg_mujoco.world import DiskWorld
+from gpg_mujoco.sim import contacts as ct
+from gpg_mujoco.sim.world import DiskWorld
 
 TASKS = ("obstacles_10", "obstacles_5", "single_integrator_10", "point_mass_10")
 

@@ -12,8 +12,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from gpg_mujoco.config import WorldConfig
-from gpg_mujoco.world import DiskWorld
+from gpg_mujoco.sim.config import WorldConfig
+from gpg_mujoco.sim.world import DiskWorld
 
 
 def make_controller(config: WorldConfig, slow_down: float = 0.3):

@@ -20,18 +20,18 @@ from typing import TYPE_CHECKING, Any, NoReturn
 if TYPE_CHECKING:
     import numpy as np
 
-    from gpg_mujoco.config import WorldConfig
+    from gpg_mujoco.sim.config import WorldConfig
 
 # verb -> (module, one-line help). Modules are imported lazily so `list` stays instant.
 VERBS: dict[str, tuple[str, str]] = {
     "list": ("gpg_mujoco.cli", "list the registered tasks"),
-    "train": ("gpg_mujoco.training", "train a policy from a curriculum spec (train/*.toml)"),
+    "train": ("gpg_mujoco.gpg.training", "train a policy from a curriculum spec (train/*.toml)"),
     "evaluate": ("gpg_mujoco.evaluation", "evaluate a policy or baseline on a task"),
     "render": ("gpg_mujoco.render", "render a rollout to mp4/gif"),
     "demo": ("gpg_mujoco.demo", "render the shipped policies to videos/"),
-    "study": ("gpg_mujoco.studies", "regenerate the paper's comparison tables and plots"),
-    "transfer": ("gpg_mujoco.transfer", "zero-shot transfer study to large swarms"),
-    "benchmark": ("gpg_mujoco.benchmark", "the fixed protocol: every method on every "
+    "study": ("gpg_mujoco.studies.paper", "regenerate the paper's comparison tables and plots"),
+    "transfer": ("gpg_mujoco.studies.transfer", "zero-shot transfer study to large swarms"),
+    "benchmark": ("gpg_mujoco.studies.benchmark", "the fixed protocol: every method on every "
                   "benchmarking task, test split"),
 }
 
@@ -184,7 +184,7 @@ class OwnLayout:
         """`evaluation.custom_layout` on these points, every refusal one line naming the
         option: returns (config for N robots, starts array or per-episode rule)."""
         from gpg_mujoco.evaluation import custom_layout
-        from gpg_mujoco.formations import validate_positions
+        from gpg_mujoco.sim.formations import validate_positions
 
         what = task or "this task"
         if n_robots is not None and n_robots != self.n:

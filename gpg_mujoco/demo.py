@@ -41,7 +41,7 @@ DEMOS: tuple[tuple[str, int, int | None], ...] = (
     ("block_to_word", 100, None),
     ("line_to_circle", 30, None),
 )
-# Demo tasks drawn with the transfer study's layout (gpg_mujoco.transfer.layout): the start
+# Demo tasks drawn with the transfer study's layout (gpg_mujoco.studies.transfer.layout): the start
 # block 2 m below the formation and the study's horizon (transfer.CROSSINGS layout crossings;
 # the video stops soon after the last goal is covered), so it shows what the table measures.
 TRANSFER_LAYOUTS = {"block_to_word": "word", "line_to_circle": "circle"}
@@ -104,11 +104,11 @@ def render_demo(task: str, n_robots: int, policy_dir: Path, out_dir: Path, *,
     The video ends `hold_covered` control steps after every goal is covered (None: never)."""
     import imageio.v3 as iio3
 
-    from gpg_mujoco import transfer
-    from gpg_mujoco.policy import load_policy
+    from gpg_mujoco.gpg.policy import load_policy
     from gpg_mujoco.render import policy_controller, resolve_policy_path, rollout_video
+    from gpg_mujoco.sim.world import DiskWorld
+    from gpg_mujoco.studies import transfer
     from gpg_mujoco.tasks import sensing_of, task_config
-    from gpg_mujoco.world import DiskWorld
 
     _, ckpt = load_policy(resolve_policy_path(policy_dir))
     config = task_config("disks", task, n_robots=n_robots, **sensing_of(ckpt["metadata"]))
@@ -150,7 +150,7 @@ def render_quadrotor_demo(task: str, n_robots: int, steps: int, policy_dir: Path
                           ) -> dict[str, Any]:
     """Fly one quadrotor task with the 3-D policy (+ 3-D ORCA safety layer) into out_dir."""
     from gpg_mujoco.controllers import policy_controller
-    from gpg_mujoco.policy import load_policy
+    from gpg_mujoco.gpg.policy import load_policy
     from gpg_mujoco.quadrotor.orca3d import SWARM_ORCA, ORCA3DFilter
     from gpg_mujoco.quadrotor.render import quadrotor_video
     from gpg_mujoco.quadrotor.world import QuadrotorWorld

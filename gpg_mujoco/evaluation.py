@@ -38,10 +38,10 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from gpg_mujoco.config import WorldConfig
 from gpg_mujoco.controllers import METHODS, Controller, load_controller, make_controller
 from gpg_mujoco.protocol import SPLITS, split_seed
-from gpg_mujoco.world import DiskWorld
+from gpg_mujoco.sim.config import WorldConfig
+from gpg_mujoco.sim.world import DiskWorld
 
 # ------------------------------------------------------------------------------------------
 # Versions and tasks
@@ -127,7 +127,7 @@ def custom_layout(config: WorldConfig, goals: np.ndarray, starts: np.ndarray | N
         config, starts = custom_layout(load_task("disks/single_integrator_5"), goals)
         records = rollout(controller, config, 20, seed, goals=goals, starts=starts)
     """
-    from gpg_mujoco import transfer
+    from gpg_mujoco.studies import transfer
 
     goals = np.asarray(goals, dtype=np.float64)
     if goals.ndim != 2 or goals.shape[1] != config.dim:
@@ -372,8 +372,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from gpg_mujoco.observation import ObservationLayout
-    from gpg_mujoco.policy import load_policy
+    from gpg_mujoco.gpg.policy import load_policy
+    from gpg_mujoco.sim.observation import ObservationLayout
 
     torch.set_num_threads(1)
     policy = None

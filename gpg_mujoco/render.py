@@ -37,8 +37,8 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from gpg_mujoco.controllers import Controller
-from gpg_mujoco.scene import ROBOT_RGBA
-from gpg_mujoco.world import DiskWorld
+from gpg_mujoco.sim.scene import ROBOT_RGBA
+from gpg_mujoco.sim.world import DiskWorld
 
 __all__ = [
     "GOAL_COVERED_RGBA",
@@ -462,7 +462,7 @@ def resolve_policy_path(path: str | os.PathLike[str]) -> Path:
 def policy_controller(path: str | os.PathLike[str], world: DiskWorld) -> Controller:
     """Deterministic (mean) actions of a saved policy; checks its observation layout."""
     from gpg_mujoco import controllers
-    from gpg_mujoco.policy import load_policy
+    from gpg_mujoco.gpg.policy import load_policy
 
     policy, _ = load_policy(resolve_policy_path(path), expected_obs_dim=world.layout.size,
                             expected_layout=world.layout.to_dict())
@@ -682,7 +682,7 @@ def run(args: argparse.Namespace) -> int:
             check_output_path(path, option)
     overrides = {} if args.n_robots is None else {"n_robots": args.n_robots}
     if args.policy is not None:  # the task must sense what the policy was trained on
-        from gpg_mujoco.policy import load_policy
+        from gpg_mujoco.gpg.policy import load_policy
         from gpg_mujoco.tasks import sensing_of
 
         overrides.update(sensing_of(load_policy(resolve_policy_path(args.policy))[1]["metadata"]))

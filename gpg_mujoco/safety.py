@@ -22,7 +22,7 @@ when a collision is imminent. `VOSafetyLayer` does exactly that, for a whole bat
    a velocity servo that spends about a third of a control step still at its old velocity
    (`world.servo_lag`). So the layer commands ``(v_safe - alpha v) / (1 - alpha)``, whose
    mean over the step is v_safe, or as near as the speed limit allows
-   (``lag_compensation=False``: command v_safe itself, as before; in dense crowds that let
+   (``lag_compensation=False`` commands v_safe itself, an ablation: in dense crowds it lets
    robots under ORCA graze each other by a millimetre).
 
 The pair test is symmetric, so both robots of a risky pair switch to ORCA and the reciprocal
@@ -48,8 +48,8 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from gpg_mujoco.baselines.orca import ORCAParams, orca_lines, solve_lines
-from gpg_mujoco.observation import DENSE_MAX, dot_last, kdtree, per_axis, row_norm
-from gpg_mujoco.world import saturate, servo_lag
+from gpg_mujoco.sim.observation import DENSE_MAX, dot_last, kdtree, per_axis, row_norm
+from gpg_mujoco.sim.world import saturate, servo_lag
 
 if TYPE_CHECKING:
     from gpg_mujoco.controllers import Controller

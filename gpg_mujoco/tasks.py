@@ -10,8 +10,8 @@ import os
 from pathlib import Path
 from typing import Any
 
-from gpg_mujoco.config import ConfigError, WorldConfig, load_toml
 from gpg_mujoco.resources import packaged_tasks_dir
+from gpg_mujoco.sim.config import ConfigError, WorldConfig, load_toml
 
 _NON_WORLD_KEYS = ("tags", "description")
 

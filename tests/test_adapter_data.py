@@ -12,8 +12,8 @@ from gpg_mujoco import suite
 from gpg_mujoco.envs.gymnasium_env import DisksGymEnv
 from gpg_mujoco.envs.pettingzoo_env import DisksParallelEnv
 from gpg_mujoco.envs.vector_env import DisksVectorEnv
+from gpg_mujoco.sim.world import DiskWorld
 from gpg_mujoco.tasks import task_config
-from gpg_mujoco.world import DiskWorld
 
 GOALS = np.array([[1.5, 1.5], [-1.5, 1.5], [0.0, -1.5]])
 STARTS = np.array([[1.5, -1.0], [-1.5, -1.0], [0.0, 0.5]])

@@ -16,12 +16,13 @@ import numpy as np
 import pytest
 import torch
 
-from gpg_mujoco import cli, demo, transfer
-from gpg_mujoco.config import ConfigError, FormationSpec, WorldConfig, load_toml
+from gpg_mujoco import cli, demo
 from gpg_mujoco.envs.pettingzoo_env import DisksParallelEnv
-from gpg_mujoco.formations import sample_formation
-from gpg_mujoco.policy import PolicyConfig, build_policy, load_policy, save_policy
-from gpg_mujoco.training import load_spec, train
+from gpg_mujoco.gpg.policy import PolicyConfig, build_policy, load_policy, save_policy
+from gpg_mujoco.gpg.training import load_spec, train
+from gpg_mujoco.sim.config import ConfigError, FormationSpec, WorldConfig, load_toml
+from gpg_mujoco.sim.formations import sample_formation
+from gpg_mujoco.studies import transfer
 
 ROOT = Path(__file__).resolve().parent.parent
 TASK = "disks/single_integrator_3"
@@ -95,7 +96,7 @@ def test_world_config_takes_numpy_integers_as_integers():
 def test_a_scene_too_big_for_the_machine_is_refused_at_once():
     import time
 
-    from gpg_mujoco.world import DiskWorld
+    from gpg_mujoco.sim.world import DiskWorld
 
     start = time.perf_counter()
     with pytest.raises(ConfigError, match=r"n_robots=10000000: the scene needs an estimated"):
@@ -110,7 +111,7 @@ def test_a_scene_too_big_for_the_machine_is_refused_at_once():
     (np.zeros((2, 3, 2)), "actions must have shape"),
 ])
 def test_world_refuses_bad_actions(bad, message):
-    from gpg_mujoco.world import DiskWorld
+    from gpg_mujoco.sim.world import DiskWorld
 
     world = DiskWorld(WorldConfig(n_robots=3))
     world.reset()
@@ -119,7 +120,7 @@ def test_world_refuses_bad_actions(bad, message):
 
 
 def test_huge_actions_saturate_at_norm_one_not_zero():
-    from gpg_mujoco.world import saturate
+    from gpg_mujoco.sim.world import saturate
 
     out = saturate(np.array([[1e200, 0.0], [1e300, 1e300], [-1e308, 0.0], [3.0, 4.0]]))
     np.testing.assert_allclose(np.linalg.norm(out, axis=1), 1.0)

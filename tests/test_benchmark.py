@@ -8,10 +8,11 @@ import json
 import numpy as np
 import pytest
 
-from gpg_mujoco import benchmark, cli
+from gpg_mujoco import cli
 from gpg_mujoco.controllers import make_controller
 from gpg_mujoco.evaluation import rollout
 from gpg_mujoco.protocol import TEST_SEED
+from gpg_mujoco.studies import benchmark
 
 TASK = "disks/single_integrator_3"
 TIMING = ("decision_time", "decision_time_per_episode")

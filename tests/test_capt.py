@@ -246,7 +246,7 @@ def test_cubic_plan_with_drag_uses_the_whole_actuator(drag: float, a_max: float)
 def test_capt_baseline_plans_at_the_robots_own_limits() -> None:
     from gpg_mujoco.controllers.scripted import CAPTBaseline
     from gpg_mujoco.evaluation import load_task
-    from gpg_mujoco.world import DiskWorld
+    from gpg_mujoco.sim.world import DiskWorld
 
     for task in ("disks/line_to_circle", "disks/point_mass_5"):
         cfg = load_task(task)
@@ -312,7 +312,7 @@ def test_controller_single_integrator_reaches_goals() -> None:
 
 
 def test_controller_point_mass_reaches_goals() -> None:
-    from gpg_mujoco.config import WorldConfig
+    from gpg_mujoco.sim.config import WorldConfig
 
     cfg = WorldConfig(n_robots=8, dynamics="point_mass", max_speed=1.0, max_accel=2.0,
                       damping=0.5, robot_mass=1.0)

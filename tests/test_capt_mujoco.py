@@ -20,10 +20,10 @@ from gpg_mujoco.baselines.capt import (
     plan_capt,
     separation_ok,
 )
-from gpg_mujoco.config import WorldConfig
 from gpg_mujoco.controllers import make_controller
 from gpg_mujoco.evaluation import rollout, summarize
-from gpg_mujoco.world import DiskWorld
+from gpg_mujoco.sim.config import WorldConfig
+from gpg_mujoco.sim.world import DiskWorld
 
 R = 0.1
 SEP = 2 * math.sqrt(2) * R * 1.05   # 5% above the CAPT condition

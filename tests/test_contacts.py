@@ -3,10 +3,10 @@
 import numpy as np
 import pytest
 
-from gpg_mujoco import contacts as ct
-from gpg_mujoco import observation as obs_mod
-from gpg_mujoco.config import WorldConfig
-from gpg_mujoco.world import DiskWorld
+from gpg_mujoco.sim import contacts as ct
+from gpg_mujoco.sim import observation as obs_mod
+from gpg_mujoco.sim.config import WorldConfig
+from gpg_mujoco.sim.world import DiskWorld
 
 
 def cfg(**kw) -> WorldConfig:
@@ -154,7 +154,7 @@ def test_obstacles_are_solid_at_every_physics_step(dynamics, batch_size):
 def test_a_full_mujoco_arena_is_refused_not_measured(monkeypatch):
     # MuJoCo drops constraints (with only a warning) when its arena is full: robots would
     # then pass through each other. The world refuses to go on.
-    from gpg_mujoco import scene
+    from gpg_mujoco.sim import scene
 
     monkeypatch.setattr(scene, "_memory_bytes", lambda config: 60_000)
     scene._compile_cached.cache_clear()

@@ -12,8 +12,8 @@ import torch
 from gpg_mujoco import cli
 from gpg_mujoco.controllers import make_controller, policy_controller
 from gpg_mujoco.evaluation import load_task, rollout, summarize, wilson
-from gpg_mujoco.observation import ObservationLayout
-from gpg_mujoco.policy import PolicyConfig, build_policy, save_policy
+from gpg_mujoco.gpg.policy import PolicyConfig, build_policy, save_policy
+from gpg_mujoco.sim.observation import ObservationLayout
 
 torch.set_num_threads(1)
 
@@ -55,7 +55,7 @@ def test_collision_breaks_strict_but_not_coverage():
         a[..., 1] += 0.05 * np.array([1.0, -1.0])[None, :]  # break the symmetry
         return a
 
-    from gpg_mujoco.world import DiskWorld
+    from gpg_mujoco.sim.world import DiskWorld
 
     class Fixed(DiskWorld):
         pass
@@ -219,7 +219,7 @@ def test_coverage_trace_samples_coverage_over_time():
 
 
 def test_transfer_horizon_scales_with_crossings():
-    from gpg_mujoco import transfer
+    from gpg_mujoco.studies import transfer
 
     base = transfer.base_config("word", 30, None)
     goals, starts = transfer.layout("word", 30, 0, base)
@@ -255,7 +255,7 @@ def test_transfer_rows_give_the_vo_share_of_gpg_vo_only(tmp_path):
     rows of methods without the layer say so ("-") rather than 0."""
     import math
 
-    from gpg_mujoco import transfer
+    from gpg_mujoco.studies import transfer
 
     rows = transfer.run_study(f"{transfer.DEFAULT_POLICY}/policy.pt", ["word"], [10], 1,
                               ["gpg", "gpg_vo"], tmp_path, progress=False, crossings=1.0)
@@ -279,9 +279,9 @@ def test_vo_options_reach_the_layer_and_bad_ones_are_refused(tmp_path):
     gpg_vo cells only; unknown options and options for methods without a layer fail early."""
     import json
 
-    from gpg_mujoco import transfer
     from gpg_mujoco.controllers import make_controller
     from gpg_mujoco.safety import VOSafetyLayer
+    from gpg_mujoco.studies import transfer
 
     assert transfer.parse_options(["lag_compensation=false", "horizon=0.5"]) == {
         "lag_compensation": False, "horizon": 0.5}
@@ -325,7 +325,7 @@ def _outcomes(records: list[dict]) -> list[str]:
 def test_an_evaluation_episode_is_the_same_in_any_batch(method, stochastic):
     # Episode i depends on (seed, i) alone: its layout, its physics (through contacts: the
     # obstacles task, 5 robots) and, sampled, its policy noise.
-    from gpg_mujoco.policy import load_policy
+    from gpg_mujoco.gpg.policy import load_policy
 
     policy, ckpt = load_policy("assets/policies/obstacles_5/policy.pt")
     config = load_task("disks/obstacles_5", **ckpt["metadata"].get("task_overrides", {}))
@@ -342,7 +342,7 @@ def test_an_evaluation_episode_is_the_same_in_any_batch(method, stochastic):
 
 
 def test_stochastic_evaluation_is_reproducible_and_differs_from_the_mean():
-    from gpg_mujoco.policy import load_policy
+    from gpg_mujoco.gpg.policy import load_policy
 
     policy, ckpt = load_policy("assets/policies/single_integrator_5/policy.pt")
     config = load_task("disks/single_integrator_5", episode_steps=60,
@@ -358,7 +358,7 @@ def test_suite_gymnasium_and_evaluate_start_the_same_episode_from_a_seed():
 
     from gpg_mujoco import suite
     from gpg_mujoco.envs.gymnasium_env import register_all
-    from gpg_mujoco.world import DiskWorld
+    from gpg_mujoco.sim.world import DiskWorld
 
     config = load_task("disks/obstacles_5")
     evaluated = DiskWorld(config, batch_size=4, seed=77)  # what `evaluate --seed 77` resets

@@ -12,9 +12,9 @@ import pytest
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
-from gpg_mujoco.config import ConfigError, FormationSpec
-from gpg_mujoco.font import GLYPH_WIDTHS, GLYPHS, SUPPORTED, sample_along_strokes, text_strokes
-from gpg_mujoco.formations import FORMATIONS, sample_formation, validate_positions
+from gpg_mujoco.sim.config import ConfigError, FormationSpec
+from gpg_mujoco.sim.font import GLYPH_WIDTHS, GLYPHS, SUPPORTED, sample_along_strokes, text_strokes
+from gpg_mujoco.sim.formations import FORMATIONS, sample_formation, validate_positions
 
 SEP = 0.25
 NS = (1, 2, 5, 50, 500)

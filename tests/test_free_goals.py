@@ -5,11 +5,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from gpg_mujoco import observation
-from gpg_mujoco.config import WorldConfig
 from gpg_mujoco.controllers.scripted import local_greedy_controller
 from gpg_mujoco.evaluation import rollout
-from gpg_mujoco.observation import ObservationLayout, neighbourhoods, observe
+from gpg_mujoco.sim import observation
+from gpg_mujoco.sim.config import WorldConfig
+from gpg_mujoco.sim.observation import ObservationLayout, neighbourhoods, observe
 
 
 def layout(n: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
@@ -83,7 +83,7 @@ def test_local_greedy_covers_a_small_swarm(goals_name):
 def test_local_greedy_vo_keeps_a_crowd_apart():
     """The VO-filtered expert covers a 30-robot block -> word layout as the plain rule does,
     without the plain rule's contacts (28 onsets, 73 % of robots touched)."""
-    from gpg_mujoco import transfer
+    from gpg_mujoco.studies import transfer
 
     cells = {m: transfer.transfer_cell({"formation": "word", "n_robots": 30, "method": m,
                                         "seed": 0, "crossings": 2.0})

@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 import torch
 
-from gpg_mujoco.transfer import transfer_cell
+from gpg_mujoco.studies.transfer import transfer_cell
 
 torch.set_num_threads(1)
 ROOT = Path(__file__).resolve().parents[1]

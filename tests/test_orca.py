@@ -12,11 +12,11 @@ from gpg_mujoco.baselines.orca import (
     orca_lines,
     orca_velocities,
 )
-from gpg_mujoco.config import WorldConfig
 from gpg_mujoco.evaluation import rollout, summarize
 from gpg_mujoco.safety import VOSafetyLayer, time_to_collision
+from gpg_mujoco.sim.config import WorldConfig
+from gpg_mujoco.sim.world import DiskWorld
 from gpg_mujoco.tasks import task_config
-from gpg_mujoco.world import DiskWorld
 
 R = 0.1
 

@@ -9,10 +9,11 @@ import json
 import numpy as np
 import pytest
 
-from gpg_mujoco import cli, transfer
+from gpg_mujoco import cli
 from gpg_mujoco.controllers import make_controller
 from gpg_mujoco.evaluation import custom_layout, load_points, load_task, rollout
-from gpg_mujoco.world import DiskWorld
+from gpg_mujoco.sim.world import DiskWorld
+from gpg_mujoco.studies import transfer
 
 RING = np.c_[2.5 * np.cos(np.linspace(0, 2 * np.pi, 12, endpoint=False)),
              2.5 * np.sin(np.linspace(0, 2 * np.pi, 12, endpoint=False)) + 4.0]

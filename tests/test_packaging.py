@@ -11,8 +11,9 @@ from pathlib import Path
 
 import pytest
 
-from gpg_mujoco import cli, demo, resources, transfer
-from gpg_mujoco.policy import load_policy
+from gpg_mujoco import cli, demo, resources
+from gpg_mujoco.gpg.policy import load_policy
+from gpg_mujoco.studies import transfer
 from gpg_mujoco.tasks import domain_tasks, tasks_dir
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -82,7 +83,8 @@ def test_evaluate_unknown_policy_name(monkeypatch, tmp_path, capsys):
 
 
 def test_render_and_studies_find_shipped_policies_from_anywhere(monkeypatch, tmp_path):
-    from gpg_mujoco import render, studies
+    from gpg_mujoco import render
+    from gpg_mujoco.studies import paper as studies
 
     monkeypatch.chdir(tmp_path)
     assert render.resolve_policy_path("single_integrator_5") == (
@@ -100,3 +102,45 @@ def test_transfer_takes_a_shipped_policys_name(monkeypatch, tmp_path):
         resources.policies_dir() / "transfer_free_goals" / "policy.pt")
     with pytest.raises(FileNotFoundError, match="shipped policies: "):
         transfer._resolve("transfer_free_goals_7")
+
+
+def _module_imports() -> dict[str, set[str]]:
+    """Module-level imports between gpg_mujoco modules (imports inside functions are lazy on
+    purpose and left out)."""
+    import ast
+
+    pkg = Path(__file__).resolve().parents[1] / "gpg_mujoco"
+    names = {".".join(("gpg_mujoco", *p.relative_to(pkg).with_suffix("").parts))
+             .removesuffix(".__init__"): p for p in pkg.rglob("*.py")}
+    graph: dict[str, set[str]] = {}
+    for name, path in names.items():
+        deps: set[str] = set()
+        for node in ast.parse(path.read_text()).body:
+            if isinstance(node, ast.If):  # `if TYPE_CHECKING:` imports are not run
+                continue
+            targets = ([a.name for a in node.names] if isinstance(node, ast.Import) else
+                       [node.module] + [f"{node.module}.{a.name}" for a in node.names]
+                       if isinstance(node, ast.ImportFrom) and node.module else [])
+            deps |= {t for t in targets if t in names and t != name}
+        graph[name] = deps
+    return graph
+
+
+def test_sim_imports_nothing_above_it_and_there_is_no_import_cycle():
+    graph = _module_imports()
+    for name, deps in graph.items():
+        if name.startswith("gpg_mujoco.sim"):
+            assert all(d.startswith("gpg_mujoco.sim") for d in deps), (name, deps)
+    state: dict[str, int] = {}  # 1: on the current path, 2: finished
+
+    def visit(node: str, path: list[str]) -> None:
+        state[node] = 1
+        for dep in sorted(graph[node]):
+            assert state.get(dep) != 1, " -> ".join([*path, node, dep])
+            if dep not in state:
+                visit(dep, [*path, node])
+        state[node] = 2
+
+    for node in sorted(graph):
+        if node not in state:
+            visit(node, [])

@@ -7,7 +7,7 @@ import math
 import pytest
 import torch
 
-from gpg_mujoco.policy import (
+from gpg_mujoco.gpg.policy import (
     GraphFilter,
     GraphPolicy,
     MLPPolicy,
@@ -106,7 +106,7 @@ def test_graph_filter_matches_dense_polynomial(fin: int, fout: int, taps: int, d
 
 def test_folded_scale_is_bit_identical_to_dividing_first() -> None:
     """With D a power of two, summing and scaling the matmul gives exactly S^k X H_k."""
-    from gpg_mujoco.policy import graph_shift
+    from gpg_mujoco.gpg.policy import graph_shift
 
     g = torch.Generator().manual_seed(4)
     n, fin, fout = 500, 16, 32
@@ -159,7 +159,7 @@ def test_permutation_equivariance(kind: str, squash: bool) -> None:
 
 
 def test_squashed_mean_stays_in_the_unit_ball_and_keeps_direction() -> None:
-    from gpg_mujoco.policy import radial_tanh
+    from gpg_mujoco.gpg.policy import radial_tanh
 
     x = torch.tensor([[0.0, 0.0], [1e-6, 0.0], [0.3, -0.4], [30.0, 40.0]], dtype=torch.float64)
     y = radial_tanh(x)

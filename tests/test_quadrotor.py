@@ -8,12 +8,12 @@ import numpy as np
 import pytest
 
 from gpg_mujoco import suite
-from gpg_mujoco.config import ConfigError
-from gpg_mujoco.observation import ObservationLayout, observe
 from gpg_mujoco.quadrotor import CRAZYFLIE, QuadrotorConfig, QuadrotorWorld
 from gpg_mujoco.quadrotor.analysis import step_response
 from gpg_mujoco.quadrotor.control import acceleration_to_commands, quat_to_mat, roll_pitch_of
 from gpg_mujoco.quadrotor.model import GRAVITY
+from gpg_mujoco.sim.config import ConfigError
+from gpg_mujoco.sim.observation import ObservationLayout, observe
 from gpg_mujoco.suite import quadrotors
 from gpg_mujoco.tasks import task_config as disk_task_config
 
@@ -243,7 +243,7 @@ def test_registry_loads_tasks():
 def test_point_mass_policy_runs_on_quadrotor_observations():
     torch = pytest.importorskip("torch")
     from gpg_mujoco.controllers import policy_controller
-    from gpg_mujoco.policy import PolicyConfig, build_policy
+    from gpg_mujoco.gpg.policy import PolicyConfig, build_policy
 
     pm = disk_task_config("disks", "point_mass_3d_5")
     torch.manual_seed(0)

@@ -19,7 +19,7 @@ from pathlib import Path
 
 import torch
 
-from gpg_mujoco.training import load_spec, train
+from gpg_mujoco.gpg.training import load_spec, train
 
 ROOT = Path(__file__).resolve().parent.parent
 RECIPE = ROOT / "train" / "single_integrator_3.toml"

@@ -19,9 +19,9 @@ import pytest  # noqa: E402
 
 from gpg_mujoco import cli, demo  # noqa: E402
 from gpg_mujoco import render as rd  # noqa: E402
-from gpg_mujoco.scene import GOAL_RGBA  # noqa: E402
+from gpg_mujoco.sim.scene import GOAL_RGBA  # noqa: E402
+from gpg_mujoco.sim.world import DiskWorld  # noqa: E402
 from gpg_mujoco.tasks import task_config  # noqa: E402
-from gpg_mujoco.world import DiskWorld  # noqa: E402
 
 SIDE = 160
 
@@ -199,8 +199,8 @@ def test_cli_render_writes_a_video(tmp_path, capsys):
 
 
 def _save_random_policy(path):
-    from gpg_mujoco.observation import ObservationLayout
-    from gpg_mujoco.policy import PolicyConfig, build_policy, save_policy
+    from gpg_mujoco.gpg.policy import PolicyConfig, build_policy, save_policy
+    from gpg_mujoco.sim.observation import ObservationLayout
 
     layout = ObservationLayout.from_config(task_config("disks", "single_integrator_10"))
     cfg = PolicyConfig(hidden=(8,), taps=2)

@@ -10,15 +10,15 @@ import pytest
 import torch
 
 from gpg_mujoco.evaluation import load_task
-from gpg_mujoco.policy import PolicyConfig, build_policy, load_policy
-from gpg_mujoco.rollouts import (
+from gpg_mujoco.gpg.policy import PolicyConfig, build_policy, load_policy
+from gpg_mujoco.gpg.rollouts import (
     InProcessRollouts,
     RayRollouts,
     _RolloutWorker,
     make_backend,
     plan_chunks,
 )
-from gpg_mujoco.training import load_spec, train
+from gpg_mujoco.gpg.training import load_spec, train
 
 torch.set_num_threads(1)
 
@@ -29,7 +29,7 @@ def small_config(task: str = "disks/single_integrator_3", steps: int = 6):
 
 def small_policy(config) -> torch.nn.Module:
     torch.manual_seed(0)
-    from gpg_mujoco.world import DiskWorld
+    from gpg_mujoco.sim.world import DiskWorld
 
     obs_dim = DiskWorld(config, batch_size=1).reset()["features"].shape[-1]
     return build_policy(PolicyConfig.from_dict({"kind": "gnn", "hidden": [8], "taps": 2}),
@@ -156,9 +156,9 @@ def test_training_on_ray_survives_a_dead_actor(local_ray, tmp_path, monkeypatch)
 def test_vo_expert_labels_are_bounded_and_steer_apart():
     """local_greedy_vo as a DAgger expert: unit-bounded labels, and for two robots closing in
     on each other at speed (0.7 m apart, 2 m/s) it changes what the plain rule commands."""
-    from gpg_mujoco.config import WorldConfig
     from gpg_mujoco.controllers import expert
-    from gpg_mujoco.world import DiskWorld
+    from gpg_mujoco.sim.config import WorldConfig
+    from gpg_mujoco.sim.world import DiskWorld
 
     cfg = WorldConfig(n_robots=2, sense_robots=1, degree=1, sense_free_goals=True,
                       arena_size=10.0)
@@ -179,8 +179,8 @@ def test_safety_in_the_loop_keeps_the_proposal_and_charges_each_override():
     overrides change what the robots do, and each overridden robot-step costs exactly
     `penalty` in the team reward and in that robot's share (the penalty leaves the
     trajectories themselves unchanged)."""
-    from gpg_mujoco.rollouts import collect
-    from gpg_mujoco.world import DiskWorld
+    from gpg_mujoco.gpg.rollouts import collect
+    from gpg_mujoco.sim.world import DiskWorld
 
     cfg = load_task("disks/train_free_block_word_30", episode_steps=12, reward="shaped")
     policy = small_policy(cfg)
@@ -206,8 +206,8 @@ def test_safety_in_the_loop_keeps_the_proposal_and_charges_each_override():
 def test_push_penalty_charges_each_robot_its_own_push_and_leaves_trajectories_alone():
     """With push_penalty the episodes are the same (the penalty is reward only); the team
     reward drops by the penalty times the robots' summed push, each robot's share by its own."""
-    from gpg_mujoco.rollouts import collect
-    from gpg_mujoco.world import DiskWorld
+    from gpg_mujoco.gpg.rollouts import collect
+    from gpg_mujoco.sim.world import DiskWorld
 
     base = load_task("disks/train_free_block_word_30", episode_steps=20, reward="shaped")
     policy = small_policy(base)

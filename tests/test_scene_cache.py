@@ -7,8 +7,8 @@ import os
 import mujoco
 import pytest
 
-from gpg_mujoco import scene
-from gpg_mujoco.config import ConfigError, WorldConfig
+from gpg_mujoco.sim import scene
+from gpg_mujoco.sim.config import ConfigError, WorldConfig
 
 
 def arena(n: int) -> WorldConfig:

@@ -8,10 +8,10 @@ from pathlib import Path
 import pytest
 import torch
 
-from gpg_mujoco.observation import ObservationLayout
-from gpg_mujoco.policy import load_policy
+from gpg_mujoco.gpg.policy import load_policy
+from gpg_mujoco.gpg.training import load_spec, spec_diff
+from gpg_mujoco.sim.observation import ObservationLayout
 from gpg_mujoco.tasks import trained_world
-from gpg_mujoco.training import load_spec, spec_diff
 
 ROOT = Path(__file__).resolve().parents[1]
 SHIPPED = sorted(p.parent for p in (ROOT / "assets" / "policies").glob("*/policy.pt"))

@@ -14,10 +14,10 @@ import numpy as np
 import pytest
 import torch
 
-from gpg_mujoco import studies
 from gpg_mujoco.evaluation import load_task
-from gpg_mujoco.observation import ObservationLayout
-from gpg_mujoco.policy import PolicyConfig, build_policy, save_policy
+from gpg_mujoco.gpg.policy import PolicyConfig, build_policy, save_policy
+from gpg_mujoco.sim.observation import ObservationLayout
+from gpg_mujoco.studies import paper as studies
 
 torch.set_num_threads(1)
 

@@ -15,7 +15,9 @@ from typing import Any
 import pytest
 import torch
 
-from gpg_mujoco import studies, sweep, transfer
+from gpg_mujoco import sweep
+from gpg_mujoco.studies import paper as studies
+from gpg_mujoco.studies import transfer
 from gpg_mujoco.sweep import WALL_TIME_FIELDS, cell_key, load_results, run_sweep
 
 torch.set_num_threads(1)
@@ -139,7 +141,7 @@ def test_bad_input_fails_clearly(tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 
 
 def test_nothing_imports_ray_but_the_ray_path() -> None:
-    code = ("import sys, gpg_mujoco.studies, gpg_mujoco.transfer, gpg_mujoco.sweep, "
+    code = ("import sys, gpg_mujoco.studies.paper, gpg_mujoco.studies.transfer, gpg_mujoco.sweep, "
             "gpg_mujoco.cli; sys.exit('ray' in sys.modules)")
     assert subprocess.run([sys.executable, "-c", code], cwd=ROOT).returncode == 0
     assert sweep.BACKENDS == ("inprocess", "ray")

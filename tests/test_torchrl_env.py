@@ -12,8 +12,8 @@ pytest.importorskip("torchrl")  # the `torchrl` extra; `make setup` installs it
 from torchrl.envs.utils import check_env_specs  # noqa: E402
 
 from gpg_mujoco.envs.torchrl_env import DisksTorchRLEnv  # noqa: E402
+from gpg_mujoco.sim.world import DiskWorld  # noqa: E402
 from gpg_mujoco.tasks import task_config  # noqa: E402
-from gpg_mujoco.world import DiskWorld  # noqa: E402
 
 
 def test_specs_pass_torchrls_check():

@@ -10,11 +10,9 @@ import numpy as np
 import pytest
 import torch
 
-from gpg_mujoco.config import WorldConfig
-from gpg_mujoco.policy import load_policy
-from gpg_mujoco.reward import difference_reward, hold_reward
-from gpg_mujoco.rollouts import clearance, collect
-from gpg_mujoco.training import (
+from gpg_mujoco.gpg.policy import load_policy
+from gpg_mujoco.gpg.rollouts import clearance, collect
+from gpg_mujoco.gpg.training import (
     BCConfig,
     ImitationConfig,
     TrainConfig,
@@ -27,6 +25,8 @@ from gpg_mujoco.training import (
     reward_to_go,
     train,
 )
+from gpg_mujoco.sim.config import WorldConfig
+from gpg_mujoco.sim.reward import difference_reward, hold_reward
 
 torch.set_num_threads(1)
 
@@ -108,8 +108,8 @@ def test_hold_baseline_removes_what_standing_still_earns():
 
 
 def test_collect_records_the_hold_reward_of_each_observed_state():
-    from gpg_mujoco.policy import PolicyConfig, build_policy
-    from gpg_mujoco.world import DiskWorld
+    from gpg_mujoco.gpg.policy import PolicyConfig, build_policy
+    from gpg_mujoco.sim.world import DiskWorld
 
     cfg = TrainConfig(**tiny_spec()["defaults"])
     world = DiskWorld(cfg.world_config(), batch_size=2, seed=0)
@@ -139,7 +139,7 @@ def test_collect_records_the_hold_reward_of_each_observed_state():
 
 def test_clearance_is_the_gap_to_the_nearest_robot_or_obstacle_surface():
     from gpg_mujoco.evaluation import load_task
-    from gpg_mujoco.world import DiskWorld
+    from gpg_mujoco.sim.world import DiskWorld
 
     cfg = load_task("disks/obstacles_5", sense_robots=4)
     world = DiskWorld(cfg, batch_size=3, seed=1)
@@ -151,8 +151,8 @@ def test_clearance_is_the_gap_to_the_nearest_robot_or_obstacle_surface():
                       ro.min(2) - cfg.robot_radius - cfg.obstacle_radius)
     np.testing.assert_allclose(gap, want, atol=1e-12)
     # DAgger batches carry it per robot-step when asked for, and only then
-    from gpg_mujoco.observation import ObservationLayout
-    from gpg_mujoco.policy import PolicyConfig, build_policy
+    from gpg_mujoco.gpg.policy import PolicyConfig, build_policy
+    from gpg_mujoco.sim.observation import ObservationLayout
     policy = build_policy(PolicyConfig(hidden=(8,), taps=2),
                           obs_dim=ObservationLayout.from_config(cfg).size, action_dim=2)
     small = DiskWorld(cfg.replace(episode_steps=3), batch_size=2, seed=1)
@@ -168,7 +168,7 @@ def test_clearance_is_the_gap_to_the_nearest_robot_or_obstacle_surface():
 
 
 def test_near_contact_weighting_changes_only_the_near_samples_weight():
-    from gpg_mujoco.policy import PolicyConfig, build_policy
+    from gpg_mujoco.gpg.policy import PolicyConfig, build_policy
 
     t, b, n, d = 4, 2, 3, 5
     batch, gen = synthetic_batch(t, b, n, d)
@@ -231,9 +231,9 @@ def test_near_contact_weighted_dagger_trains_end_to_end(tmp_path):
 def test_bc_anchor_batch_is_the_policys_own_episode_labelled_by_the_expert():
     from gpg_mujoco.controllers import expert
     from gpg_mujoco.evaluation import load_task
-    from gpg_mujoco.observation import ObservationLayout
-    from gpg_mujoco.policy import PolicyConfig, build_policy
-    from gpg_mujoco.world import DiskWorld
+    from gpg_mujoco.gpg.policy import PolicyConfig, build_policy
+    from gpg_mujoco.sim.observation import ObservationLayout
+    from gpg_mujoco.sim.world import DiskWorld
 
     cfg = load_task("disks/single_integrator_3", episode_steps=5)
     torch.manual_seed(0)
@@ -254,7 +254,7 @@ def test_bc_anchor_batch_is_the_policys_own_episode_labelled_by_the_expert():
 
 
 def test_bc_anchor_pulls_the_policy_mean_towards_the_labels():
-    from gpg_mujoco.policy import PolicyConfig, build_policy
+    from gpg_mujoco.gpg.policy import PolicyConfig, build_policy
 
     t, b, n, d = 6, 4, 3, 5
     batch, gen = synthetic_batch(t, b, n, d)
@@ -355,7 +355,7 @@ def test_vo_in_the_loop_stage_trains_logs_interventions_and_resumes(tmp_path):
 
 
 def test_safety_config_is_validated(tmp_path):
-    from gpg_mujoco.training import SafetyConfig
+    from gpg_mujoco.gpg.training import SafetyConfig
 
     assert TrainConfig(safety={"penalty": 0.1}).safety == SafetyConfig(penalty=0.1)
     with pytest.raises(ValueError, match="safety.penalty must be a finite number >= 0"):
@@ -406,7 +406,7 @@ def test_resumed_log_keeps_the_columns_it_started_with(tmp_path):
     """A run resumed by newer code appends rows in the old header's columns."""
     import csv
 
-    from gpg_mujoco.training import Logger
+    from gpg_mujoco.gpg.training import Logger
 
     (tmp_path / "log.csv").write_text("global_iter,stage,phase,iteration,wall_s,return\n")
     log = Logger(tmp_path, resume=True)
@@ -548,9 +548,9 @@ def test_fine_tunes_on_quadrotors(tmp_path):
 
 def test_quadrotor_crashes_are_logged_as_collisions():
     """Training statistics count crashed quadrotors where disk worlds count contact onsets."""
-    from gpg_mujoco.policy import PolicyConfig, build_policy
-    from gpg_mujoco.rollouts import collect, make_world
-    from gpg_mujoco.training import load_any_task
+    from gpg_mujoco.gpg.policy import PolicyConfig, build_policy
+    from gpg_mujoco.gpg.rollouts import collect, make_world
+    from gpg_mujoco.gpg.training import load_any_task
 
     cfg = load_any_task("quadrotors/random_10", n_robots=3, sense_robots=2, sense_goals=2,
                         degree=2, episode_steps=3)

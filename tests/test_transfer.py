@@ -9,10 +9,11 @@ import json
 import numpy as np
 import pytest
 
-from gpg_mujoco import cli, transfer
+from gpg_mujoco import cli
 from gpg_mujoco.cli import OwnLayout, points_digest
 from gpg_mujoco.controllers import make_controller
 from gpg_mujoco.evaluation import custom_layout, load_task, rollout
+from gpg_mujoco.studies import transfer
 
 OWN = np.c_[np.linspace(-2.0, 2.0, 6), [2.0, 3.0, 2.0, 3.0, 2.0, 3.0]]
 ARGS = ["--methods", "capt", "--seeds", "1", "--crossings", "1", "--no-progress"]

@@ -10,8 +10,8 @@ from gymnasium.vector import AutoresetMode
 
 from gpg_mujoco.envs.gymnasium_env import register_all
 from gpg_mujoco.envs.vector_env import DisksVectorEnv
+from gpg_mujoco.sim.world import DiskWorld
 from gpg_mujoco.tasks import task_config
-from gpg_mujoco.world import DiskWorld
 
 STEPS = 4
 

@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 import torch
 
-from gpg_mujoco.policy import load_policy
+from gpg_mujoco.gpg.policy import load_policy
+from gpg_mujoco.gpg.training import load_spec, train
+from gpg_mujoco.sim.world import DiskWorld
 from gpg_mujoco.tasks import sensing_of, task_config
-from gpg_mujoco.training import load_spec, train
-from gpg_mujoco.world import DiskWorld
 
 torch.set_num_threads(1)
 ROOT = Path(__file__).resolve().parents[1]

@@ -5,11 +5,11 @@ import time
 import numpy as np
 import pytest
 
-from gpg_mujoco import contacts as ct
-from gpg_mujoco import observation as obs_mod
-from gpg_mujoco import reward as rw
-from gpg_mujoco.config import ConfigError, WorldConfig
-from gpg_mujoco.world import DiskWorld, servo_lag
+from gpg_mujoco.sim import contacts as ct
+from gpg_mujoco.sim import observation as obs_mod
+from gpg_mujoco.sim import reward as rw
+from gpg_mujoco.sim.config import ConfigError, WorldConfig
+from gpg_mujoco.sim.world import DiskWorld, servo_lag
 
 
 def cfg(**kw) -> WorldConfig:

@@ -27,9 +27,9 @@ from tqdm import tqdm
 
 from gpg_mujoco.controllers import make_controller
 from gpg_mujoco.evaluation import load_task, rollout, summarize
-from gpg_mujoco.observation import ObservationLayout
-from gpg_mujoco.policy import load_policy
+from gpg_mujoco.gpg.policy import load_policy
 from gpg_mujoco.protocol import TEST_EPISODES, TEST_SEED
+from gpg_mujoco.sim.observation import ObservationLayout
 
 ROOT = Path("assets/policies")   # --root changes it
 # Targets of the paper's settings by team size (coverage success, strict success), and of the

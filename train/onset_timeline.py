@@ -34,9 +34,9 @@ import torch  # noqa: E402
 from scipy.spatial import cKDTree  # noqa: E402
 from tqdm import tqdm  # noqa: E402
 
-from gpg_mujoco import transfer  # noqa: E402
 from gpg_mujoco.controllers import make_controller  # noqa: E402
-from gpg_mujoco.world import DiskWorld  # noqa: E402
+from gpg_mujoco.sim.world import DiskWorld  # noqa: E402
+from gpg_mujoco.studies import transfer  # noqa: E402
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -21,10 +21,10 @@ import torch
 
 from gpg_mujoco.controllers import policy_controller
 from gpg_mujoco.evaluation import load_task, rollout, summarize
-from gpg_mujoco.observation import ObservationLayout
-from gpg_mujoco.policy import load_policy
+from gpg_mujoco.gpg.policy import load_policy
+from gpg_mujoco.gpg.training import load_spec, train
 from gpg_mujoco.protocol import VALIDATION_SEED
-from gpg_mujoco.training import load_spec, train
+from gpg_mujoco.sim.observation import ObservationLayout
 
 
 def describe(stage) -> str:

@@ -22,7 +22,7 @@ from pathlib import Path
 import torch
 
 from gpg_mujoco.evaluation import code_version
-from gpg_mujoco.training import load_spec
+from gpg_mujoco.gpg.training import load_spec
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from ship import describe  # noqa: E402

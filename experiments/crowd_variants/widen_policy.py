@@ -15,8 +15,8 @@ import argparse
 import dataclasses
 from pathlib import Path
 
-from gpg_mujoco.observation import ObservationLayout
-from gpg_mujoco.policy import PolicyConfig, load_policy, save_policy, widen_inputs
+from gpg_mujoco.gpg.policy import PolicyConfig, load_policy, save_policy, widen_inputs
+from gpg_mujoco.sim.observation import ObservationLayout
 from gpg_mujoco.tasks import trained_world
 
 

@@ -29,7 +29,7 @@ from typing import Any
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
-from gpg_mujoco.observation import DENSE_MAX, dot_last, gather, kdtree, tree_knn
+from gpg_mujoco.sim.observation import DENSE_MAX, dot_last, gather, kdtree, tree_knn
 
 __all__ = ["ORCABaseline", "ORCAParams", "orca_lines", "orca_velocities", "solve_lines"]
 

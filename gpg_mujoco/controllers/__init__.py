@@ -16,7 +16,6 @@ from typing import Any
 import numpy as np
 import torch
 
-from gpg_mujoco.config import WorldConfig
 from gpg_mujoco.controllers.learned import policy_controller
 from gpg_mujoco.controllers.scripted import (
     CAPTBaseline,
@@ -26,6 +25,7 @@ from gpg_mujoco.controllers.scripted import (
     local_greedy_controller,
     local_greedy_vo_expert,
 )
+from gpg_mujoco.sim.config import WorldConfig
 
 __all__ = ["EXPERTS", "METHODS", "VO_METHODS", "Controller", "Method", "expert",
            "load_controller", "make_controller", "policy_controller"]

@@ -7,7 +7,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 import torch
 
-from gpg_mujoco.world import DiskWorld
+from gpg_mujoco.sim.world import DiskWorld
 
 if TYPE_CHECKING:
     from gpg_mujoco.controllers import Controller

@@ -12,8 +12,8 @@ import numpy as np
 
 from gpg_mujoco.baselines.capt import CAPTController, assign, plan_capt
 from gpg_mujoco.baselines.experts import goal_seeking_action, greedy_assignment
-from gpg_mujoco.observation import PointIndex, free_goal_knn, kdtree
-from gpg_mujoco.world import DiskWorld, saturate
+from gpg_mujoco.sim.observation import PointIndex, free_goal_knn, kdtree
+from gpg_mujoco.sim.world import DiskWorld, saturate
 
 
 def velocity_command(world: DiskWorld, v_des: np.ndarray, k_v: float = 4.0) -> np.ndarray:
@@ -148,8 +148,8 @@ def local_greedy_vo_expert(world: DiskWorld, horizon: float = 1.0, radius_margin
     those of the robots it senses), so it is a DAgger expert a student can see enough to
     follow (how far that carries to large N:
     experiments/crowd_variants/transfer_free_goals_vo*.toml).
-    `lag_compensation=False` is the layer before it allowed for the servo's lag, which the
-    shipped students were taught by.
+    `lag_compensation=False` runs the layer without its allowance for the servo's lag (the
+    ablation two experiment recipes train with).
     """
     from gpg_mujoco.safety import VOSafetyLayer
 
@@ -158,7 +158,7 @@ def local_greedy_vo_expert(world: DiskWorld, horizon: float = 1.0, radius_margin
                           lag_compensation=lag_compensation)
     labels = layer({}, world)
     # Labels as the world applies them: a lag-compensated command may exceed the unit disc
-    # (the uncompensated layer's never do, and stay bit-for-bit as they were).
+    # (the uncompensated layer's never do).
     return saturate(labels) if lag_compensation else labels
 
 

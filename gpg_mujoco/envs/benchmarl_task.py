@@ -31,10 +31,10 @@ from torchrl.envs import EnvBase
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 from tqdm import tqdm
 
-from gpg_mujoco.config import WorldConfig
 from gpg_mujoco.envs.common import env_config
 from gpg_mujoco.envs.torchrl_env import GROUP, DisksTorchRLEnv
 from gpg_mujoco.resources import policies_dir
+from gpg_mujoco.sim.config import WorldConfig
 from gpg_mujoco.tasks import SENSING_FIELDS, task_config
 
 

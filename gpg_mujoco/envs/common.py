@@ -7,7 +7,7 @@ from typing import Any
 
 import numpy as np
 
-from gpg_mujoco.config import WorldConfig
+from gpg_mujoco.sim.config import WorldConfig
 from gpg_mujoco.tasks import task_config
 
 

@@ -12,10 +12,10 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from gpg_mujoco.config import WorldConfig
 from gpg_mujoco.envs.common import env_config
+from gpg_mujoco.sim.config import WorldConfig
+from gpg_mujoco.sim.world import DiskWorld
 from gpg_mujoco.tasks import domain_tasks
-from gpg_mujoco.world import DiskWorld
 
 
 class DisksGymEnv(gym.Env):

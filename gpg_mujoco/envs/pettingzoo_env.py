@@ -12,9 +12,9 @@ import gymnasium as gym
 import numpy as np
 from pettingzoo import ParallelEnv
 
-from gpg_mujoco.config import WorldConfig
 from gpg_mujoco.envs.common import env_config
-from gpg_mujoco.world import DiskWorld
+from gpg_mujoco.sim.config import WorldConfig
+from gpg_mujoco.sim.world import DiskWorld
 
 
 class DisksParallelEnv(ParallelEnv):

@@ -20,9 +20,9 @@ from tensordict import TensorDict, TensorDictBase
 from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
-from gpg_mujoco.config import WorldConfig
 from gpg_mujoco.envs.common import check_num_envs, env_config
-from gpg_mujoco.world import DiskWorld
+from gpg_mujoco.sim.config import WorldConfig
+from gpg_mujoco.sim.world import DiskWorld
 
 GROUP = "robots"
 

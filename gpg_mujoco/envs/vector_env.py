@@ -24,9 +24,9 @@ import numpy as np
 from gymnasium.vector import AutoresetMode
 from gymnasium.vector.utils import batch_space
 
-from gpg_mujoco.config import WorldConfig
 from gpg_mujoco.envs.common import check_num_envs, env_config
-from gpg_mujoco.world import DiskWorld
+from gpg_mujoco.sim.config import WorldConfig
+from gpg_mujoco.sim.world import DiskWorld
 
 
 class DisksVectorEnv(gym.vector.VectorEnv):

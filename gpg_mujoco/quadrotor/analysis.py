@@ -278,7 +278,7 @@ def paired_point_mass_comparison(controller: Any, config: QuadrotorConfig,
     episode length. Returns per-seed final coverage and collisions of both (point masses:
     collision onsets; quadrotors: crashed robots).
     """
-    from gpg_mujoco.world import DiskWorld
+    from gpg_mujoco.sim.world import DiskWorld
 
     out = []
     wc = config.world

@@ -14,8 +14,8 @@ import math
 from dataclasses import dataclass, field
 from typing import Any
 
-from gpg_mujoco.config import ConfigError, WorldConfig
 from gpg_mujoco.quadrotor.model import PRESETS
+from gpg_mujoco.sim.config import ConfigError, WorldConfig
 
 ACTUATIONS = ("wrench", "orientation")
 GOAL_PLANES = ("horizontal", "vertical")

@@ -35,20 +35,20 @@ from __future__ import annotations
 import mujoco
 import numpy as np
 
-from gpg_mujoco import reward as rw
-from gpg_mujoco.config import ConfigError, FormationSpec
-from gpg_mujoco.formations import sample_formation, validate_positions
-from gpg_mujoco.observation import (
+from gpg_mujoco.quadrotor.config import QuadrotorConfig
+from gpg_mujoco.quadrotor.control import acceleration_to_commands, attitude_torque, quat_to_mat
+from gpg_mujoco.quadrotor.model import GRAVITY, compile_scene, get_preset
+from gpg_mujoco.sim import reward as rw
+from gpg_mujoco.sim.config import ConfigError, FormationSpec
+from gpg_mujoco.sim.formations import sample_formation, validate_positions
+from gpg_mujoco.sim.observation import (
     DENSE_MAX,
     ObservationLayout,
     PointIndex,
     neighbourhoods,
     observe,
 )
-from gpg_mujoco.quadrotor.config import QuadrotorConfig
-from gpg_mujoco.quadrotor.control import acceleration_to_commands, attitude_torque, quat_to_mat
-from gpg_mujoco.quadrotor.model import GRAVITY, compile_scene, get_preset
-from gpg_mujoco.world import StepResult
+from gpg_mujoco.sim.world import StepResult
 
 CRASH_KINDS = ("ground", "robot", "column", "tilt")
 _FAR = 1e6

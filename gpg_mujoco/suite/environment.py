@@ -14,8 +14,8 @@ import dm_env
 import numpy as np
 from dm_env import specs
 
-from gpg_mujoco.config import WorldConfig
-from gpg_mujoco.world import DiskWorld
+from gpg_mujoco.sim.config import WorldConfig
+from gpg_mujoco.sim.world import DiskWorld
 
 
 class DisksEnvironment(dm_env.Environment):

@@ -24,11 +24,11 @@ import mujoco
 import mujoco.rollout
 import numpy as np
 
-from gpg_mujoco import contacts as ct
-from gpg_mujoco import reward as rw
-from gpg_mujoco.config import ConfigError, WorldConfig
-from gpg_mujoco.formations import sample_formation, validate_positions
-from gpg_mujoco.observation import (
+from gpg_mujoco.sim import contacts as ct
+from gpg_mujoco.sim import reward as rw
+from gpg_mujoco.sim.config import ConfigError, WorldConfig
+from gpg_mujoco.sim.formations import sample_formation, validate_positions
+from gpg_mujoco.sim.observation import (
     DENSE_MAX,
     ObservationLayout,
     PointIndex,
@@ -37,7 +37,7 @@ from gpg_mujoco.observation import (
     per_axis,
     row_norm,
 )
-from gpg_mujoco.scene import compile_scene
+from gpg_mujoco.sim.scene import compile_scene
 
 _MAX_OBSTACLE_TRIES = 50
 _STATE = mujoco.mjtState.mjSTATE_FULLPHYSICS  # time, qpos, qvel: all a disk world carries

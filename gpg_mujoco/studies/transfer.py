@@ -9,7 +9,7 @@ finishes, resumed on a re-run, run as Ray tasks with ``--ray``. GPG+VO rows also
 *VO share*: the fraction of robot-steps whose command the safety backup replaced, i.e. how
 much of the driving the backup, rather than the policy, did.
 
-    python -m gpg_mujoco.transfer --policy assets/policies/transfer_free_goals_crowd_push \
+    python -m gpg_mujoco.studies.transfer --policy assets/policies/transfer_free_goals_crowd_push \
         --out results/transfer
 
 `--goals my_goals.csv [--starts FILE]` adds your own layout as a formation named after the
@@ -30,16 +30,16 @@ import numpy as np
 import torch
 
 from gpg_mujoco.cli import OwnLayout
-from gpg_mujoco.config import FormationSpec, WorldConfig
 from gpg_mujoco.controllers import VO_METHODS, make_controller
 from gpg_mujoco.evaluation import code_version, rollout
-from gpg_mujoco.formations import sample_formation
-from gpg_mujoco.observation import ObservationLayout
-from gpg_mujoco.policy import load_policy
+from gpg_mujoco.gpg.policy import load_policy
 from gpg_mujoco.protocol import TRANSFER_FIRST_SEED
 from gpg_mujoco.resources import policies_dir
-from gpg_mujoco.studies import DEFAULT_POLICY as DEFAULT_POLICY_NAME
-from gpg_mujoco.studies import file_digest
+from gpg_mujoco.sim.config import FormationSpec, WorldConfig
+from gpg_mujoco.sim.formations import sample_formation
+from gpg_mujoco.sim.observation import ObservationLayout
+from gpg_mujoco.studies.paper import DEFAULT_POLICY as DEFAULT_POLICY_NAME
+from gpg_mujoco.studies.paper import file_digest
 from gpg_mujoco.sweep import run_sweep
 from gpg_mujoco.tasks import sensing_of, task_config
 

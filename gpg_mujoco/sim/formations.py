@@ -21,7 +21,7 @@ and the optional `spec.params`:
             sunflower (phyllotaxis) disk. params: n_clusters (default max(1, n // 10)),
             spacing (closest pair inside a cluster, default min_separation). Clusters are
             kept 2 * spacing apart (edge to edge).
-- text:     the word drawn with `gpg_mujoco.font`, fitted into a square of side scale (its
+- text:     the word drawn with `gpg_mujoco.sim.font`, fitted into a square of side scale (its
             width is scale, or its cap height if it is taller than wide). params: text
             (default "GPG"; A-Z, 0-9, space, '-', '.', '!'; lower case is drawn as capitals),
             height (cap height; overrides scale), spacing (closest pair of points; sets the
@@ -44,8 +44,8 @@ from typing import Any
 import numpy as np
 from scipy.spatial import cKDTree
 
-from gpg_mujoco.config import ConfigError, FormationSpec
-from gpg_mujoco.font import LETTER_SPACING, sample_along_strokes, text_strokes
+from gpg_mujoco.sim.config import ConfigError, FormationSpec
+from gpg_mujoco.sim.font import LETTER_SPACING, sample_along_strokes, text_strokes
 
 FORMATIONS: tuple[str, ...] = ("random", "line", "circle", "grid", "clusters", "text", "cube")
 

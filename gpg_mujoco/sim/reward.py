@@ -14,7 +14,7 @@ from typing import Any
 import numpy as np
 from scipy.spatial import cKDTree
 
-from gpg_mujoco.observation import DENSE_MAX, sensed_surfaces, taken_by_others
+from gpg_mujoco.sim.observation import DENSE_MAX, sensed_surfaces, taken_by_others
 
 
 def goal_robot_sq(goals: np.ndarray, positions: np.ndarray) -> np.ndarray:

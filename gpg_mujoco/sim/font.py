@@ -15,7 +15,7 @@ import math
 import numpy as np
 from scipy.spatial import cKDTree
 
-from gpg_mujoco.config import ConfigError
+from gpg_mujoco.sim.config import ConfigError
 
 Point = tuple[float, float]
 

@@ -32,7 +32,7 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
-from gpg_mujoco.config import ConfigError, WorldConfig
+from gpg_mujoco.sim.config import ConfigError, WorldConfig
 
 # Contact bits: robots collide with robots and with static things (obstacles, walls);
 # static things never collide with each other; goals and the floor collide with nothing.

@@ -56,18 +56,18 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from gpg_mujoco.config import ConfigError, WorldConfig, is_finite_number, is_integer, load_toml
 from gpg_mujoco.controllers import EXPERTS, policy_controller
 from gpg_mujoco.evaluation import code_version, parse_task, rollout, summarize
-from gpg_mujoco.observation import DENSE_MAX, ObservationLayout
-from gpg_mujoco.policy import PolicyConfig, atomic_torch_save, build_policy, save_policy
-from gpg_mujoco.rollouts import (
+from gpg_mujoco.gpg.policy import PolicyConfig, atomic_torch_save, build_policy, save_policy
+from gpg_mujoco.gpg.rollouts import (
     BACKENDS,
     make_backend,
     make_world,
     plan_chunks,
     supports_robot_credit,
 )
+from gpg_mujoco.sim.config import ConfigError, WorldConfig, is_finite_number, is_integer, load_toml
+from gpg_mujoco.sim.observation import DENSE_MAX, ObservationLayout
 from gpg_mujoco.tasks import any_task_config, sensing_world
 
 CHECKPOINT_FORMAT = "gpg-mujoco-train-state"
@@ -300,7 +300,7 @@ class TrainConfig:
         unknown = sorted(set(self.world) - world_fields())
         if unknown:
             raise ConfigError(f"world: unknown field(s) {unknown}; a stage's world table sets "
-                              f"WorldConfig fields (gpg_mujoco/config.py), e.g. episode_steps, "
+                              f"WorldConfig fields (gpg_mujoco/sim/config.py), e.g. episode_steps, "
                               f"reward, collision_penalty, push_penalty")
         shaped = self.world["reward"] == "shaped"
         if self.baseline not in BASELINES:
@@ -828,7 +828,7 @@ def check_stages(stages: list[TrainConfig]) -> dict[str, int]:
 def warm_start(policy: torch.nn.Module, pcfg: PolicyConfig, init_policy: str,
                layout: dict[str, int]) -> None:
     """Load another run's weights (`--init`); a policy of another output map is refused."""
-    from gpg_mujoco.policy import load_policy
+    from gpg_mujoco.gpg.policy import load_policy
 
     loaded, init_ckpt = load_policy(init_policy, expected_layout=layout)
     init_squash = bool(init_ckpt["policy_config"].get("squash", False))

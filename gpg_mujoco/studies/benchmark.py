@@ -85,8 +85,8 @@ def benchmark_cell(cell: dict[str, Any]) -> dict[str, Any]:
     if "controller" in cell:
         controller = load_controller(cell["controller"], config)
     elif method in ("gpg", "gpg_vo"):
-        from gpg_mujoco.observation import ObservationLayout
-        from gpg_mujoco.policy import load_policy
+        from gpg_mujoco.gpg.policy import load_policy
+        from gpg_mujoco.sim.observation import ObservationLayout
 
         policy, _ = load_policy(cell["policy"],
                                 expected_layout=ObservationLayout.from_config(config).to_dict())

@@ -19,7 +19,7 @@ import numpy as np
 from pykdtree.kdtree import KDTree
 from scipy.spatial import cKDTree
 
-from gpg_mujoco.config import WorldConfig
+from gpg_mujoco.sim.config import WorldConfig
 
 DENSE_MAX = 128  # above this many robots per episode, neighbour search uses a KD-tree
 

@@ -26,8 +26,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from gpg_mujoco.config import WorldConfig
-from gpg_mujoco.observation import DENSE_MAX, kdtree
+from gpg_mujoco.sim.config import WorldConfig
+from gpg_mujoco.sim.observation import DENSE_MAX, kdtree
 
 
 @dataclass

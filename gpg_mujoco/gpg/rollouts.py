@@ -25,13 +25,13 @@ from typing import Any, Protocol
 import numpy as np
 import torch
 
-from gpg_mujoco import reward as rw
-from gpg_mujoco.config import WorldConfig
 from gpg_mujoco.controllers import expert as expert_labels
-from gpg_mujoco.observation import DENSE_MAX, sensed_surfaces
 from gpg_mujoco.safety import VOSafetyLayer
+from gpg_mujoco.sim import reward as rw
+from gpg_mujoco.sim.config import WorldConfig
+from gpg_mujoco.sim.observation import DENSE_MAX, sensed_surfaces
+from gpg_mujoco.sim.world import DiskWorld
 from gpg_mujoco.tasks import sensing_world
-from gpg_mujoco.world import DiskWorld
 
 BACKENDS = ("inprocess", "ray")
 ACTOR_RESTARTS = 3  # per Ray rollout actor and stage; one more death ends the run
