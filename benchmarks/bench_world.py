@@ -9,7 +9,7 @@ For each B x N it measures, in the same run and on the same compiled scene:
 - end to end: `DiskWorld.step` (actions -> physics -> contacts, reward, kNN observations,
   graph) plus the resets of finished episodes, in two patterns: episodes staggered so about
   B / 200 of them reset at every step (auto-reset), and all B resetting together every 200
-  steps (how `training.py` collects batches);
+  steps (how `gpg/training.py` collects batches);
 - vector env (B > 1): the same staggered episodes through the gymnasium vector env
   (`envs.vector_env.DisksVectorEnv`, NEXT_STEP autoreset, info arrays), as a user's own RL
   loop sees the world; "vec/e2e" is its rate over the bare world's;

@@ -108,6 +108,11 @@ def load_points(path: str | Path, name: str = "--goals") -> np.ndarray:
             raise ValueError(f"{name} {path}: give a .npy or .csv file")
     except OSError as exc:
         raise ValueError(f"{name} {path}: cannot read it ({exc.strerror or exc})") from exc
+    except ValueError as exc:
+        if str(exc).startswith(name):
+            raise
+        raise ValueError(f"{name} {path}: not numbers ({exc}); a .csv holds one x,y[,z] point "
+                         f"per row, with # for comments and headers") from exc
     pts = np.asarray(pts, dtype=np.float64)
     if pts.ndim != 2 or pts.shape[1] not in (2, 3) or len(pts) < 1 or not np.isfinite(
             pts).all():

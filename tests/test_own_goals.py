@@ -58,6 +58,7 @@ def test_evaluate_goals_is_the_api_call(tmp_path, capsys):
     ("1,2,3,4\n5,6,7,8\n", "g.csv", "N x 2 or N x 3"),
     ("", "g.txt", "give a .npy or .csv file"),
     (None, "missing.npy", "cannot read it"),
+    ("x,y\n0,0\n1,0\n", "header.csv", "# for comments and headers"),
 ])
 def test_a_bad_goals_file_is_one_line(content, name, message, tmp_path, capsys):
     if content is not None:

@@ -6,6 +6,7 @@
 from __future__ import annotations
 
 import csv
+import sys
 from pathlib import Path
 
 import matplotlib
@@ -39,6 +40,10 @@ def smooth(x: list[float], k: int = 10) -> list[float]:
 
 
 def main() -> None:
+    if len(sys.argv) > 1 or not RUNS.is_dir():
+        raise SystemExit(f"usage: python {OUT.parent}/plot_curves.py (no arguments); it reads "
+                         f"the training logs under {RUNS}/ (train the recipes first) and "
+                         f"rewrites {OUT}")
     settings = ["single_integrator", "point_mass", "obstacles"]
     fig, axes = plt.subplots(2, 3, figsize=(15, 8))
     for j, setting in enumerate(settings):  # top row: the pure recipes, GPG vs VPG
