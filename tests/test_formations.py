@@ -35,7 +35,8 @@ def sample(name: str, n: int, seed: int = 0, sep: float = SEP, scale: float | No
 def roomy_scale(name: str, n: int) -> float:
     """A scale at which n robots SEP apart fit the formation."""
     return {"line": n * SEP + 1, "circle": n * SEP / 3 + 1, "text": 0.12 * n + 5,
-            "clusters": 1.5 * math.sqrt(n / 0.5) + 2}.get(name, math.sqrt(n / 0.5) + 1)
+            "clusters": 1.5 * math.sqrt(n / 0.5) + 2, "curve": n * SEP / 1.5 + 1,
+            "polygon": n * SEP / 1.5 + 1}.get(name, math.sqrt(n / 0.5) + 1)
 
 
 # A hang guard, not a speed claim: these take ~0.1 s; a rejection loop that never ends takes
@@ -83,7 +84,7 @@ def test_same_seed_same_layout(name: str) -> None:
     np.testing.assert_array_equal(a, b)
 
 
-@pytest.mark.parametrize("name", ("random", "clusters"))
+@pytest.mark.parametrize("name", ("random", "clusters", "curve", "polygon"))
 def test_different_seeds_differ(name: str) -> None:
     assert not np.allclose(sample(name, 50, seed=1), sample(name, 50, seed=2))
 
@@ -177,7 +178,7 @@ def test_text_fits_its_square_and_is_centred() -> None:
     assert np.ptp(h[:, 1]) <= 3.0 + 1e-9 and np.ptp(h[:, 1]) > 2.5
 
 
-@pytest.mark.parametrize("name", ("line", "circle", "grid", "text", "cube"))
+@pytest.mark.parametrize("name", ("line", "circle", "grid", "text", "cube", "curve", "polygon"))
 def test_spacing_sets_the_closest_pair(name: str) -> None:
     p = sample(name, 60, spacing=0.4)
     assert closest(p) == pytest.approx(0.4, rel=1e-6)
@@ -210,6 +211,31 @@ def test_infeasible_layouts_fail_fast_with_a_working_bound(name: str, n: int,
         assert closest(sample(name, n, scale=fixed)) >= SEP * (1 - 1e-9)
 
 
+@pytest.mark.parametrize("seed", range(5))
+def test_random_shapes_are_new_every_draw_and_hold_any_spacing(seed: int) -> None:
+    """Curves and polygons are drawn from the generator (a family of unseen shapes, not one),
+    keep every spacing down to the separation, and an open curve has two far ends."""
+    for name, params in (("curve", {}), ("curve", {"closed": False, "modes": 6}),
+                         ("polygon", {"sides": 3 + seed})):
+        p = sample(name, 80, seed=seed, spacing=SEP, **params)
+        assert closest(p) == pytest.approx(SEP, rel=1e-6)
+        assert not np.allclose(p, sample(name, 80, seed=seed + 10, spacing=SEP, **params))
+    closed = sample("curve", 80, seed=seed, spacing=SEP)
+    gaps = np.linalg.norm(np.diff(closed, axis=0, append=closed[:1]), axis=1)
+    assert gaps.max() < 1.5 * SEP          # a loop: neighbours along it, the last to the first
+    opened = sample("curve", 80, seed=seed, spacing=SEP, closed=False)
+    assert np.linalg.norm(opened[-1] - opened[0]) > 5 * SEP
+
+
+@pytest.mark.parametrize("name,params,key", [
+    ("curve", {"roughness": 0.9}, "roughness"), ("curve", {"modes": 0}, "modes"),
+    ("curve", {"closed": "yes"}, "closed"), ("polygon", {"sides": 2}, "sides"),
+    ("polygon", {"irregularity": -0.1}, "irregularity"),
+])
+def test_bad_random_shape_parameters_name_themselves(name: str, params: dict, key: str) -> None:
+    assert key in timed_error(name, 20, **params)
+
+
 def test_line_message_names_the_length() -> None:
     msg = timed_error("line", 50, scale=2.0)
     assert "line of length 2" in msg and "50 points" in msg and "need scale >= 12.25" in msg
@@ -220,7 +246,8 @@ def test_text_height_bound() -> None:
     assert closest(sample("text", 300, text="GPG", height=needed(msg, "height"))) >= SEP
 
 
-@pytest.mark.parametrize("name", ("line", "circle", "grid", "text", "cube", "clusters"))
+@pytest.mark.parametrize("name", ("line", "circle", "grid", "text", "cube", "clusters", "curve",
+                                  "polygon"))
 def test_spacing_below_separation_is_refused(name: str) -> None:
     assert "spacing" in timed_error(name, 20, spacing=0.1)
 

@@ -26,6 +26,14 @@ and the optional `spec.params`:
             (default "GPG"; A-Z, 0-9, space, '-', '.', '!'; lower case is drawn as capitals),
             height (cap height; overrides scale), spacing (closest pair of points; sets the
             size), letter_spacing (gap between glyphs in em, default 0.25).
+- curve:    width of a random smooth curve drawn from the generator, a new one per draw: a
+            closed star-shaped loop r(t) = 1 + sum_k a_k cos(k t + phi_k), or with
+            closed = false an open arc of it (three quarters of the loop). params: closed
+            (default true), modes (harmonics, 1-8, default 3), roughness (total relative
+            amplitude in [0, 0.6], default 0.35), spacing (closest pair; sets the size).
+- polygon:  width of a random star-shaped polygon, a new one per draw, points along its edges
+            and one on every corner. params: sides (3-12, default 5), irregularity (relative
+            jitter of the corner radii and angles in [0, 0.6], default 0.3), spacing.
 - cube:     side of a cube whose 12 edges carry the points; always (n, 3). A 2-D centre is
             lifted to z = scale / 2 + 1.0 so the cube floats 1 m above the ground. params:
             spacing (closest pair of points; sets the side).
@@ -47,7 +55,8 @@ from scipy.spatial import cKDTree
 from gpg_mujoco.sim.config import ConfigError, FormationSpec
 from gpg_mujoco.sim.font import LETTER_SPACING, sample_along_strokes, text_strokes
 
-FORMATIONS: tuple[str, ...] = ("random", "line", "circle", "grid", "clusters", "text", "cube")
+FORMATIONS: tuple[str, ...] = ("random", "line", "circle", "grid", "clusters", "text", "cube",
+                                "curve", "polygon")
 
 # Random sequential adsorption of disks jams near a covered fraction of 0.547; below 0.45 dart
 # throwing still finishes in a few batches, so denser random layouts are refused up front.
@@ -70,6 +79,8 @@ _PARAMS: dict[str, frozenset[str]] = {
     "clusters": frozenset({"n_clusters", "spacing"}),
     "text": frozenset({"text", "height", "spacing", "letter_spacing"}),
     "cube": frozenset({"spacing"}),
+    "curve": frozenset({"closed", "modes", "roughness", "spacing"}),
+    "polygon": frozenset({"sides", "irregularity", "spacing"}),
 }
 
 
@@ -330,8 +341,57 @@ def _cube(n: int, scale: float, params: dict[str, Any], sep: float) -> tuple[np.
     return unit * side, side
 
 
+def _flag(params: dict[str, Any], key: str, default: bool) -> bool:
+    v = params.get(key, default)
+    if not isinstance(v, bool):
+        raise ConfigError(f"formation parameter {key} must be true or false, got {v!r}")
+    return v
+
+
+def _unit_width(points: np.ndarray) -> np.ndarray:
+    """A polyline centred on its bounding box and scaled to width (or height) 1."""
+    lo, hi = points.min(axis=0), points.max(axis=0)
+    return (points - (lo + hi) / 2) / float((hi - lo).max())
+
+
+def _curve(n: int, scale: float, params: dict[str, Any], rng: np.random.Generator,
+           sep: float) -> np.ndarray:
+    closed = _flag(params, "closed", True)
+    modes = _integer(params, "modes", 3, 1, 8)
+    roughness = _number(params, "roughness", 0.35, positive=False)
+    if not 0.0 <= roughness <= 0.6:  # a radius that stays > 0.4: the loop never folds back
+        raise ConfigError(f"formation parameter roughness must be in [0, 0.6], got {roughness}")
+    k = np.arange(2, modes + 2)
+    amp = rng.dirichlet(np.ones(modes)) * roughness * rng.choice([-1.0, 1.0], modes)
+    phase = rng.uniform(0, 2 * math.pi, modes)
+    t = np.linspace(0, 2 * math.pi * (1.0 if closed else 0.75), 721)
+    r = 1.0 + (amp[:, None] * np.cos(k[:, None] * t + phase[:, None])).sum(0)
+    unit = _unit_width(np.stack([r * np.cos(t), r * np.sin(t)], axis=1))
+    if closed:
+        unit[-1] = unit[0]  # a closed polyline is sampled uniformly around
+    pts = sample_along_strokes([unit], n)
+    return pts * _linear_size("curve", pts, n, sep, params, None, "scale", scale, 1.0)
+
+
+def _polygon(n: int, scale: float, params: dict[str, Any], rng: np.random.Generator,
+             sep: float) -> np.ndarray:
+    sides = _integer(params, "sides", 5, 3, 12)
+    irregular = _number(params, "irregularity", 0.3, positive=False)
+    if not 0.0 <= irregular <= 0.6:
+        raise ConfigError(f"formation parameter irregularity must be in [0, 0.6], got "
+                          f"{irregular}")
+    step = 2 * math.pi / sides  # corner angles jittered by less than half a step: star-shaped
+    a = rng.uniform(0, 2 * math.pi) + step * (np.arange(sides)
+                                              + rng.uniform(-irregular, irregular, sides) / 2)
+    r = 1.0 + rng.uniform(-irregular, irregular, sides)
+    corners = np.stack([r * np.cos(a), r * np.sin(a)], axis=1)
+    unit = _unit_width(np.concatenate([corners, corners[:1]]))
+    pts = sample_along_strokes([unit], n)
+    return pts * _linear_size("polygon", pts, n, sep, params, None, "scale", scale, 1.0)
+
+
 _BUILDERS = {"random": _random, "line": _line, "circle": _circle, "grid": _grid,
-             "clusters": _clusters, "text": _text}
+             "clusters": _clusters, "text": _text, "curve": _curve, "polygon": _polygon}
 
 
 # Public API ----------------------------------------------------------------------------------
