@@ -40,6 +40,21 @@ def test_your_goals_run_as_a_formation_at_their_own_n(tmp_path):
         assert cell["record"][key] == api[key]
 
 
+def test_random_shapes_are_five_unseen_formations_new_every_seed(tmp_path):
+    out = tmp_path / "shapes"
+    assert cli.main(["transfer", "--formations", "random_shapes", "--sizes", "12", "--out",
+                     str(out), "--methods", "capt", "--seeds", "2", "--crossings", "1",
+                     "--no-progress"]) == 0
+    rows = json.loads((out / "transfer.json").read_text())["rows"]
+    assert [r["formation"] for r in rows] == list(transfer.FAMILIES["random_shapes"])
+    assert all(r["n_robots"] == 12 and r["coverage"] == 1.0 for r in rows)  # CAPT covers all
+    base = transfer.base_config("dense_curve", 12, None)
+    (a, _), (b, _) = (transfer.layout("dense_curve", 12, seed, base) for seed in (0, 1))
+    assert not np.allclose(a, b)       # another shape per seed
+    d = np.linalg.norm(a[:, None] - a[None], axis=-1) + np.eye(12) * 9
+    assert d.min() == pytest.approx(0.25, rel=1e-6)   # 2.5 robot radii apart
+
+
 def test_without_formations_only_your_layout_runs_and_starts_are_used(tmp_path):
     np.save(tmp_path / "mine.npy", OWN)
     np.save(tmp_path / "starts.npy", OWN - [0.0, 5.0])

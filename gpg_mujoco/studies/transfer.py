@@ -50,7 +50,18 @@ FORMATIONS: dict[str, tuple[str, dict[str, Any]]] = {
     "grid": ("block_to_grid", {"name": "grid", "spacing": 0.6}),
     "word": ("block_to_word", {"name": "text", "text": "GPG", "spacing": 0.4}),
     "clusters": ("block_to_clusters", {"name": "clusters"}),
+    # Shapes no policy was tuned on, a new one per seed (sim/formations.py: curve, polygon),
+    # at the suite's spacing and at the closest goals may be (2.5 robot radii).
+    "curve": ("block_to_grid", {"name": "curve", "spacing": 0.6}),
+    "open_curve": ("block_to_grid", {"name": "curve", "closed": False, "spacing": 0.6}),
+    "polygon": ("block_to_grid", {"name": "polygon", "spacing": 0.6}),
+    "dense_curve": ("block_to_grid", {"name": "curve", "spacing": 0.25}),
+    "dense_polygon": ("block_to_grid", {"name": "polygon", "spacing": 0.25}),
 }
+# What `transfer` runs by default: the suite's own formations (the shipped tables).
+DEFAULT_FORMATIONS = ("random", "circle", "grid", "word", "clusters")
+# Names that stand for several formations on the command line.
+FAMILIES = {"random_shapes": ("curve", "open_curve", "polygon", "dense_curve", "dense_polygon")}
 SIZES = (10, 30, 100, 300, 1000)
 # Your own layout's physics: the block formations' (all formation tasks share the dynamics;
 # sensing comes from the policy either way).
@@ -343,8 +354,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--policy", default=DEFAULT_POLICY,
                    help="policy checkpoint or folder (default: the shipped "
                         f"{DEFAULT_POLICY_NAME}, found beside the package)")
-    p.add_argument("--formations", nargs="+", default=None, choices=list(FORMATIONS),
-                   help="built-in formations (default: all of them, or none with --goals)")
+    p.add_argument("--formations", nargs="+", default=None,
+                   choices=list(FORMATIONS) + list(FAMILIES),
+                   help="built-in formations (default: " + " ".join(DEFAULT_FORMATIONS) +
+                        ", or none with --goals); random_shapes: " +
+                        " ".join(FAMILIES["random_shapes"]) + ", a new shape per seed")
     p.add_argument("--sizes", nargs="+", type=int_at_least(1), default=list(SIZES),
                    help="N of the built-in formations (--goals runs at its own N)")
     add_layout_arguments(p, "your own goals (.npy or .csv, N x 2): one more formation, named "
@@ -393,7 +407,9 @@ def run(args: argparse.Namespace) -> int:
     own = OwnLayout.read(args.goals, args.starts)
     formations = args.formations
     if formations is None:
-        formations = [] if own is not None else list(FORMATIONS)
+        formations = [] if own is not None else list(DEFAULT_FORMATIONS)
+    formations = list(dict.fromkeys(f for name in formations
+                                    for f in FAMILIES.get(name, (name,))))
     run_study(args.policy if uses_policy else None, formations, args.sizes, args.seeds,
               args.methods, Path(args.out), progress=not args.no_progress,
               backend="ray" if args.ray else "inprocess", greedy_max_n=args.greedy_max_n,
