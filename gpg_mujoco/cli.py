@@ -107,17 +107,6 @@ def add_layout_arguments(parser: argparse.ArgumentParser, goals_help: str) -> No
                              "below the goals, drawn per episode, as in the transfer study")
 
 
-def _read_points(path: str, option: str) -> np.ndarray:
-    from gpg_mujoco.evaluation import load_points
-
-    try:
-        return load_points(path, option)
-    except ValueError as exc:  # e.g. a .csv cell that is not a number
-        if str(exc).startswith(option):
-            raise
-        raise ValueError(f"{option} {path}: {exc}") from exc
-
-
 def points_digest(points: np.ndarray) -> str:
     """First 16 hex digits of the sha256 of the points (float64, with their shape): a sweep
     cell on an edited file is a new cell, never a stale hit."""
@@ -144,9 +133,11 @@ class OwnLayout:
             if starts is not None:
                 raise ValueError("--starts needs --goals")
             return None
-        return cls(str(goals), _read_points(str(goals), "--goals"),
+        from gpg_mujoco.evaluation import load_points
+
+        return cls(str(goals), load_points(goals, "--goals"),
                    None if starts is None else str(starts),
-                   None if starts is None else _read_points(str(starts), "--starts"))
+                   None if starts is None else load_points(starts, "--starts"))
 
     @property
     def name(self) -> str:

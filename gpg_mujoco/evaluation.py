@@ -99,18 +99,16 @@ def load_points(path: str | Path, name: str = "--goals") -> np.ndarray:
     """An (N, 2) or (N, 3) array of positions from a .npy file or a .csv (comma-separated,
     one point per row, `#` comments)."""
     path = Path(path)
+    if path.suffix not in (".npy", ".csv"):
+        raise ValueError(f"{name} {path}: give a .npy or .csv file")
     try:
         if path.suffix == ".npy":
             pts = np.load(path, allow_pickle=False)
-        elif path.suffix == ".csv":
-            pts = np.loadtxt(path, delimiter=",", ndmin=2, comments="#")
         else:
-            raise ValueError(f"{name} {path}: give a .npy or .csv file")
+            pts = np.loadtxt(path, delimiter=",", ndmin=2, comments="#")
     except OSError as exc:
         raise ValueError(f"{name} {path}: cannot read it ({exc.strerror or exc})") from exc
     except ValueError as exc:
-        if str(exc).startswith(name):
-            raise
         raise ValueError(f"{name} {path}: not numbers ({exc}); a .csv holds one x,y[,z] point "
                          f"per row, with # for comments and headers") from exc
     pts = np.asarray(pts, dtype=np.float64)
@@ -344,7 +342,7 @@ def format_summary(s: dict[str, Any]) -> str:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from gpg_mujoco.cli import int_at_least
+    from gpg_mujoco.cli import add_layout_arguments, int_at_least
 
     parser.add_argument("--policy", default=None,
                         help="policy checkpoint (policy.pt, a folder holding one, or a shipped "
@@ -366,17 +364,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="your own controller, judged like the built-in ones: "
                              "FACTORY(config) returns (obs, world) -> actions "
                              "(docs/controllers.md); needs --task")
-    parser.add_argument("--goals", default=None, metavar="FILE",
-                        help="your own goals (.npy or .csv, N x 2): N robots start in a block "
-                             "below them, drawn per episode, with a horizon scaled to the "
-                             "layout, as in the transfer study")
-    parser.add_argument("--starts", default=None, metavar="FILE",
-                        help="fixed starts for --goals (same format and N)")
+    add_layout_arguments(parser, "your own goals (.npy or .csv, N x 2): N robots start in a "
+                                 "block below them, drawn per episode, with a horizon scaled "
+                                 "to the layout, as in the transfer study")
     parser.add_argument("--stochastic", action="store_true", help="sample policy actions")
     parser.add_argument("--json", default=None, help="write summary + records here")
 
 
 def run(args: argparse.Namespace) -> int:
+    from gpg_mujoco.cli import OwnLayout
     from gpg_mujoco.gpg.policy import load_policy
     from gpg_mujoco.sim.observation import ObservationLayout
 
@@ -404,16 +400,10 @@ def run(args: argparse.Namespace) -> int:
         overrides["n_robots"] = args.n_robots
     config = load_task(task, **overrides)
     own: dict[str, Any] = {}   # the user's goals (and starts), if any
-    if args.starts is not None and args.goals is None:
-        raise ValueError("--starts needs --goals")
-    if args.goals is not None:
-        goals = load_points(args.goals, "--goals")
-        if args.n_robots is not None and args.n_robots != len(goals):
-            raise ValueError(f"--n-robots {args.n_robots} but --goals holds {len(goals)} "
-                             f"goals; leave --n-robots out")
-        starts = None if args.starts is None else load_points(args.starts, "--starts")
-        config, starts = custom_layout(config, goals, starts)
-        own = {"goals": goals, "starts": starts}
+    layout = OwnLayout.read(args.goals, args.starts)
+    if layout is not None:
+        config, starts = layout.fit(config, task=task, n_robots=args.n_robots)
+        own = {"goals": layout.goals, "starts": starts}
     if args.controller is not None:
         if args.policy is not None:
             raise ValueError("--controller and --policy are exclusive: a controller loads "
