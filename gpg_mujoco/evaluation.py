@@ -159,7 +159,7 @@ def rollout(controller: Controller, config: WorldConfig, episodes: int = 100, se
             batch_size: int = 50, method: str = "controller", task: str | None = None,
             progress: bool = False, goals: np.ndarray | None = None,
             starts: np.ndarray | Callable | None = None, trace_every: int = 0,
-            coverage_at: tuple[int, ...] = (), first_episode: int = 0
+            coverage_at: tuple[int, ...] = (), first_episode: int = 0, threads: int = 1
             ) -> list[dict[str, Any]]:
     """Run `episodes` episodes of `config` (unshaped reward) and return one record each.
 
@@ -172,13 +172,15 @@ def rollout(controller: Controller, config: WorldConfig, episodes: int = 100, se
     With `trace_every` = k > 0 each record also holds "coverage_trace", the fraction of goals
     covered after every k-th control step (coverage over time), and with `coverage_at` (control
     steps) "coverage_at", the [step, coverage] pairs at exactly those steps.
+    `threads` (the world's, see `DiskWorld`) steps the batch's episodes, or one large
+    episode's sensing, on that many threads; the records are the same for any value.
     """
     if not isinstance(trace_every, int) or trace_every < 0:
         raise ValueError(f"trace_every must be an integer >= 0 (steps), got {trace_every!r}")
     cfg = config.replace(reward="coverage")
     batch_size = max(1, min(batch_size, episodes))
     layouts = {k: v for k, v in (("goals", goals), ("starts", starts)) if v is not None}
-    world = DiskWorld(cfg, batch_size=batch_size, seed=seed, **layouts)
+    world = DiskWorld(cfg, batch_size=batch_size, seed=seed, threads=threads, **layouts)
     world.seed_episodes(seed, first_episode)
     dt = cfg.control_timestep
     version = code_version()
@@ -368,6 +370,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                                  "block below them, drawn per episode, with a horizon scaled "
                                  "to the layout, as in the transfer study")
     parser.add_argument("--stochastic", action="store_true", help="sample policy actions")
+    parser.add_argument("--threads", type=int_at_least(1), default=1,
+                        help="threads for physics (parallel episodes), sensing and the policy "
+                             "(torch); the records are the same for any value")
     parser.add_argument("--json", default=None, help="write summary + records here")
 
 
@@ -376,7 +381,7 @@ def run(args: argparse.Namespace) -> int:
     from gpg_mujoco.gpg.policy import load_policy
     from gpg_mujoco.sim.observation import ObservationLayout
 
-    torch.set_num_threads(1)
+    torch.set_num_threads(args.threads)
     policy = None
     overrides: dict[str, Any] = {}
     task = args.task
@@ -421,7 +426,7 @@ def run(args: argparse.Namespace) -> int:
         method = args.method
     seed = split_seed(args.split) if args.seed is None else args.seed
     records = rollout(controller, config, args.episodes, seed, args.batch_size,
-                      method=method, task=task, progress=True, **own)
+                      method=method, task=task, progress=True, threads=args.threads, **own)
     summary = summarize(records)
     summary["split"] = args.split if args.seed is None else "explicit seed"
     summary["task_overrides"] = overrides

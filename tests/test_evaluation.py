@@ -76,7 +76,8 @@ def test_collision_breaks_strict_but_not_coverage():
     import gpg_mujoco.evaluation as ev
 
     orig = ev.DiskWorld
-    ev.DiskWorld = lambda c, batch_size, seed: Fixed(c, batch_size, goals=goals, starts=starts)
+    ev.DiskWorld = lambda c, batch_size, seed, threads: Fixed(c, batch_size, goals=goals,
+                                                              starts=starts, threads=threads)
     try:
         rec = rollout(swap, cfg, episodes=1, seed=0, batch_size=1)[0]
     finally:

@@ -13,6 +13,7 @@ N = 10^4; scipy for the rare all-pairs query), so cost per robot stays flat as N
 from __future__ import annotations
 
 import math
+from concurrent.futures import Executor
 from dataclasses import dataclass
 
 import numpy as np
@@ -22,6 +23,7 @@ from scipy.spatial import cKDTree
 from gpg_mujoco.sim.config import WorldConfig
 
 DENSE_MAX = 128  # above this many robots per episode, neighbour search uses a KD-tree
+_MIN_SPLIT = 2000  # fewer query points than this are not worth a hand-off to other threads
 
 
 @dataclass(frozen=True)
@@ -144,11 +146,17 @@ class PointIndex:
     Wraps pykdtree, whose queries are about 1.6x faster than scipy's cKDTree here and whose
     build is cheap enough to redo every step. Slots beyond the points found (k > P, or beyond
     `bound`) come back with distance inf and index 0, so gathers stay in range.
+
+    With a `pool` (a thread pool of K workers) a query of many points is split into K
+    contiguous parts answered side by side: pykdtree releases the GIL while it searches, and
+    each query point's answer does not depend on the others, so the result is the same array.
     """
 
-    def __init__(self, points: np.ndarray) -> None:
+    def __init__(self, points: np.ndarray, pool: Executor | None = None, parts: int = 1
+                 ) -> None:
         self.points = np.ascontiguousarray(points, dtype=np.float64)
         self._tree = KDTree(self.points) if len(self.points) else None
+        self._pool, self._parts = pool, parts
 
     def __len__(self) -> int:
         return len(self.points)
@@ -162,8 +170,15 @@ class PointIndex:
             return np.zeros((q, k), dtype=np.int64), np.full((q, k), np.inf)
         # pykdtree prunes with a strict "<"; nudge the bound so "<= bound" is kept exactly.
         ub = None if bound is None else float(np.nextafter(bound, np.inf))
-        d, i = self._tree.query(np.ascontiguousarray(queries, dtype=np.float64), k=kk,
-                                distance_upper_bound=ub)
+        queries = np.ascontiguousarray(queries, dtype=np.float64)
+        if self._pool is None or self._parts < 2 or q < _MIN_SPLIT:
+            d, i = self._tree.query(queries, k=kk, distance_upper_bound=ub)
+        else:
+            found = list(self._pool.map(
+                lambda part: self._tree.query(part, k=kk, distance_upper_bound=ub),
+                np.array_split(queries, self._parts)))
+            d = np.concatenate([f[0].reshape(-1, kk) for f in found])
+            i = np.concatenate([f[1].reshape(-1, kk) for f in found])
         d, i = d.reshape(q, kk), i.reshape(q, kk).astype(np.int64)
         if bound is not None:  # slots beyond the bound: pykdtree's index is P there
             i[~np.isfinite(d)] = 0
@@ -274,7 +289,8 @@ def taken_by_others(nearest: np.ndarray, occupant: np.ndarray, n_robots: int,
 
 
 def free_goal_knn(goals: np.ndarray, nearest: np.ndarray, occupant: np.ndarray,
-                  positions: np.ndarray, m: int, goal_radius: float
+                  positions: np.ndarray, m: int, goal_radius: float,
+                  pool: Executor | None = None, parts: int = 1
                   ) -> tuple[np.ndarray, np.ndarray]:
     """The m nearest goals of one episode that no *other* robot occupies (KD-tree path).
 
@@ -287,13 +303,13 @@ def free_goal_knn(goals: np.ndarray, nearest: np.ndarray, occupant: np.ndarray,
     free = np.flatnonzero(~taken)
     k = min(m, len(free))
     if k == m:  # the usual case: the query's own arrays are the answer
-        i, dist = PointIndex(goals[free]).query(positions, k)
+        i, dist = PointIndex(goals[free], pool, parts).query(positions, k)
         idx = free[i]
     else:
         idx = np.zeros((n, m), dtype=np.int64)
         dist = np.full((n, m), np.inf)
         if k:
-            i, d = PointIndex(goals[free]).query(positions, k)
+            i, d = PointIndex(goals[free], pool, parts).query(positions, k)
             idx[:, :k], dist[:, :k] = free[i], d
     own = np.flatnonzero(taken)
     if len(own) and m:  # occupants: their own goal first, the rest shifted right
@@ -307,8 +323,8 @@ def free_goal_knn(goals: np.ndarray, nearest: np.ndarray, occupant: np.ndarray,
 
 
 def neighbourhoods(config: WorldConfig, positions: np.ndarray, goals: np.ndarray,
-                   obstacles: np.ndarray, goal_trees: list[PointIndex] | None = None
-                   ) -> Neighbourhoods:
+                   obstacles: np.ndarray, goal_trees: list[PointIndex] | None = None,
+                   pool: Executor | None = None, parts: int = 1) -> Neighbourhoods:
     """kNN of robots/goals/obstacles, goal coverage distances and contacts, batched.
 
     `goal_trees` (one PointIndex per episode) may be passed for large episodes: goals do not
@@ -316,7 +332,8 @@ def neighbourhoods(config: WorldConfig, positions: np.ndarray, goals: np.ndarray
 
     Large episodes compute only what the step needs: `goal_nearest_robot` is exact within
     `goal_radius` (coverage and occupancy) and, unless the reward is the shaped one (which
-    needs every distance), inf beyond it.
+    needs every distance), inf beyond it. `pool` / `parts`: split the large episodes' queries
+    over a thread pool (see `PointIndex`); the answers are the same.
     """
     b, n = positions.shape[:2]
     k_rob = max(config.sense_robots, config.degree)
@@ -339,14 +356,14 @@ def neighbourhoods(config: WorldConfig, positions: np.ndarray, goals: np.ndarray
         nearest = np.empty(goals.shape[:2])
         bound = None if config.reward == "shaped" else config.goal_radius
         for e in range(b):
-            robots = PointIndex(positions[e])
+            robots = PointIndex(positions[e], pool, parts)
             r_idx[e], r_dist[e] = robots.knn_excluding_self(k_rob)
             occupant, near = robots.query(goals[e], 1, bound=bound)
             nearest[e], occupant = near[:, 0], occupant[:, 0]
             if config.sense_free_goals:  # the free goals change every step: no cached tree
                 g_idx[e], g_dist[e] = free_goal_knn(goals[e], nearest[e], occupant,
                                                     positions[e], config.sense_goals,
-                                                    config.goal_radius)
+                                                    config.goal_radius, pool, parts)
             else:
                 goal_tree = PointIndex(goals[e]) if goal_trees is None else goal_trees[e]
                 g_idx[e], g_dist[e] = goal_tree.query(positions[e], config.sense_goals)

@@ -17,6 +17,7 @@ start, so that pair *is* the whole state: an episode restored from it continues 
 from __future__ import annotations
 
 from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from typing import Any
 
@@ -30,6 +31,7 @@ from gpg_mujoco.sim.config import ConfigError, WorldConfig
 from gpg_mujoco.sim.formations import sample_formation, validate_positions
 from gpg_mujoco.sim.observation import (
     DENSE_MAX,
+    Neighbourhoods,
     ObservationLayout,
     PointIndex,
     neighbourhoods,
@@ -156,9 +158,15 @@ class DiskWorld:
         self._path = np.zeros((b, substeps, self._state.shape[1]))
         self._models = [self.model] * b
         # Episodes are independent, so `threads` > 1 steps them in parallel (MuJoCo's own
-        # pool) with bit-identical results; 1 steps them on the calling thread.
+        # pool) with bit-identical results; 1 steps them on the calling thread. One large
+        # episode's physics is a single MjData, which MuJoCo steps on one thread (its own
+        # thread pool solves constraint islands in parallel, and bought nothing on these
+        # scenes), so there the threads serve sensing: contact counting beside the
+        # neighbour search, and each KD-tree query split over them (same answers).
+        self.threads = int(threads)
         self._rollout = mujoco.rollout.Rollout(nthread=0 if threads == 1 else int(threads))
         self._scratch = [mujoco.MjData(self.model) for _ in range(int(threads))]
+        self._pool = ThreadPoolExecutor(self.threads) if self.threads > 1 else None
         self.observation: dict[str, np.ndarray] = {}
         self._goal_trees: list = []   # per-episode PointIndex of the (static) goals, large N
 
@@ -268,9 +276,10 @@ class DiskWorld:
             if len(self._goal_trees) != self.batch_size:
                 self._goal_trees = [None] * self.batch_size
             for e in rows:
-                self._goal_trees[e] = PointIndex(self.goals[e])
+                self._goal_trees[e] = PointIndex(self.goals[e], self._pool, self.threads)
         trees = [self._goal_trees[e] for e in rows] if self._goal_trees else None
-        nb = neighbourhoods(cfg, pos, self.goals[rows], self.obstacles[rows], trees)
+        nb = neighbourhoods(cfg, pos, self.goals[rows], self.obstacles[rows], trees,
+                            self._pool, self.threads)
         obs = observe(cfg, pos, self._qvel[rows].copy(), self.goals[rows], self.obstacles[rows],
                       nb)
         if len(rows) == self.batch_size:
@@ -315,8 +324,7 @@ class DiskWorld:
         Contact state needs no recomputing: each step compares its physics steps with the
         positions it starts from."""
         pos = self._qpos.copy()
-        nb = neighbourhoods(self.config, pos, self.goals, self.obstacles,
-                            self._goal_trees or None)
+        nb = self._neighbourhoods(pos)
         self.observation = observe(self.config, pos, self._qvel.copy(), self.goals,
                                    self.obstacles, nb)
 
@@ -366,6 +374,10 @@ class DiskWorld:
                 before = len(seen)
                 seen.update(codes.tolist())
                 self.episode_pairs[e] += len(seen) - before
+
+    def _neighbourhoods(self, positions: np.ndarray) -> Neighbourhoods:
+        return neighbourhoods(self.config, positions, self.goals, self.obstacles,
+                              self._goal_trees or None, self._pool, self.threads)
 
     def simulate(self) -> np.ndarray:
         """The physics of one control step from the current state and controls, without
@@ -423,14 +435,19 @@ class DiskWorld:
         self._unstable |= unstable
         pos, vel = self._qpos.copy(), self._qvel.copy()
 
-        contacts = ct.count_step(cfg, path, self.obstacles)
+        if self._pool is None:
+            contacts = ct.count_step(cfg, path, self.obstacles)
+            nb = self._neighbourhoods(pos)
+        else:  # two independent reads of the new positions, side by side
+            counting = self._pool.submit(ct.count_step, cfg, path, self.obstacles)
+            nb = self._neighbourhoods(pos)
+            contacts = counting.result()
         self._count_first_touches(contacts)
         collisions = contacts.robot_onsets
         obstacle_collisions = contacts.obstacle_onsets
         per_robot = contacts.per_robot
         self.episode_collisions += collisions + obstacle_collisions
 
-        nb = neighbourhoods(cfg, pos, self.goals, self.obstacles, self._goal_trees or None)
         nearest = nb.goal_nearest_robot
         n_covered = (nearest <= cfg.goal_radius).sum(axis=1)
         all_covered = n_covered == cfg.n_robots
