@@ -12,11 +12,13 @@
    a baseline: the demo shows the learned policy or nothing.
 
 The policy, trained on small teams, then drives larger swarms unchanged (it is local and
-permutation equivariant). For each demo task it writes `videos/<task>.mp4`, the last frame as
-`videos/<task>.png` (`make stills` copies those into the README's `docs/images/`; the demo
-itself leaves the tracked tree alone) and a small looping `videos/<task>.gif`, and prints the
-paths and the coverage reached. With the defaults (480x480, a frame every 3 control steps
-played at 20 fps, i.e. 3x real time) block_to_word takes well under a minute on 2 CPU cores.
+permutation equivariant). For each demo task it writes `videos/<task>.mp4` (quadrotor tasks:
+`videos/quadrotors_<task>.mp4`), the last frame as a .png beside it (`make stills` copies
+those into the README's `docs/images/`; the demo itself writes only under --out-dir, whose
+default `videos/` git ignores) and a small looping .gif, and prints the paths and the
+coverage reached. --size, --stride, --fps and --no-gif apply to both domains. With the
+defaults (480x480, a frame every 3 control steps played at 20 fps, i.e. 3x real time)
+block_to_word takes well under a minute on 2 CPU cores.
 """
 
 from __future__ import annotations
@@ -50,6 +52,9 @@ TRANSFER_LAYOUTS = {"block_to_word": "word", "line_to_circle": "circle"}
 # (quadrotor/orca3d.py), since a quadrotor that touches another one crashes.
 QUAD_POLICY = "transfer_free_goals_3d"
 QUAD_DEMOS: tuple[tuple[str, int, int], ...] = (("cube", 50, 900), ("word_w", 50, 900))
+# Per domain: control steps per frame and frames per second (both 3x real time).
+STRIDE = {"disks": 3, "quadrotors": 2}
+FPS = {"disks": 20.0, "quadrotors": 15.0}
 
 
 class MissingPolicyError(FileNotFoundError):
@@ -88,10 +93,32 @@ def _metadata(policy_dir: Path) -> dict[str, Any]:
         return {}
 
 
-def _small_gif_frame(frame: np.ndarray, side: int) -> np.ndarray:
-    from PIL import Image
+class _GifFrames:
+    """A frame callback keeping every other frame, shrunk to `side` pixels, for a small
+    looping GIF played at half the video's frame rate."""
 
-    return np.asarray(Image.fromarray(frame).resize((side, side), Image.Resampling.LANCZOS))
+    def __init__(self, path: Path, side: int, fps: float) -> None:
+        self.path, self.side, self.fps = path, side, fps
+        self.frames: list[np.ndarray] = []
+
+    def __call__(self, index: int, frame: np.ndarray) -> None:
+        from PIL import Image
+
+        if index % 2 == 0:
+            h, w = frame.shape[:2]
+            size = (self.side, max(2, round(self.side * h / w)))
+            self.frames.append(np.asarray(Image.fromarray(frame).resize(
+                size, Image.Resampling.LANCZOS)))
+
+    def write(self) -> str | None:
+        import imageio.v3 as iio3
+
+        if not self.frames:
+            return None
+        frames = self.frames + [self.frames[-1]] * 10       # hold the final formation a moment
+        iio3.imwrite(self.path, np.stack(frames), extension=".gif", duration=2000.0 / self.fps,
+                     loop=0)
+        return str(self.path)
 
 
 def render_demo(task: str, n_robots: int, policy_dir: Path, out_dir: Path, *,
@@ -102,8 +129,6 @@ def render_demo(task: str, n_robots: int, policy_dir: Path, out_dir: Path, *,
     """Render one task with the policy; returns rollout_video's dict plus still/gif paths.
 
     The video ends `hold_covered` control steps after every goal is covered (None: never)."""
-    import imageio.v3 as iio3
-
     from gpg_mujoco.gpg.policy import load_policy
     from gpg_mujoco.render import policy_controller, resolve_policy_path, rollout_video
     from gpg_mujoco.sim.world import DiskWorld
@@ -121,60 +146,42 @@ def render_demo(task: str, n_robots: int, policy_dir: Path, out_dir: Path, *,
     world = DiskWorld(config, batch_size=1, seed=seed, **layout)
     world.reset()
     controller = policy_controller(policy_dir, world)
-    gif_frames: list[np.ndarray] = []
-
-    def keep(index: int, frame: np.ndarray) -> None:
-        if gif and index % 2 == 0:
-            gif_frames.append(_small_gif_frame(frame, gif_side))
-
+    gif = _GifFrames(out_dir / f"{task}.gif", gif_side, fps) if gif else None
     out_dir.mkdir(parents=True, exist_ok=True)
     info = rollout_video(world, controller, steps=steps, out_path=out_dir / f"{task}.mp4",
                          fps=fps, stride=stride, width=width, height=height,
                          progress=progress, title=f"{task}  GPG ({policy_dir.name})",
-                         still_path=out_dir / f"{task}.png", frame_callback=keep,
+                         still_path=out_dir / f"{task}.png", frame_callback=gif,
                          hold_covered=hold_covered)
-    info["gif"] = None
-    if gif and gif_frames:
-        gif_frames += [gif_frames[-1]] * 10          # hold the final formation a moment
-        gif_path = out_dir / f"{task}.gif"
-        iio3.imwrite(gif_path, np.stack(gif_frames), extension=".gif",
-                     duration=2000.0 / fps, loop=0)
-        info["gif"] = str(gif_path)
+    info["gif"] = gif.write() if gif else None
     info["task"], info["n_robots"] = task, n_robots
     return info
 
 
 def render_quadrotor_demo(task: str, n_robots: int, steps: int, policy_dir: Path,
                           out_dir: Path, *, width: int = 480, height: int = 480,
-                          stride: int = 2, seed: int = 0, progress: bool = True
+                          stride: int = 2, fps: float = 15.0, gif: bool = True,
+                          gif_side: int = 240, seed: int = 0, progress: bool = True
                           ) -> dict[str, Any]:
-    """Fly one quadrotor task with the 3-D policy (+ 3-D ORCA safety layer) into out_dir."""
-    from gpg_mujoco.controllers import policy_controller
-    from gpg_mujoco.gpg.policy import load_policy
-    from gpg_mujoco.quadrotor.orca3d import SWARM_ORCA, ORCA3DFilter
-    from gpg_mujoco.quadrotor.render import quadrotor_video
-    from gpg_mujoco.quadrotor.world import QuadrotorWorld
-    from gpg_mujoco.suite.quadrotors import task_config
-    from gpg_mujoco.tasks import sensing_of
+    """Fly one quadrotor task with the 3-D policy (+ 3-D ORCA safety layer) into out_dir:
+    quadrotors_<task>.mp4, .png (the last frame) and, unless gif=False, a small .gif."""
+    from gpg_mujoco.quadrotor.render import render_task
 
-    policy, ckpt = load_policy(policy_dir / "policy.pt")
-    policy.eval()
-    overrides: dict[str, Any] = {"n_robots": n_robots, "episode_steps": steps,
-                                 **sensing_of(ckpt["metadata"])}
-    world = QuadrotorWorld(task_config(task, **overrides), seed=seed)
-    world.reset()                                       # scripted take-off
-    controller = ORCA3DFilter(policy_controller(policy), **SWARM_ORCA)
     out_dir.mkdir(parents=True, exist_ok=True)
-    info = quadrotor_video(world, controller, out_dir / f"quadrotors_{task}.mp4",
-                           stride=stride, width=width, height=height, fps=15.0,
-                           title=f"quadrotors/{task}  GPG + ORCA-3D ({policy_dir.name})",
-                           still_path=str(out_dir / f"quadrotors_{task}.png"),
-                           progress=progress)
-    info["task"], info["n_robots"] = f"quadrotors/{task}", n_robots
+    stem = out_dir / f"quadrotors_{task}"
+    frames = _GifFrames(stem.with_suffix(".gif"), gif_side, fps) if gif else None
+    info = render_task(task, stem.with_suffix(".mp4"), policy=policy_dir, n_robots=n_robots,
+                       seed=seed, steps=steps, stride=stride, fps=fps, width=width,
+                       height=height, still_path=stem.with_suffix(".png"), progress=progress,
+                       frame_callback=frames)
+    info["gif"] = frames.write() if frames else None
     return info
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+    from gpg_mujoco.cli import int_at_least, number_above
+    from gpg_mujoco.render import frame_size
+
     parser.add_argument("--policy-dir", default=None,
                         help=f"policy directory with policy.pt (default: the first of "
                              f"{', '.join(PREFERRED_POLICIES)} under {POLICIES_DIR}, else "
@@ -184,9 +191,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help=f"demo tasks: disks names, or quadrotors/NAME flown by the 3-D "
                              f"policy (default: {' '.join(t for t, _, _ in DEMOS)} and "
                              f"{' '.join('quadrotors/' + t for t, _, _ in QUAD_DEMOS)})")
-    parser.add_argument("--width", type=int, default=480, help="multiple of 16")
-    parser.add_argument("--height", type=int, default=480, help="multiple of 16")
-    parser.add_argument("--stride", type=int, default=3, help="render every K control steps")
+    parser.add_argument("--size", type=frame_size, default=(480, 480), metavar="WxH",
+                        help="frame size, multiples of 16 (default 480x480)")
+    parser.add_argument("--stride", type=int_at_least(1), default=None,
+                        help=f"render every K control steps (default {STRIDE['disks']} for "
+                             f"disks, {STRIDE['quadrotors']} for quadrotors)")
+    parser.add_argument("--fps", type=number_above(0), default=None,
+                        help=f"frame rate of the videos (default {FPS['disks']:g} for disks, "
+                             f"{FPS['quadrotors']:g} for quadrotors: 3x real time)")
     parser.add_argument("--no-gif", action="store_true", help="skip the small GIFs")
     parser.add_argument("--quiet", action="store_true", help="no progress bars")
     parser.add_argument("--no-quadrotors", action="store_true",
@@ -243,10 +255,12 @@ def run(args: argparse.Namespace) -> int:
         trained = meta.get("task") or meta.get("curriculum") or policy_dir.name
         print(f"policy: {policy_dir} (trained on {trained})")
     out_dir = Path(args.out_dir)
+    width, height = args.size
     for task in tasks:
         n, steps = demos[task]
-        info = render_demo(task, n, policy_dir, out_dir, steps=steps, width=args.width,
-                           height=args.height, stride=args.stride, gif=not args.no_gif,
+        info = render_demo(task, n, policy_dir, out_dir, steps=steps, width=width,
+                           height=height, stride=args.stride or STRIDE["disks"],
+                           fps=args.fps or FPS["disks"], gif=not args.no_gif,
                            progress=not args.quiet)
         print(f"{task}: {n} robots, {info['steps']} steps, coverage "
               f"{100 * info['coverage']:.1f}%, {info['collisions']} collisions")
@@ -259,10 +273,14 @@ def run(args: argparse.Namespace) -> int:
             return 0
         for task in quad_tasks:
             n, steps = quad_demos[task]
-            info = render_quadrotor_demo(task, n, steps, quad_dir, out_dir, width=args.width,
-                                         height=args.height, progress=not args.quiet)
+            info = render_quadrotor_demo(task, n, steps, quad_dir, out_dir, width=width,
+                                         height=height,
+                                         stride=args.stride or STRIDE["quadrotors"],
+                                         fps=args.fps or FPS["quadrotors"],
+                                         gif=not args.no_gif, progress=not args.quiet)
             print(f"quadrotors/{task}: {n} quadrotors, {info['steps']} control steps, "
                   f"coverage {100 * info['coverage']:.1f}%, {info['crashed']} crashed")
-            for key in ("path", "still"):
-                print(f"  wrote {Path(info[key]).resolve()}")
+            for key in ("path", "still", "gif"):
+                if info.get(key):
+                    print(f"  wrote {Path(info[key]).resolve()}")
     return 0

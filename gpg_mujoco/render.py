@@ -58,6 +58,10 @@ GOAL_COVERED_RGBA = (0.25, 0.78, 0.35, 1.0)     # green: a robot is within goal_
 ROBOT_DRAW_RGBA = ROBOT_RGBA
 TRAIL_SEGMENT_BUDGET = 20_000   # trail segments per frame, shared by all robots
 MAX_FRAME_SIDE = 4096
+# Camera rigs of the `render` verb. Quadrotors have all of them (quadrotor/render.py); disks,
+# which live on a plane seen from above, have top and follow.
+CAMERAS = ("orbit", "front", "top", "follow")
+DISK_CAMERAS = ("top", "follow")
 _BAND_LINES = 2                 # caption lines
 
 
@@ -131,6 +135,8 @@ class DiskRenderer:
     caption:       draw title, N, simulated time and coverage into the top of the frame.
     shadows:       MuJoCo shadows (about 3x slower in software GL).
     title:         caption title; defaults to the world's dynamics.
+    camera:        "top" (the whole episode from above) or "follow" (eases towards the
+                   robots alone, at the zoom "top" starts with or closer).
 
     The camera is framed on the robots, goals and obstacles of the episode when it is first
     rendered and again whenever that episode is back at step 0 (after a reset); `reframe()`
@@ -140,8 +146,12 @@ class DiskRenderer:
     def __init__(self, world: DiskWorld, width: int = 640, height: int = 640, episode: int = 0,
                  trails: bool = False, caption: bool = True, shadows: bool = False,
                  title: str | None = None, trail_length: int = 40,
-                 min_marker_px: float = 1.5) -> None:
+                 min_marker_px: float = 1.5, camera: str = "top") -> None:
         self.width, self.height = check_frame_size(width, height)
+        if camera not in DISK_CAMERAS:
+            raise ValueError(f"camera must be one of {', '.join(DISK_CAMERAS)} for disks "
+                             f"(seen from above), got {camera!r}")
+        self.camera_mode = camera
         self.world = world
         self.config = world.config
         self.layout = world.scene
@@ -243,17 +253,41 @@ class DiskRenderer:
         """
         e = self._check_episode(episode)
         w, cfg = self.world, self.config
-        d = getattr(w, "dim", 2)
         pts = [w.positions[e], w.goals[e]]
         if cfg.n_obstacles:
             pts.append(w.obstacles[e])
         pts = np.concatenate(pts)
+        centre, distance = self._view(pts)
+        finite = pts[np.isfinite(pts).all(axis=1)]
+        self._follow_size = float(np.ptp(finite, axis=0).max()) if len(finite) else 1.0
+        d = getattr(w, "dim", 2)
+        tan = math.tan(math.radians(self.model.vis.global_.fovy) / 2)
+        if d == 2:
+            self.camera.elevation, self.camera.azimuth = -90.0, 90.0
+            near, far = 0.25 * distance, 4.0 * distance         # tight: no z-fighting of goals
+            self._scale_markers(e, cfg.robot_radius * self.height / (2 * distance * tan))
+        else:
+            self.camera.elevation, self.camera.azimuth = -50.0, 120.0
+            near, far = 0.05 * distance, 3.0 * distance
+        self.camera.lookat[:] = centre
+        self.camera.distance = distance
+        extent = max(self.model.stat.extent, 1e-6)
+        self.model.vis.map.znear = near / extent
+        self.model.vis.map.zfar = far / extent
+        self._framed_episode = e
+        self._trail = []
+        self._trail_step = -1
+
+    def _view(self, pts: np.ndarray, min_size: float = 0.0) -> tuple[np.ndarray, float]:
+        """(look-at point, distance) that shows all `pts` below the caption band."""
+        cfg = self.config
+        d = getattr(self.world, "dim", 2)
         pts = pts[np.isfinite(pts).all(axis=1)]
         if len(pts) == 0:
             pts = np.zeros((1, d))
         lo, hi = pts.min(axis=0), pts.max(axis=0)
         pad = max(cfg.goal_radius, cfg.robot_radius, cfg.obstacle_radius * (cfg.n_obstacles > 0))
-        size = np.maximum(hi - lo, 4 * pad)
+        size = np.maximum(hi - lo, max(4 * pad, min_size))
         half = size / 2 * 1.06 + 2 * pad + 0.02 * size.max()     # margin around the content
         band = self._band_fraction()
         tan = math.tan(math.radians(self.model.vis.global_.fovy) / 2)
@@ -264,23 +298,18 @@ class DiskRenderer:
             view_h = 2 * half[1] / (1 - band)                   # content sits below the caption
             distance = max(view_h / 2 / tan, half[0] / (tan * aspect))
             centre[1] += band * view_h / 2
-            self.camera.elevation, self.camera.azimuth = -90.0, 90.0
-            near, far = 0.25 * distance, 4.0 * distance         # tight: no z-fighting of goals
-            self._scale_markers(e, cfg.robot_radius * self.height / (2 * distance * tan))
         else:
             radius = float(np.linalg.norm(half))
-            sin = math.sin(math.atan(tan * min(1.0, aspect) * (1 - band)))
-            distance = radius / sin
-            self.camera.elevation, self.camera.azimuth = -50.0, 120.0
-            near, far = max(distance - 2 * radius, 0.05 * distance), distance + 2 * radius
-        self.camera.lookat[:] = centre
-        self.camera.distance = distance
-        extent = max(self.model.stat.extent, 1e-6)
-        self.model.vis.map.znear = near / extent
-        self.model.vis.map.zfar = far / extent
-        self._framed_episode = e
-        self._trail = []
-        self._trail_step = -1
+            distance = radius / math.sin(math.atan(tan * min(1.0, aspect) * (1 - band)))
+        return centre, distance
+
+    def _follow(self, e: int) -> None:
+        """camera "follow": ease the view towards the robots alone (markers keep their size)."""
+        start = self._follow_size
+        centre, distance = self._view(self.world.positions[e], min_size=0.25 * start)
+        ease = 0.3
+        self.camera.lookat[:] += ease * (centre - np.asarray(self.camera.lookat))
+        self.camera.distance += ease * (distance - self.camera.distance)
 
     def _scale_markers(self, e: int, radius_px: float) -> None:
         """Enlarge robot and goal markers whose robots would be under min_marker_px in radius.
@@ -383,6 +412,8 @@ class DiskRenderer:
         e = self._check_episode(episode)
         if self._framed_episode != e or self.world.steps[e] == 0 and self._trail_step != 0:
             self.reframe(e)
+        elif self.camera_mode == "follow":
+            self._follow(e)
         covered = self.coverage(e)
         rgba = np.where(covered[:, None], GOAL_COVERED_RGBA, GOAL_UNCOVERED_RGBA)
         if getattr(self.world, "dim", 2) == 3:
@@ -516,7 +547,7 @@ def rollout_video(world: DiskWorld, controller: Controller, steps: int | None = 
                   episode: int = 0, title: str | None = None, caption: bool = True,
                   still_path: str | os.PathLike[str] | None = None,
                   frame_callback: Callable[[int, np.ndarray], None] | None = None,
-                  hold_covered: int | None = None) -> dict[str, Any]:
+                  hold_covered: int | None = None, camera: str = "top") -> dict[str, Any]:
     """Run `controller` for `steps` control steps and write the episode as mp4 or GIF.
 
     Starts from the world's current state (it resets the world only if it never was): call
@@ -556,7 +587,7 @@ def rollout_video(world: DiskWorld, controller: Controller, steps: int | None = 
     taken = 0
     held = 0
     with DiskRenderer(world, width, height, episode=episode, trails=trails, caption=caption,
-                      title=title) as renderer:
+                      title=title, camera=camera) as renderer:
         writer = _Writer(path, fps)
         try:
             def emit() -> None:
@@ -606,6 +637,22 @@ def rollout_video(world: DiskWorld, controller: Controller, steps: int | None = 
 # --------------------------------------------------------------------------------------------
 
 
+def frame_size(text: str) -> tuple[int, int]:
+    """An argparse type: WxH, each a multiple of 16 between 16 and MAX_FRAME_SIDE."""
+    import argparse
+
+    w, sep, h = text.lower().partition("x")
+    try:
+        return check_frame_size(int(w), int(h)) if sep else check_frame_size(int(""), 0)
+    except ValueError as exc:
+        detail = str(exc) if sep and w.strip().isdigit() and h.strip().isdigit() else (
+            f"must be WIDTHxHEIGHT, e.g. 480x480 (multiples of 16, 16 to {MAX_FRAME_SIDE})")
+        raise argparse.ArgumentTypeError(f"{detail}, got {text!r}") from None
+
+
+frame_size.__name__ = "WxH"
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     from gpg_mujoco.cli import add_layout_arguments, int_at_least, number_above
 
@@ -614,14 +661,18 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     who = parser.add_mutually_exclusive_group()
     who.add_argument("--policy", default=None,
                      help="policy checkpoint, a directory holding policy.pt, or a shipped "
-                          "policy's name")
+                          "policy's name (quadrotors: default the shipped 3-D policy, flown "
+                          "behind ORCA-3D)")
     who.add_argument("--method", choices=METHODS, default=None,
-                     help="baseline controller when no policy is given (default capt)")
+                     help="disks: baseline controller when no policy is given (default capt)")
     parser.add_argument("--n-robots", type=int_at_least(1), default=None,
                         help="override the task's N")
+    parser.add_argument("--text", default=None, metavar="WORD",
+                        help="the word to spell, on a task whose goals are a word "
+                             "(disks/block_to_word, quadrotors/word_w): same spacing of goals")
     parser.add_argument("--seed", type=int_at_least(0), default=0)
-    add_layout_arguments(parser, "your own goals (.npy or .csv, N x 2): N robots on the task's "
-                                 "dynamics, starting in a block below them, for a horizon "
+    add_layout_arguments(parser, "disks: your own goals (.npy or .csv, N x 2): N robots on the "
+                                 "task's dynamics, starting in a block below them, for a horizon "
                                  "scaled to the layout (as evaluate --goals)")
     parser.add_argument("--steps", type=int_at_least(0), default=None,
                         help="control steps (default: the task's episode length)")
@@ -632,11 +683,51 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="output .mp4 or .gif (default videos/<task, or the --goals file's "
                              "name>_<method>.mp4)")
     parser.add_argument("--still", default=None, help="also save the last frame (.png)")
-    parser.add_argument("--width", type=int, default=480, help="multiple of 16")
-    parser.add_argument("--height", type=int, default=480, help="multiple of 16")
-    parser.add_argument("--trails", action="store_true", help="draw robot trails")
+    parser.add_argument("--size", type=frame_size, default=(480, 480), metavar="WxH",
+                        help="frame size, multiples of 16 (default 480x480)")
+    parser.add_argument("--camera", choices=CAMERAS, default=None,
+                        help="quadrotors: orbit (default; swings within 35 deg of a planar "
+                             "formation's face), front, top or follow (tracks the fleet); "
+                             "disks: top (default) or follow")
+    parser.add_argument("--trails", action="store_true", help="disks: draw robot trails")
     parser.add_argument("--no-caption", action="store_true")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
+
+
+def text_goals(domain: str, task: str, text: str, n_robots: int | None = None
+               ) -> dict[str, Any]:
+    """The `goals` override that spells `text` on a word task, at the task's own spacing
+    of goals (so a longer word is drawn larger, not denser); ValueError naming --text."""
+    from gpg_mujoco.sim.formations import FormationSpec, sample_formation
+    from gpg_mujoco.tasks import any_task_config, domain_tasks, sensing_world
+
+    tables = domain_tasks(domain)
+    goals = tables.get(task, {}).get("goals")
+    if not isinstance(goals, dict) or goals.get("name") != "text":
+        words = [f"{domain}/{t}" for t, table in tables.items()
+                 if isinstance(table.get("goals"), dict) and table["goals"].get("name") == "text"]
+        what = goals.get("name") if isinstance(goals, dict) else "its own"
+        raise ValueError(f"--text needs a task whose goals spell a word ({', '.join(words)}); "
+                         f"{domain}/{task} has {what} goals")
+    own = sensing_world(any_task_config(f"{domain}/{task}"))
+    wc = own if n_robots is None else own.replace(n_robots=n_robots)
+
+    def draw(spec: dict[str, Any], n: int) -> np.ndarray:
+        flat = {k: v for k, v in spec.items() if k != "center"}   # the shape, not its place
+        return sample_formation(FormationSpec.from_dict(flat), n, rng=np.random.default_rng(0),
+                                min_separation=wc.goal_separation,
+                                default_scale=wc.default_scale)
+
+    spec = {**goals, "text": text}
+    try:
+        if "spacing" not in goals and "height" not in goals:   # sized by scale: keep spacing
+            pts = draw(goals, own.n_robots)
+            spec = {k: v for k, v in spec.items() if k != "scale"}
+            spec["spacing"] = float(cKDTree(pts).query(pts, k=2)[0][:, 1].min())
+        draw(spec, wc.n_robots)
+    except ValueError as exc:
+        raise ValueError(f"--text {text!r}: {exc}") from None
+    return spec
 
 
 def _split_task(task: str) -> tuple[str, str]:
@@ -663,30 +754,75 @@ def check_output_path(path: str | os.PathLike[str], option: str) -> None:
                          f"({e.strerror or e})") from None
 
 
-def run(args: argparse.Namespace) -> int:
-    from gpg_mujoco.cli import OwnLayout
-    from gpg_mujoco.tasks import task_config
-
-    domain, name = _split_task(args.task)
-    if domain == "quadrotors":  # another camera, world and controller: demo.py flies them
-        raise ValueError(f"--task {args.task}: render draws disks tasks only (see gpg-mujoco "
-                         f"list); make quadrotor videos with `gpg-mujoco demo --tasks "
-                         f"{args.task}` (the shipped 3-D policy behind ORCA-3D)")
-    if domain != "disks":
-        raise ValueError(f"--task {args.task}: unknown domain {domain!r}; render draws disks "
-                         f"tasks (see gpg-mujoco list)")
+def _check_outputs(args: argparse.Namespace) -> None:
     if args.out is not None and Path(args.out).suffix.lower() not in (".mp4", ".gif"):
         raise ValueError(f"--out must end in .mp4 or .gif, got {args.out}")
     for option, path in (("--out", args.out), ("--still", args.still)):
         if path is not None:
             check_output_path(path, option)
-    overrides = {} if args.n_robots is None else {"n_robots": args.n_robots}
+
+
+def _report(info: dict[str, Any], outcome: str) -> None:
+    print(f"wrote {info['path']}: {info['frames']} frames {info['width']}x{info['height']} "
+          f"@ {info['fps']:.1f} fps, {info['steps']} steps, coverage "
+          f"{100 * info['coverage']:.1f}%, {outcome}, {info['ms_per_frame']:.0f} ms/frame")
+    if info["still"]:
+        print(f"wrote {info['still']}")
+
+
+def run(args: argparse.Namespace) -> int:
+    domain, name = _split_task(args.task)
+    if domain not in ("disks", "quadrotors"):
+        raise ValueError(f"--task {args.task}: unknown domain {domain!r}; render draws disks "
+                         f"and quadrotors tasks (see gpg-mujoco list)")
+    if args.text is not None and args.goals is not None:
+        raise ValueError("--text and --goals both set the goals; give one")
+    _check_outputs(args)
+    if domain == "quadrotors":
+        return _run_quadrotors(args, name)
+    return _run_disks(args, name)
+
+
+def _run_quadrotors(args: argparse.Namespace, name: str) -> int:
+    from gpg_mujoco.quadrotor.render import render_task
+
+    for option, given in (("--method", args.method), ("--goals", args.goals),
+                          ("--starts", args.starts), ("--trails", args.trails or None)):
+        if given is not None:
+            raise ValueError(f"{option}: quadrotor tasks fly a policy (--policy, default the "
+                             f"shipped 3-D one) behind ORCA-3D on the task's goals; {option} is "
+                             f"for disks tasks")
+    width, height = args.size
+    goals = None if args.text is None else text_goals("quadrotors", name, args.text,
+                                                       args.n_robots)
+    label = "gpg" if args.policy is None else Path(args.policy).stem
+    out = args.out or f"videos/quadrotors_{name}_{label}.mp4"
+    info = render_task(name, out, policy=args.policy, n_robots=args.n_robots, goals=goals,
+                       seed=args.seed, steps=args.steps, stride=args.stride, fps=args.fps,
+                       width=width, height=height, camera=args.camera or "orbit",
+                       caption=not args.no_caption, still_path=args.still,
+                       progress=not args.quiet)
+    _report(info, f"{info['crashed']} crashed")
+    return 0
+
+
+def _run_disks(args: argparse.Namespace, name: str) -> int:
+    from gpg_mujoco.cli import OwnLayout
+    from gpg_mujoco.tasks import task_config
+
+    camera = args.camera or "top"
+    if camera not in DISK_CAMERAS:
+        raise ValueError(f"--camera {camera}: disks tasks are drawn from above; choose "
+                         f"{' or '.join(DISK_CAMERAS)} (orbit and front are for quadrotors)")
+    overrides: dict[str, Any] = {} if args.n_robots is None else {"n_robots": args.n_robots}
+    if args.text is not None:
+        overrides["goals"] = text_goals("disks", name, args.text, args.n_robots)
     if args.policy is not None:  # the task must sense what the policy was trained on
         from gpg_mujoco.gpg.policy import load_policy
         from gpg_mujoco.tasks import sensing_of
 
         overrides.update(sensing_of(load_policy(resolve_policy_path(args.policy))[1]["metadata"]))
-    config = task_config(domain, name, **overrides)
+    config = task_config("disks", name, **overrides)
     own = OwnLayout.read(args.goals, args.starts)
     layouts: dict[str, Any] = {}
     if own is not None:
@@ -700,17 +836,13 @@ def run(args: argparse.Namespace) -> int:
     else:
         label = args.method or "capt"
         controller = method_controller(world, label)
-    where = f"{domain}/{name}" if own is None else f"{own.name} ({domain}/{name})"
+    where = f"disks/{name}" if own is None else f"{own.name} (disks/{name})"
     out = args.out or f"videos/{name if own is None else own.name}_{label}.mp4"
+    width, height = args.size
     info = rollout_video(world, controller, steps=args.steps, out_path=out, fps=args.fps,
-                         stride=args.stride, width=args.width, height=args.height,
+                         stride=args.stride, width=width, height=height,
                          trails=args.trails, progress=not args.quiet,
                          title=f"{where}  [{label}]", caption=not args.no_caption,
-                         still_path=args.still)
-    print(f"wrote {info['path']}: {info['frames']} frames {info['width']}x{info['height']} "
-          f"@ {info['fps']:.1f} fps, {info['steps']} steps, coverage "
-          f"{100 * info['coverage']:.1f}%, {info['collisions']} collisions, "
-          f"{info['ms_per_frame']:.0f} ms/frame")
-    if info["still"]:
-        print(f"wrote {info['still']}")
+                         still_path=args.still, camera=camera)
+    _report(info, f"{info['collisions']} collisions")
     return 0

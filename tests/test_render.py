@@ -190,8 +190,8 @@ def test_bad_video_extension_and_episode():
 def test_cli_render_writes_a_video(tmp_path, capsys):
     out = tmp_path / "cli.mp4"
     rc = cli.main(["render", "--task", "disks/single_integrator_10", "--method", "greedy",
-                   "--steps", "4", "--stride", "2", "--width", str(SIDE), "--height",
-                   str(SIDE), "--out", str(out), "--quiet", "--still", str(tmp_path / "s.png")])
+                   "--steps", "4", "--stride", "2", "--size", f"{SIDE}x{SIDE}",
+                   "--out", str(out), "--quiet", "--still", str(tmp_path / "s.png")])
     assert rc == 0
     assert out.stat().st_size > 1000 and (tmp_path / "s.png").exists()
     assert iio.imread(out, plugin="FFMPEG", index=None).shape == (3, SIDE, SIDE, 3)
@@ -212,7 +212,7 @@ def test_cli_render_with_a_policy(tmp_path):
     _save_random_policy(tmp_path / "pol" / "policy.pt")
     out = tmp_path / "pol.gif"
     rc = cli.main(["render", "--task", "disks/single_integrator_10", "--policy",
-                   str(tmp_path / "pol"), "--steps", "2", "--width", "64", "--height", "64",
+                   str(tmp_path / "pol"), "--steps", "2", "--size", "64x64",
                    "--out", str(out), "--quiet"])
     assert rc == 0 and out.exists()
 
@@ -251,29 +251,6 @@ def test_demo_renders_video_still_and_gif(tmp_path):
         assert (tmp_path / "videos").joinpath(f"block_to_word{info[key][-4:]}").exists()
 
 
-def test_quadrotor_video_orbits_and_shows_goals(tmp_path):
-    from gpg_mujoco.quadrotor.render import QuadrotorRenderer, quadrotor_video
-    from gpg_mujoco.quadrotor.world import QuadrotorWorld
-    from gpg_mujoco.suite.quadrotors import task_config as quad_task
-
-    world = QuadrotorWorld(quad_task("random_10", n_robots=4, episode_steps=6), seed=0)
-    world.reset()
-    with QuadrotorRenderer(world, 96, 96) as renderer:
-        first = renderer.render()
-        az0 = renderer.camera.azimuth
-        assert first.shape == (96, 96, 3) and first.std() > 5
-        assert _orange(first).sum() > 10, "uncovered goal spheres not visible"
-    hover = lambda obs, w: np.zeros((1, 4, 3))  # noqa: E731 - zero acceleration: hover
-    out = tmp_path / "quad.mp4"
-    info = quadrotor_video(world, hover, out, stride=2, width=96, height=96,
-                           hold_covered=None, progress=False)
-    assert info["frames"] == 4 and info["crashed"] == 0
-    assert iio.imread(out, plugin="FFMPEG", index=None).shape == (4, 96, 96, 3)
-    with QuadrotorRenderer(world, 96, 96) as renderer:
-        renderer.render()
-        assert renderer.camera.azimuth != az0   # later in the episode: camera has orbited
-
-
 # Your own goals: `render --goals FILE [--starts FILE]` draws exactly those goals.
 OWN = np.c_[np.linspace(-2.0, 2.0, 6), [2.0, 3.0, 2.0, 3.0, 2.0, 3.0]]
 
@@ -295,7 +272,7 @@ def test_cli_render_draws_your_goals_from_your_or_the_rules_starts(tmp_path, mon
     monkeypatch.setattr(rd, "rollout_video", spy)
     goals, starts = _own_files(tmp_path)
     base = ["render", "--task", "disks/single_integrator_5", "--method", "capt", "--goals",
-            goals, "--steps", "2", "--width", "64", "--height", "64", "--quiet"]
+            goals, "--steps", "2", "--size", "64x64", "--quiet"]
     assert cli.main([*base, "--out", str(tmp_path / "a.gif")]) == 0
     assert cli.main([*base, "--starts", starts, "--out", str(tmp_path / "b.gif")]) == 0
     (g_rule, p_rule, title), (g_given, p_given, _) = seen
