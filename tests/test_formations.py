@@ -231,9 +231,35 @@ def test_random_shapes_are_new_every_draw_and_hold_any_spacing(seed: int) -> Non
     ("curve", {"roughness": 0.9}, "roughness"), ("curve", {"modes": 0}, "modes"),
     ("curve", {"closed": "yes"}, "closed"), ("polygon", {"sides": 2}, "sides"),
     ("polygon", {"irregularity": -0.1}, "irregularity"),
+    ("clusters", {"spacing": 0.5, "max_spacing": 0.3}, "max_spacing"),
+    ("text", {"letters": 0}, "letters"), ("text", {"letters": 3, "text": "AB"}, "letters"),
 ])
 def test_bad_random_shape_parameters_name_themselves(name: str, params: dict, key: str) -> None:
     assert key in timed_error(name, 20, **params)
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_random_words_are_new_every_draw(seed: int) -> None:
+    """`letters` draws a word per layout: the same seed gives the same word, another seed
+    (almost surely) another, and the word keeps the spacing."""
+    a = sample("text", 120, seed=seed, letters=4, spacing=SEP)
+    np.testing.assert_array_equal(a, sample("text", 120, seed=seed, letters=4, spacing=SEP))
+    assert closest(a) == pytest.approx(SEP, rel=1e-6)
+    assert not np.allclose(a, sample("text", 120, seed=seed + 10, letters=4, spacing=SEP))
+
+
+def test_mixed_clusters_hold_tight_and_loose_groups() -> None:
+    """With max_spacing each cluster gets its own spacing in [spacing, max_spacing]: tight and
+    loose groups in one layout, none closer than `spacing`."""
+    p = sample("clusters", 120, seed=1, scale=40.0, n_clusters=6, spacing=SEP,
+               max_spacing=3 * SEP)
+    groups = p.reshape(6, 20, 2)  # clusters are laid out one after the other
+    inner = np.array([closest(g) for g in groups])
+    assert np.all(inner >= SEP * (1 - 1e-9)) and np.all(inner <= 3 * SEP * (1 + 1e-9))
+    assert inner.max() > 1.5 * inner.min()
+    assert closest(p) >= SEP * (1 - 1e-9)
+    plain = sample("clusters", 120, seed=1, scale=40.0, n_clusters=6, spacing=SEP)
+    assert np.ptp([closest(g) for g in plain.reshape(6, 20, 2)]) < 1e-9  # one spacing
 
 
 def test_line_message_names_the_length() -> None:

@@ -40,13 +40,14 @@ def test_your_goals_run_as_a_formation_at_their_own_n(tmp_path):
         assert cell["record"][key] == api[key]
 
 
-def test_random_shapes_are_five_unseen_formations_new_every_seed(tmp_path):
+def test_random_shapes_are_seven_unseen_formations_new_every_seed(tmp_path):
     out = tmp_path / "shapes"
     assert cli.main(["transfer", "--formations", "random_shapes", "--sizes", "12", "--out",
                      str(out), "--methods", "capt", "--seeds", "2", "--crossings", "1",
                      "--no-progress"]) == 0
     rows = json.loads((out / "transfer.json").read_text())["rows"]
     assert [r["formation"] for r in rows] == list(transfer.FAMILIES["random_shapes"])
+    assert len(rows) == 7
     assert all(r["n_robots"] == 12 and r["coverage"] == 1.0 for r in rows)  # CAPT covers all
     base = transfer.base_config("dense_curve", 12, None)
     (a, _), (b, _) = (transfer.layout("dense_curve", 12, seed, base) for seed in (0, 1))

@@ -19,13 +19,15 @@ and the optional `spec.params`:
             max(min_separation, scale / sqrt(n)), i.e. about a scale x scale block), cols.
 - clusters: cluster centres are uniform in a square of side scale; each cluster is a
             sunflower (phyllotaxis) disk. params: n_clusters (default max(1, n // 10)),
-            spacing (closest pair inside a cluster, default min_separation). Clusters are
-            kept 2 * spacing apart (edge to edge).
+            spacing (closest pair inside a cluster, default min_separation), max_spacing
+            (mixed density: each cluster's spacing uniform in [spacing, max_spacing], drawn
+            per layout). Clusters are kept 2 * spacing apart (edge to edge).
 - text:     the word drawn with `gpg_mujoco.sim.font`, fitted into a square of side scale (its
             width is scale, or its cap height if it is taller than wide). params: text
             (default "GPG"; A-Z, 0-9, space, '-', '.', '!'; lower case is drawn as capitals),
             height (cap height; overrides scale), spacing (closest pair of points; sets the
-            size), letter_spacing (gap between glyphs in em, default 0.25).
+            size), letter_spacing (gap between glyphs in em, default 0.25), letters (instead
+            of text: a random word of that many letters A-Z, 1-12, a new one per draw).
 - curve:    width of a random smooth curve drawn from the generator, a new one per draw: a
             closed star-shaped loop r(t) = 1 + sum_k a_k cos(k t + phi_k), or with
             closed = false an open arc of it (three quarters of the loop). params: closed
@@ -46,6 +48,7 @@ a task can ask for "robots 0.5 m apart in a line" for any N. Points are centred 
 from __future__ import annotations
 
 import math
+import string
 from functools import lru_cache
 from typing import Any
 
@@ -76,8 +79,8 @@ _PARAMS: dict[str, frozenset[str]] = {
     "line": frozenset({"angle", "spacing"}),
     "circle": frozenset({"radius", "spacing", "phase"}),
     "grid": frozenset({"spacing", "cols"}),
-    "clusters": frozenset({"n_clusters", "spacing"}),
-    "text": frozenset({"text", "height", "spacing", "letter_spacing"}),
+    "clusters": frozenset({"n_clusters", "spacing", "max_spacing"}),
+    "text": frozenset({"text", "letters", "height", "spacing", "letter_spacing"}),
     "cube": frozenset({"spacing"}),
     "curve": frozenset({"closed", "modes", "roughness", "spacing"}),
     "polygon": frozenset({"sides", "irregularity", "spacing"}),
@@ -271,12 +274,19 @@ def _clusters(n: int, scale: float, params: dict[str, Any], rng: np.random.Gener
     spacing = _spacing(params, sep)
     if spacing is None:
         spacing = sep if sep > 0 else 0.25 * scale / math.sqrt(n)
+    # Mixed density: each cluster's spacing drawn uniformly in [spacing, max_spacing], so one
+    # layout holds tight and loose groups.
+    widest = _number(params, "max_spacing", spacing)
+    if widest < spacing:
+        raise ConfigError(f"formation parameter max_spacing must be >= spacing = {spacing:g}, "
+                          f"got {widest:g}")
     sizes = [n // k + (c < n % k) for c in range(k)]
-    disks: dict[int, np.ndarray] = {}
-    for m in set(sizes):
+    spacings = rng.uniform(spacing, widest, k) if widest > spacing else np.full(k, spacing)
+    disks: list[np.ndarray] = []
+    for m, gap_c in zip(sizes, spacings, strict=True):
         unit, d1 = _unit_sunflower(m)
-        disks[m] = np.zeros((1, 2)) if m == 1 else unit * (spacing / d1 * (1 + _TOL))
-    radius = max(float(np.linalg.norm(d, axis=1).max()) for d in disks.values())
+        disks.append(np.zeros((1, 2)) if m == 1 else unit * (gap_c / d1 * (1 + _TOL)))
+    radius = max(float(np.linalg.norm(d, axis=1).max()) for d in disks)
     gap = 2 * radius + 2 * spacing  # centre-to-centre distance of two clusters
     fraction = k * math.pi / 4 * gap**2 / scale**2
     centres = None if fraction > MAX_RANDOM_PACKING else _dart_throw(k, scale, gap, rng)
@@ -286,7 +296,7 @@ def _clusters(n: int, scale: float, params: dict[str, Any], rng: np.random.Gener
             f"clusters formation: {k} clusters of radius {radius:.3g} (spacing {spacing:g}) "
             f"do not fit {gap:.3g} apart in a square of side scale={scale:g}; need scale >= "
             f"{_fmt(scale_min)}, or fewer n_clusters, or a smaller spacing")
-    return np.concatenate([centres[c] + disks[m] for c, m in enumerate(sizes)])
+    return np.concatenate([centres[c] + disk for c, disk in enumerate(disks)])
 
 
 def _linear_size(kind: str, unit_points: np.ndarray, n: int, sep: float,
@@ -315,7 +325,14 @@ def _linear_size(kind: str, unit_points: np.ndarray, n: int, sep: float,
 
 def _text(n: int, scale: float, params: dict[str, Any], rng: np.random.Generator,
           sep: float) -> np.ndarray:
-    text = params.get("text", "GPG")
+    if "letters" in params:  # a random word per seed: letters drawn uniformly from A-Z
+        if "text" in params:
+            raise ConfigError("formation parameters text and letters are exclusive: give a "
+                              "text, or a number of random letters")
+        count = _integer(params, "letters", 4, 1, 12)
+        text = "".join(rng.choice(list(string.ascii_uppercase), count))
+    else:
+        text = params.get("text", "GPG")
     letter_spacing = _number(params, "letter_spacing", LETTER_SPACING, positive=False)
     strokes = text_strokes(text, 1.0, letter_spacing)
     allpts = np.concatenate(strokes)

@@ -57,11 +57,17 @@ FORMATIONS: dict[str, tuple[str, dict[str, Any]]] = {
     "polygon": ("block_to_grid", {"name": "polygon", "spacing": 0.6}),
     "dense_curve": ("block_to_grid", {"name": "curve", "spacing": 0.25}),
     "dense_polygon": ("block_to_grid", {"name": "polygon", "spacing": 0.25}),
+    # A random four-letter word per seed, and clusters whose spacings range from 2.5 robot
+    # radii to the suite's 0.6 m within one layout.
+    "random_text": ("block_to_word", {"name": "text", "letters": 4, "spacing": 0.4}),
+    "mixed_clusters": ("block_to_clusters", {"name": "clusters", "spacing": 0.25,
+                                             "max_spacing": 0.6}),
 }
 # What `transfer` runs by default: the suite's own formations (the shipped tables).
 DEFAULT_FORMATIONS = ("random", "circle", "grid", "word", "clusters")
 # Names that stand for several formations on the command line.
-FAMILIES = {"random_shapes": ("curve", "open_curve", "polygon", "dense_curve", "dense_polygon")}
+FAMILIES = {"random_shapes": ("curve", "open_curve", "polygon", "dense_curve", "dense_polygon",
+                              "random_text", "mixed_clusters")}
 SIZES = (10, 30, 100, 300, 1000)
 # Your own layout's physics: the block formations' (all formation tasks share the dynamics;
 # sensing comes from the policy either way).
@@ -303,6 +309,11 @@ def _or_dash(x: float) -> str:
     return "-" if math.isnan(x) else f"{x:.3f}"
 
 
+def _seconds(x: float) -> str:
+    """A time to 95 % coverage; 'never' where no seed of the cell got there (NaN)."""
+    return "never" if math.isnan(x) else f"{x:.1f}"
+
+
 def write_outputs(rows: list[dict[str, Any]], out: Path) -> None:
     """Markdown table and the coverage-vs-N plot."""
     import matplotlib
@@ -318,7 +329,7 @@ def write_outputs(rows: list[dict[str, Any]], out: Path) -> None:
         lines.append(f"| {r['formation']} | {r['n_robots']} | {r['method']} | "
                      f"{r['coverage']:.3f} / {r['coverage_min']:.3f} | "
                      f"{r.get('coverage_2x', math.nan):.3f} | {r['success']:.2f} | "
-                     f"{r['time_to_95']:.1f} | {r['collisions_per_robot']:.3f} | "
+                     f"{_seconds(r['time_to_95'])} | {r['collisions_per_robot']:.3f} | "
                      f"{_or_dash(r.get('pairs_per_robot', math.nan))} | "
                      f"{r.get('robots_touched', math.nan):.3f} | "
                      f"{_or_dash(r.get('vo_share', math.nan))} |")
