@@ -150,7 +150,6 @@ class QuadrotorRenderer:
         lo, hi = pts.min(0), pts.max(0)
         self.centre = (lo + hi) / 2
         self.radius = max(float(np.linalg.norm(hi - lo)) / 2, 1.0)
-        self._points = pts
         self.face_azimuth, self.planar = self._face(goals)
         self.elevation = -89.9 if self.camera_mode == "top" else {
             "vertical": -8.0 if self.camera_mode == "front" else -12.0,
@@ -178,9 +177,9 @@ class QuadrotorRenderer:
         self.camera.elevation = self.elevation
         self.camera.azimuth = self.azimuth_at(0.0)
         self._follow = None
-        self._light(m, ppm)
+        self._light(m)
 
-    def _light(self, m: mujoco.MjModel, ppm: float) -> None:
+    def _light(self, m: mujoco.MjModel) -> None:
         """A high sun slightly behind the camera's side, its shadow box fitted to the scene."""
         m.vis.global_.offwidth = max(m.vis.global_.offwidth, self.width)
         m.vis.global_.offheight = max(m.vis.global_.offheight, self.height)
@@ -211,7 +210,6 @@ class QuadrotorRenderer:
             m.light_specular[0] = 0.1
             m.vis.map.shadowclip = 1.3 * self.radius / extent
             m.vis.quality.shadowsize = 2048
-        del ppm
 
     @staticmethod
     def _face(goals: np.ndarray) -> tuple[float, str | None]:
