@@ -433,3 +433,24 @@ def test_vertical_drawing_stands_in_the_xz_plane():
     with pytest.raises(ConfigError, match="vertical"):
         sample_formation(spec, 20, rng=np.random.default_rng(0), min_separation=0.3,
                          default_scale=4.0, dim=2)
+
+
+def test_unseen_tasks_draw_a_new_shape_per_episode_clear_of_the_starts() -> None:
+    """The task table's unseen formations: every episode another shape, the start block clear
+    of the goals (1 m or more) and inside the arena's walls, at the default N."""
+    from gpg_mujoco import suite
+    from gpg_mujoco.sim.world import DiskWorld
+    from gpg_mujoco.tasks import task_config
+
+    assert {t for _, t in suite.UNSEEN} == {"block_to_curve", "block_to_polygon",
+                                            "block_to_random_word", "block_to_mixed_clusters"}
+    for _, name in suite.UNSEEN:
+        cfg = task_config("disks", name)
+        world = DiskWorld(cfg, batch_size=4, seed=0)
+        world.reset()
+        goals, starts = world.goals, world.positions
+        assert not np.allclose(goals[0], goals[1])
+        gap = np.linalg.norm(starts[:, :, None] - goals[:, None], axis=-1).min()
+        assert gap > 1.0, name
+        half = cfg.arena / 2 - cfg.robot_radius
+        assert np.abs(np.concatenate([goals, starts])).max() < half, name

@@ -29,6 +29,7 @@ def _tagged(tag: str) -> tuple[tuple[str, str], ...]:
 BENCHMARKING = _tagged("benchmarking")
 PAPER = _tagged("paper")
 FORMATIONS = _tagged("formation")
+UNSEEN = _tagged("unseen")  # a new goal shape per episode: layouts no policy was tuned on
 
 TASKS_BY_DOMAIN: dict[str, tuple[str, ...]] = {
     name: tuple(module.SUITE) for name, module in _DOMAINS.items()}
