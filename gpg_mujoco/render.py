@@ -307,7 +307,7 @@ class DiskRenderer:
         """camera "follow": ease the view towards the robots alone (markers keep their size)."""
         start = self._follow_size
         centre, distance = self._view(self.world.positions[e], min_size=0.25 * start)
-        ease = 0.3
+        ease = 0.5
         self.camera.lookat[:] += ease * (centre - np.asarray(self.camera.lookat))
         self.camera.distance += ease * (distance - self.camera.distance)
 
