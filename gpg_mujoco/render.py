@@ -718,7 +718,7 @@ def text_goals(domain: str, task: str, text: str, n_robots: int | None = None
                                 min_separation=wc.goal_separation,
                                 default_scale=wc.default_scale)
 
-    spec = {**goals, "text": text}
+    spec = {**{k: v for k, v in goals.items() if k != "letters"}, "text": text}
     try:
         if "spacing" not in goals and "height" not in goals:   # sized by scale: keep spacing
             pts = draw(goals, own.n_robots)

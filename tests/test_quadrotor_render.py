@@ -162,6 +162,8 @@ def test_text_spells_the_word_at_the_tasks_spacing():
     goals = world.goals[0]
     assert np.ptp(goals[:, 1]) < 1e-9                       # still in the vertical plane
     assert rd.text_goals("disks", "block_to_word", "AB")["text"] == "AB"
+    words = rd.text_goals("disks", "block_to_random_word", "AB")   # a word, not random letters
+    assert words["text"] == "AB" and "letters" not in words
 
 
 def test_disks_follow_camera_moves_with_the_robots():
