@@ -642,12 +642,14 @@ def frame_size(text: str) -> tuple[int, int]:
     import argparse
 
     w, sep, h = text.lower().partition("x")
+    if not (sep and w.strip().isdigit() and h.strip().isdigit()):
+        raise argparse.ArgumentTypeError(
+            f"must be WIDTHxHEIGHT, e.g. 480x480 (multiples of 16, 16 to {MAX_FRAME_SIDE}), "
+            f"got {text!r}")
     try:
-        return check_frame_size(int(w), int(h)) if sep else check_frame_size(int(""), 0)
+        return check_frame_size(int(w), int(h))
     except ValueError as exc:
-        detail = str(exc) if sep and w.strip().isdigit() and h.strip().isdigit() else (
-            f"must be WIDTHxHEIGHT, e.g. 480x480 (multiples of 16, 16 to {MAX_FRAME_SIDE})")
-        raise argparse.ArgumentTypeError(f"{detail}, got {text!r}") from None
+        raise argparse.ArgumentTypeError(str(exc)) from None
 
 
 frame_size.__name__ = "WxH"
