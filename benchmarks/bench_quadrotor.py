@@ -2,15 +2,23 @@
 
     nice -n 10 .venv/bin/python benchmarks/bench_quadrotor.py [--out results/bench_quadrotor.json]
                                                               [--quick] [--no-speed]
+                                                              [--tracking-only]
                                                               [--transfer [--policy CKPT]]
                                                               [--safety [orca]]
 
-Speed: physics steps/s (and robot-steps/s) of one arena of N quadrotors, for both inner loops:
-"wrench" (numpy SO(3) loop -> xfrc_applied, one mj_step per physics step) and "orientation"
-(thrust motor + native orientation servo, mj_step(nstep) with no Python per step). Measured
-over the scripted take-off (contacts, crash checks and all) and, for the default loop, over
-policy control steps (observation, reward included). Tracking: step responses from hover and
-RMS error against random piecewise-constant 10 Hz commands.
+Speed: physics steps/s (and robot-steps/s) of one arena of N quadrotors, for the inner loops:
+"wrench" (numpy rotor-level loop -> xfrc_applied, one mj_step per physics step), "rotors"
+(the same loop writing MuJoCo rotor actuators) and "orientation" (lumped thrust motor +
+native orientation servo, mj_step(nstep) with no Python per step). Measured over the scripted
+take-off (contacts, crash checks and all) and over policy control steps (observation, reward
+included).
+
+Tracking, per preset: the RMS error of the mean acceleration over each 10 Hz control period
+against random piecewise-constant commands (analysis.tracking_error, seeds 0-3, each 60
+periods), as a share of the command RMS, for the shipped inner loop and with each remedy
+switched off or replaced (the table says which); and the 2 m/s^2 step responses from hover
+(rise, settling, overshoot at the physics rate, and the mean acceleration over the first
+100 ms, what a 10 Hz policy sees of a step).
 
 --transfer: swarm episodes on quadrotors/cube and quadrotors/word_w (N = --swarm, --seeds
 seeds) flown by a policy checkpoint trained on the 3-D point-mass world (--policy; loaded with
@@ -132,6 +140,8 @@ def main() -> None:
     ap.add_argument("--out", default="results/bench_quadrotor.json")
     ap.add_argument("--quick", action="store_true", help="N = 10, 100 only")
     ap.add_argument("--no-speed", action="store_true", help="skip speed and tracking")
+    ap.add_argument("--tracking-only", action="store_true",
+                    help="only the tracking table and step responses")
     ap.add_argument("--transfer", action="store_true", help="swarm episodes (see above)")
     ap.add_argument("--policy", default=None, help="checkpoint for --transfer")
     ap.add_argument("--swarm", type=int, default=50, help="robots for --transfer")
@@ -144,8 +154,11 @@ def main() -> None:
     args = ap.parse_args()
     result: dict = {"mujoco": mujoco.__version__,
                     "machine": platform.processor() or platform.machine()}
-    if not args.no_speed:
+    if args.tracking_only:
+        result.update(tracking_table())
+    elif not args.no_speed:
         result.update(benchmark(args.quick))
+        result.update(tracking_table())
     if args.transfer:
         result["transfer"] = transfer(args.policy, args.swarm, args.seeds,
                                       safety=args.safety, steps=args.steps,
@@ -156,14 +169,64 @@ def main() -> None:
     print(f"wrote {out}")
 
 
+# Rows of the tracking table: (label, actuation, config overrides).
+TRACKING_VARIANTS = (
+    ("shipped (rotor-level, numpy wrench)", "wrench", {}),
+    ("MuJoCo rotor actuators", "rotors", {}),
+    ("no velocity feedback", "wrench", {"velocity_feedback": False}),
+    ("no rotor-lag compensation", "wrench", {"rotor_lag_compensation": False}),
+    ("+ acceleration lead 20 ms", "wrench", {"acceleration_lead": 0.02}),
+    ("ideal rotors (rotor_tau 0)", "wrench", {"rotor_tau": 0.0}),
+    ("slow rotors (rotor_tau 0.145 s)", "wrench", {"rotor_tau": 0.145}),
+    ("lumped thrust + orientation servo", "orientation", {}),
+)
+TRACKING_SEEDS = (0, 1, 2, 3)
+
+
+def tracking_table(presets: tuple[str, ...] = ("crazyflie", "airsim")) -> dict:
+    """The tracking table and step responses per preset (printed as they come)."""
+    rows, steps = [], []
+    for preset in presets:
+        print(f"tracking, {preset}: RMS error / command RMS over 10 Hz random commands, "
+              f"seeds {list(TRACKING_SEEDS)}", flush=True)
+        for label, act, extra in TRACKING_VARIANTS:
+            runs = [tracking_error(preset, act, seed=s, **extra) for s in TRACKING_SEEDS]
+            ratio = [r["rms_error"] / r["rms_command"] for r in runs]
+            row = {"preset": preset, "variant": label, "actuation": act, "overrides": extra,
+                   "rms_error": float(np.mean([r["rms_error"] for r in runs])),
+                   "rms_command": float(np.mean([r["rms_command"] for r in runs])),
+                   "ratio_mean": float(np.mean(ratio)), "ratio_max": float(np.max(ratio)),
+                   "rms_error_per_axis": np.mean([r["rms_error_per_axis"] for r in runs],
+                                                 axis=0).tolist(),
+                   "crashed": any(r["crashed"] for r in runs)}
+            rows.append(row)
+            ax = row["rms_error_per_axis"]
+            print(f"  {label:36s} {row['rms_error']:.3f} / {row['rms_command']:.3f} m/s^2 = "
+                  f"{100 * row['ratio_mean']:5.1f} % (max {100 * row['ratio_max']:5.1f} %), "
+                  f"axes x y z {ax[0]:.2f} {ax[1]:.2f} {ax[2]:.2f}"
+                  + ("  CRASHED" if row["crashed"] else ""), flush=True)
+        for a in ((2.0, 0.0, 0.0), (0.0, 2.0, 0.0), (0.0, 0.0, 2.0)):
+            r = step_response(preset, "wrench", accel=a, duration=1.0)
+            r = {k: v for k, v in r.items() if k not in ("time_s", "accel_along_command")}
+            steps.append(r)
+            first = r["first_period_mean_accel"]
+            print(f"  step {r['axis']} 2 m/s^2: first 100 ms mean {first:.2f} m/s^2, rise "
+                  f"{1e3 * r['rise_time_s']:.0f} ms, settle(5%) "
+                  f"{1e3 * r['settling_time_s']:.0f} ms, overshoot {100 * r['overshoot_rel']:.0f}"
+                  f" %, steady error {100 * r['steady_state_error_rel']:.2g} %", flush=True)
+    return {"tracking_table": rows, "step_response": steps}
+
+
 def benchmark(quick: bool) -> dict:
     sizes = (10, 100) if quick else (10, 100, 1000)
     runs = []
     for n in sizes:
-        for act in ("wrench", "orientation"):
+        for act in ("wrench", "rotors", "orientation"):
             big = n >= 1000
             takeoff = (0.4 if act == "orientation" else 3.0) if big else 15.0
             ctrl = 0 if (big and act == "orientation") else (4 if big else 20)
+            if act == "rotors" and big:     # MuJoCo site actuators: O(N nv) a step, as above
+                takeoff, ctrl = 0.4, 0
             r = speed(n, act, takeoff, ctrl)
             runs.append(r)
             print(f"N={n:5d} {act:11s} take-off {r['takeoff_steps_per_s']:8.0f} steps/s"
@@ -171,25 +234,7 @@ def benchmark(quick: bool) -> dict:
                      f"({r['robot_steps_per_s'] / 1e3:.0f} k robot-steps/s, "
                      f"{r['control_steps_per_s']:.1f} control steps/s)" if ctrl else ""),
                   flush=True)
-    responses = []
-    for preset in ("crazyflie", "airsim"):
-        for act in ("wrench", "orientation"):
-            for a in ((2.0, 0.0, 0.0), (0.0, 2.0, 0.0), (0.0, 0.0, 2.0)):
-                r = step_response(preset, act, accel=a)
-                responses.append(r)
-                print(f"step {preset:9s} {act:11s} a={a}: rise {r['rise_time_s']:.3f} s, "
-                      f"settle(5%) {r['settling_time_s']:.3f} s, steady error "
-                      f"{100 * r['steady_state_error_rel']:.2g} %, overshoot "
-                      f"{100 * r['overshoot_rel']:.1f} %")
-    tracking = []
-    for preset in ("crazyflie", "airsim"):
-        for act in ("wrench", "orientation"):
-            r = tracking_error(preset, act)
-            tracking.append(r)
-            print(f"tracking {preset:9s} {act:11s} 10 Hz random commands: RMS error "
-                  f"{r['rms_error']:.3f} m/s^2 (command RMS {r['rms_command']:.3f})")
-    return {"physics_hz": 500, "control_hz": 10, "speed": runs, "step_response": responses,
-            "tracking": tracking}
+    return {"physics_hz": 500, "control_hz": 10, "speed": runs}
 
 
 if __name__ == "__main__":

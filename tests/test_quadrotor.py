@@ -66,13 +66,18 @@ def test_tilt_and_thrust_limits():
 
 
 # Inner loop -------------------------------------------------------------------------------
-@pytest.mark.parametrize("actuation", ["wrench", "orientation"])
+@pytest.mark.parametrize("actuation", ["wrench", "rotors", "orientation"])
 def test_acceleration_step_response_settles(actuation):
-    r = step_response("crazyflie", actuation, accel=(2.0, 0.0, 0.0), duration=1.0)
+    # Without drag, so that the final tilt is exactly the command's. The velocity feedback
+    # overshoots the acceleration on purpose inside the first control period (to make up
+    # its lag); what must not overshoot is the velocity change per control period.
+    r = step_response("crazyflie", actuation, accel=(2.0, 0.0, 0.0), duration=1.0,
+                      aero_drag=False)
     assert r["rise_time_s"] < 0.25
     assert r["settling_time_s"] < 0.4
     assert r["steady_state_error_rel"] < 0.01
-    assert r["overshoot_rel"] < 0.05
+    per_period = np.reshape(r["accel_along_command"], (-1, 50)).mean(axis=1)
+    assert per_period.max() / 2.0 - 1.0 < 0.05
     assert abs(r["altitude_change_m"]) < 0.1
     assert r["final_tilt_deg"] == pytest.approx(math.degrees(math.atan2(2.0, GRAVITY)), abs=0.5)
 
@@ -116,7 +121,7 @@ def test_latency_delays_observations_by_exact_steps():
             assert not np.array_equal(feats, cur)
 
 
-def test_ground_contact_after_takeoff_is_a_crash_and_freezes():
+def test_ground_contact_after_takeoff_is_a_crash_and_stays_down():
     w = _world(3)
     w.reset()
     down = np.zeros((1, 3, 3))
@@ -126,10 +131,11 @@ def test_ground_contact_after_takeoff_is_a_crash_and_freezes():
     assert w.crashed_mask[0].tolist() == [True, False, False]
     assert w.crash_kind[0] == "ground"
     assert r.info["crashes_ground"][0] == 1 and r.info["n_crashed"][0] == 1
-    frozen = w.positions[0, 0].copy()
-    assert frozen[2] < w.world_config.robot_radius + 0.02
-    w.step(np.ones((1, 3, 3)))
-    np.testing.assert_array_equal(w.positions[0, 0], frozen)
+    down_at = w.positions[0, 0].copy()
+    assert down_at[2] < w.world_config.robot_radius + 0.02
+    w.step(np.ones((1, 3, 3)))              # its rotors are off: a command cannot lift it
+    np.testing.assert_allclose(w.positions[0, 0], down_at, atol=1e-3)
+    assert not w.rotor_thrust[0].any()
 
 
 def test_robot_robot_contact_is_a_crash():

@@ -21,12 +21,13 @@ from gpg_mujoco.quadrotor.world import QuadrotorWorld
 
 
 def _single(preset: str, actuation: str, physics_timestep: float, substeps: int,
-            max_accel: float, **extra: Any) -> QuadrotorWorld:
+            max_accel: float, altitude: float = 2.0, **extra: Any) -> QuadrotorWorld:
     cfg = QuadrotorConfig.from_dict({
         "n_robots": 1, "sense_robots": 0, "degree": 0, "sense_goals": 1, "preset": preset,
         "actuation": actuation, "physics_timestep": physics_timestep,
         "control_substeps": substeps, "max_accel": max_accel, "point_mass_drag": False,
-        "takeoff_altitude": 2.0, "takeoff_tolerance": 0.01, **extra})
+        "takeoff_altitude": altitude, "takeoff_tolerance": 0.01, "takeoff_speed": 3.0,
+        **extra})
     world = QuadrotorWorld(cfg)
     world.reset()
     return world
@@ -34,16 +35,21 @@ def _single(preset: str, actuation: str, physics_timestep: float, substeps: int,
 
 def step_response(preset: str = "crazyflie", actuation: str = "wrench",
                   accel: tuple[float, float, float] = (2.0, 0.0, 0.0), duration: float = 1.5,
-                  physics_timestep: float = 0.002, band: float = 0.05) -> dict[str, Any]:
-    """Step from hover to `accel` (m/s^2, world frame); metrics of the achieved acceleration."""
+                  physics_timestep: float = 0.002, band: float = 0.05,
+                  control_hz: float = 10.0, **extra: Any) -> dict[str, Any]:
+    """Step from hover to `accel` (m/s^2, world frame), re-sent at `control_hz` as a policy
+    would; metrics of the achieved acceleration at the physics rate. `extra`: config fields."""
     a_cmd = np.asarray(accel, dtype=float)
     size = float(np.linalg.norm(a_cmd))
-    world = _single(preset, actuation, physics_timestep, 1, max(size, 1e-9))
+    substeps = max(1, int(round(1.0 / (control_hz * physics_timestep))))
+    world = _single(preset, actuation, physics_timestep, substeps, max(size, 1e-9), **extra)
     steps = int(round(duration / physics_timestep))
     vel = [world.velocities[0, 0]]
     action = (a_cmd / size)[None, None] if size > 0 else np.zeros((1, 1, 3))
-    for _ in range(steps):
-        world.step(action)
+    for k in range(steps):
+        if k % substeps == 0:       # a control step, taken one physics step at a time
+            world._apply_accel(world.acceleration_command(action))
+        world._physics(1)
         vel.append(world.velocities[0, 0])
     v = np.array(vel)
     acc = np.diff(v, axis=0) / physics_timestep             # (steps, 3)
@@ -58,16 +64,19 @@ def step_response(preset: str = "crazyflie", actuation: str = "wrench",
         t[0] if not len(outside) else float("nan"))
     tail = acc[int(0.8 * steps):]
     ss = tail.mean(axis=0) - a_cmd
+    first = min(steps, substeps)
     return {
         "preset": preset, "actuation": actuation, "physics_hz": 1.0 / physics_timestep,
-        "command": a_cmd.tolist(), "axis": "xyz"[axis],
+        "control_hz": control_hz, "command": a_cmd.tolist(), "axis": "xyz"[axis],
         "rise_time_s": float(t[i90] - t[i10]),
         "settling_time_s": float(settle), "settling_band": band,
         "steady_state_error": ss.tolist(),
         "steady_state_error_rel": float(np.linalg.norm(ss) / size),
         "overshoot_rel": float(max(0.0, proj.max() / size - 1.0)),
+        "first_period_mean_accel": float(proj[:first].mean()),
         "altitude_change_m": float(world.positions[0, 0, 2] - 2.0) if axis != 2 else None,
         "final_tilt_deg": _tilt_deg(world),
+        "time_s": t.tolist(), "accel_along_command": proj.tolist(),
     }
 
 
@@ -79,10 +88,15 @@ def _tilt_deg(world: QuadrotorWorld) -> float:
 
 def tracking_error(preset: str = "crazyflie", actuation: str = "wrench",
                    control_hz: float = 10.0, physics_timestep: float = 0.002,
-                   periods: int = 60, max_accel: float = 2.0, seed: int = 0) -> dict[str, Any]:
-    """RMS error between random piecewise-constant commands and the achieved mean accel."""
+                   periods: int = 60, max_accel: float = 2.0, seed: int = 0,
+                   **extra: Any) -> dict[str, Any]:
+    """RMS error between random piecewise-constant commands and the achieved mean accel
+    over each control period (the velocity change the point-mass policy plans with)."""
     substeps = int(round(1.0 / (control_hz * physics_timestep)))
-    world = _single(preset, actuation, physics_timestep, substeps, max_accel)
+    # 6 s of zero-mean random vertical commands random-walk the altitude by metres: start
+    # high enough that no run meets the floor.
+    world = _single(preset, actuation, physics_timestep, substeps, max_accel, altitude=10.0,
+                    **extra)
     rng = np.random.default_rng(seed)
     dt = world.control_timestep
     errs, cmds = [], []
@@ -90,7 +104,6 @@ def tracking_error(preset: str = "crazyflie", actuation: str = "wrench",
     for _ in range(periods):
         u = rng.uniform(-1, 1, size=3)
         u /= max(1.0, np.linalg.norm(u))
-        # Keep the robot near its altitude: alternate the vertical sign around zero mean.
         world.step(u[None, None])
         v1 = world.velocities[0, 0]
         achieved = (v1 - v0) / dt

@@ -1,10 +1,11 @@
 """Quadrotor task configuration: a 3-D `WorldConfig` (sensing, reward, formations, action scale)
 plus the airframe, inner loop, take-off and disturbance parameters.
 
-A task table in `tasks/quadrotors.toml` mixes both kinds of keys; `QuadrotorConfig.from_dict`
-sends each key to its owner and rejects unknown ones. The embedded WorldConfig always has
-dim = 3 and dynamics = "point_mass", so the observation layout and the meaning of an action
-(`action * max_accel`, m/s^2) are exactly those of the 3-D point-mass world.
+Defaults that belong to the airframe (tilt limit, rotor lag) come from the preset unless a
+task sets them. A task table in `tasks/quadrotors.toml` mixes both kinds of keys;
+`QuadrotorConfig.from_dict` sends each key to its owner and rejects unknown ones. The embedded
+WorldConfig always has dim = 3 and dynamics = "point_mass", so the observation layout and the
+meaning of an action (`action * max_accel`, m/s^2) are exactly those of the 3-D point-mass world.
 """
 
 from __future__ import annotations
@@ -14,10 +15,9 @@ import math
 from dataclasses import dataclass, field
 from typing import Any
 
-from gpg_mujoco.quadrotor.model import PRESETS
+from gpg_mujoco.quadrotor.model import ACTUATIONS, PRESETS
 from gpg_mujoco.sim.config import ConfigError, WorldConfig
 
-ACTUATIONS = ("wrench", "orientation")
 GOAL_PLANES = ("horizontal", "vertical")
 
 
@@ -38,13 +38,22 @@ class QuadrotorConfig:
 
     world: WorldConfig = field(default_factory=_default_world)
     preset: str = "crazyflie"          # model.PRESETS
-    actuation: str = "wrench"          # "wrench": xfrc_applied SO(3) loop; "orientation": native
-    max_tilt_deg: float = 30.0         # converter tilt limit
+    actuation: str = "wrench"          # model.ACTUATIONS: "wrench" (numpy rotors -> xfrc),
+    #                                    "rotors" (MuJoCo rotor actuators), "orientation" (lumped)
+    max_tilt_deg: float | None = None  # converter tilt limit; None: the preset's
+    rotor_tau: float | None = None     # s, rotor lag; None: the preset's
+    acceleration_lead: float = 0.0     # s: lead a command change by this response delay (off)
+    velocity_feedback: bool = True     # inner loop closes on velocity along the command's ramp
+    rotor_lag_compensation: bool = True  # rotors commanded through their lag (slew-limited)
+    aero_drag: bool = True             # the preset's published drag model
+    ground_effect: bool = False        # gym-pybullet-drones' ground effect, per rotor
+    downwash: bool = False             # gym-pybullet-drones' downwash from vehicles above
+    air_density: float = 1.225         # kg/m^3: scales rotor thrust and torque and drag
     crash_tilt_deg: float = 80.0       # tilt beyond this after take-off is a crash
     point_mass_drag: bool = True       # command a = u a_max - (a_max / v_max) v, as the
     #                                    point-mass world's drag does (policy transfer)
     latency: int = 0                   # observation delay, in control steps
-    air_drag: float = 0.0              # physical linear drag, N s/m per robot
+    air_drag: float = 0.0              # extra linear drag, N s/m per robot
     gust_std: float = 0.0              # wind gusts: stationary std of the force / weight ratio
     gust_tau: float = 1.0              # s, correlation time of the gusts (Ornstein-Uhlenbeck)
     takeoff_altitude: float = 1.0      # m, hover height at hand-over
@@ -72,7 +81,23 @@ class QuadrotorConfig:
                  f"preset must be one of {sorted(PRESETS)}, got {self.preset!r}")
         _require(self.actuation in ACTUATIONS,
                  f"actuation must be one of {ACTUATIONS}, got {self.actuation!r}")
-        _require(0 < self.max_tilt_deg < 90,
+        if self.max_tilt_deg is None:
+            object.__setattr__(self, "max_tilt_deg", PRESETS[self.preset].max_tilt_deg)
+        if self.rotor_tau is None:
+            object.__setattr__(self, "rotor_tau", PRESETS[self.preset].rotor_tau)
+        _require(isinstance(self.rotor_tau, int | float) and 0 <= self.rotor_tau <= 1,
+                 f"rotor_tau must be in [0, 1] s, got {self.rotor_tau!r}")
+        _require(isinstance(self.air_density, int | float) and 0.1 <= self.air_density <= 2,
+                 f"air_density must be in [0.1, 2] kg/m^3, got {self.air_density!r}")
+        _require(isinstance(self.acceleration_lead, int | float)
+                 and 0 <= self.acceleration_lead < w.control_timestep / 2,
+                 f"acceleration_lead must be in [0, control_timestep / 2 = "
+                 f"{w.control_timestep / 2}) s, got {self.acceleration_lead!r}")
+        for name in ("velocity_feedback", "rotor_lag_compensation",
+                     "aero_drag", "ground_effect", "downwash"):
+            _require(isinstance(getattr(self, name), bool),
+                     f"{name} must be true or false, got {getattr(self, name)!r}")
+        _require(isinstance(self.max_tilt_deg, int | float) and 0 < self.max_tilt_deg < 90,
                  f"max_tilt_deg must be in (0, 90), got {self.max_tilt_deg}")
         _require(self.max_tilt_deg < self.crash_tilt_deg <= 180,
                  f"crash_tilt_deg must be in (max_tilt_deg, 180], got {self.crash_tilt_deg}")

@@ -1,4 +1,5 @@
-"""Acceleration -> (thrust, attitude) converter and the geometric attitude loop, vectorised.
+"""Acceleration -> (thrust, attitude) converter, the geometric attitude loop and the rotor
+mixer, all vectorised over vehicles.
 
 Conventions (z up, ZYX Euler angles, AirSim's API): positive pitch tilts the rotor axis towards
 +x (accelerates forward, +x body); positive roll tilts it towards -y (accelerates right, -y
@@ -21,7 +22,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from gpg_mujoco.quadrotor.model import GRAVITY
+from gpg_mujoco.quadrotor.model import GRAVITY, ROTOR_SPIN, QuadrotorPreset
 
 
 @dataclass(frozen=True)
@@ -101,12 +102,13 @@ def roll_pitch_of(q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 def attitude_torque(rot: np.ndarray, rot_des: np.ndarray, omega: np.ndarray,
-                    inertia: np.ndarray, k_r: float, k_w: float, max_torque: float
-                    ) -> np.ndarray:
+                    inertia: np.ndarray, k_r: float, k_w: float,
+                    max_torque: float = np.inf) -> np.ndarray:
     """Geometric SO(3) attitude loop (Lee et al. 2010), body-frame torque (N, 3).
 
     e_R = vee(R_d^T R - R^T R_d) / 2, tau = I (-k_R e_R - k_w omega) + omega x I omega, with
-    the norm capped at max_torque (direction kept, like the native orientation servo).
+    the norm capped at max_torque (direction kept, like the native orientation servo). The
+    rotor-level vehicles leave the cap at infinity: their mixer saturates per rotor instead.
     """
     e = np.matmul(rot_des.transpose(0, 2, 1), rot)       # R_d^T R
     e_r = np.empty_like(omega)
@@ -120,5 +122,111 @@ def attitude_torque(rot: np.ndarray, rot_des: np.ndarray, omega: np.ndarray,
     gyro[:, 1] = omega[:, 2] * i_w[:, 0] - omega[:, 0] * i_w[:, 2]
     gyro[:, 2] = omega[:, 0] * i_w[:, 1] - omega[:, 1] * i_w[:, 0]
     tau = inertia * (-k_r * e_r - k_w * omega) + gyro
+    if not np.isfinite(max_torque):
+        return tau
     norm = np.linalg.norm(tau, axis=1, keepdims=True)
     return tau * np.minimum(1.0, max_torque / np.maximum(norm, 1e-15))
+
+
+def _braking_rate(err: np.ndarray, accel: np.ndarray, k: float) -> np.ndarray:
+    """ArduPilot's sqrt_controller: k err near zero, sqrt(2 a (err - a / 2k^2)) beyond a / k^2."""
+    linear = accel / (k * k)
+    return np.where(err <= linear, k * err,
+                    np.sqrt(2.0 * accel * np.maximum(err - 0.5 * linear, 0.0)))
+
+
+def sqrt_attitude_torque(rot: np.ndarray, rot_des: np.ndarray, omega: np.ndarray,
+                         inertia: np.ndarray, k_angle: float, k_yaw: float, k_rate: float,
+                         max_accel: np.ndarray, lookahead: float = 0.0,
+                         accel_now: np.ndarray | None = None) -> np.ndarray:
+    """Near-time-optimal attitude loop, body-frame torque (N, 3).
+
+    The angle error e_R (as in `attitude_torque`) and the body rate are predicted `lookahead`
+    s ahead under the angular acceleration the rotors give now (`accel_now`, (N, 3): the
+    torque a lagging rotor still delivers), which keeps the loop damped across the rotor lag.
+    The predicted error asks for the body rate that can still be braked to zero at the
+    angular acceleration a = max_accel ((3,) or (N, 3)) when the error closes: k e near zero,
+    sqrt(2 a (|e| - a / 2k^2)) beyond a / k^2 (ArduPilot's square-root controller), with
+    k = k_angle for the roll/pitch error vector and k_yaw for yaw. Roll and pitch share one
+    rotor margin in the X layout (|a_x| / A_x + |a_y| / A_y <= 1), so their braking plans on
+    what that margin gives along the error. A proportional rate loop (k_rate) follows, its
+    angular acceleration clipped to the same limits. Why not a linear PD: it either saturates
+    the rotors on large errors or is slow on small ones; and a, set below the rotors' full
+    authority, leaves them room to overdrive their lag.
+    """
+    e = np.matmul(rot_des.transpose(0, 2, 1), rot)       # R_d^T R
+    e_r = np.empty_like(omega)
+    e_r[:, 0] = e[:, 2, 1] - e[:, 1, 2]
+    e_r[:, 1] = e[:, 0, 2] - e[:, 2, 0]
+    e_r[:, 2] = e[:, 1, 0] - e[:, 0, 1]
+    e_r *= 0.5
+    w_eff = omega
+    if lookahead > 0:
+        acc = np.zeros_like(omega) if accel_now is None else accel_now
+        e_r += lookahead * omega + 0.5 * lookahead ** 2 * acc
+        w_eff = omega + lookahead * acc
+    a = np.broadcast_to(np.asarray(max_accel, dtype=np.float64), omega.shape)
+    a = np.maximum(a, 1e-9)
+    # roll/pitch as one vector: the braking plans on what the shared margin gives along it
+    e_rp = e_r[:, :2]
+    mag = np.linalg.norm(e_rp, axis=1)
+    d = e_rp / np.maximum(mag, 1e-12)[:, None]
+    a_rp = 1.0 / np.maximum(np.abs(d[:, 0]) / a[:, 0] + np.abs(d[:, 1]) / a[:, 1], 1e-12)
+    omega_d = np.empty_like(omega)
+    omega_d[:, :2] = -d * _braking_rate(mag, a_rp, k_angle)[:, None]
+    omega_d[:, 2] = -np.sign(e_r[:, 2]) * _braking_rate(np.abs(e_r[:, 2]), a[:, 2], k_yaw)
+    alpha = k_rate * (omega_d - w_eff)
+    share = np.abs(alpha[:, 0]) / a[:, 0] + np.abs(alpha[:, 1]) / a[:, 1]
+    alpha[:, :2] /= np.maximum(share, 1.0)[:, None]
+    alpha[:, 2] = np.clip(alpha[:, 2], -a[:, 2], a[:, 2])
+    i_w = inertia * omega
+    gyro = np.empty_like(omega)                           # omega x (I omega)
+    gyro[:, 0] = omega[:, 1] * i_w[:, 2] - omega[:, 2] * i_w[:, 1]
+    gyro[:, 1] = omega[:, 2] * i_w[:, 0] - omega[:, 0] * i_w[:, 2]
+    gyro[:, 2] = omega[:, 0] * i_w[:, 1] - omega[:, 1] * i_w[:, 0]
+    return inertia * alpha + gyro
+
+
+def mix(thrust: np.ndarray, torque: np.ndarray, preset: QuadrotorPreset) -> np.ndarray:
+    """Rotor thrusts (..., 4) in [0, rotor_max_thrust] for a collective thrust (...,) and a
+    body torque (..., 3), X layout (model.ROTOR_LAYOUT, model.ROTOR_SPIN).
+
+    The exact inverse of f -> (sum f, sum y f, -sum x f, km/kf sum s f) when every rotor
+    fits; otherwise the priority is roll/pitch, then yaw, then collective: tilt errors grow
+    into position errors and crashes, a yaw error is harmless for a point-mass policy, and a
+    collective error only changes the climb rate briefly.
+    1. roll/pitch: the zero-sum rotor differences, scaled down (direction kept) only if their
+       spread alone exceeds the rotor range;
+    2. yaw: scaled down to the largest part that still fits beside roll/pitch;
+    3. collective: clipped to the band that keeps every rotor in range, i.e. reduced (or
+       raised near idle) rather than clipping the torques.
+    """
+    f_max = preset.rotor_max_thrust
+    pos = preset.rotor_positions
+    a2 = 4.0 * (preset.arm_length ** 2 / 2.0)          # sum of y_k^2 (= sum of x_k^2)
+    tau = np.asarray(torque, dtype=np.float64)
+    rp = (tau[..., 0:1] * pos[:, 1] - tau[..., 1:2] * pos[:, 0]) / a2
+    spread = rp.max(axis=-1, keepdims=True) - rp.min(axis=-1, keepdims=True)
+    rp *= np.minimum(1.0, f_max / np.maximum(spread, 1e-300))
+    u = tau[..., 2:3] / (4.0 * preset.torque_ratio)     # yaw part per rotor, times spin
+    yaw = ROTOR_SPIN * u
+    up = yaw > 0
+    room = (f_max - np.where(up, rp, -np.inf).max(axis=-1, keepdims=True)
+            + np.where(~up, rp, np.inf).min(axis=-1, keepdims=True))
+    scale = np.clip(room / np.maximum(2.0 * np.abs(u), 1e-300), 0.0, 1.0)
+    diff = rp + yaw * scale
+    lo = -diff.min(axis=-1, keepdims=True)
+    hi = f_max - diff.max(axis=-1, keepdims=True)
+    collective = np.clip(np.asarray(thrust, dtype=np.float64)[..., None] / 4.0, lo,
+                         np.maximum(lo, hi))
+    return np.clip(collective + diff, 0.0, f_max)
+
+
+def rotor_wrench(rotor_thrust: np.ndarray, preset: QuadrotorPreset) -> tuple[np.ndarray,
+                                                                              np.ndarray]:
+    """Collective thrust (...,) and body torque (..., 3) of rotor thrusts (..., 4)."""
+    pos = preset.rotor_positions
+    f = np.asarray(rotor_thrust, dtype=np.float64)
+    torque = np.stack([f @ pos[:, 1], -(f @ pos[:, 0]),
+                       preset.torque_ratio * (f @ ROTOR_SPIN)], axis=-1)
+    return f.sum(axis=-1), torque

@@ -2,17 +2,23 @@
 
 Each quadrotor is a free body with explicit mass and inertia (the preset's numbers, not the
 geoms'), one collision sphere (radius `robot_radius`: sphere-sphere and sphere-plane contacts
-are the cheapest colliders) and visual-only arms and rotors. Two actuators per quadrotor run
-inside `mj_step`, so the inner loop costs no Python per physics step:
+are the cheapest colliders, and a crashed vehicle rests on it) and visual-only (contype 0)
+body, arms and four propellers in the X layout, the two front propellers coloured so that
+heading and tilt read at a glance. Four rotor sites per body sit at the rotor hubs.
 
-- thrust: a motor on the body's `imu` site with gear along the body z axis (force always along
-  the *actual* rotor axis), ctrlrange [0, max_thrust], optionally through a first-order motor
-  filter (time constant `motor_tau`);
-- attitude: MuJoCo's native `orientation` actuator (geodesic SO(3) PD servo on the imu site
-  relative to a level world `ref` site, quaternion input, damping ratio 1), torque norm capped
-  at the preset's `max_torque`. Its gain is k_R * I_xx with the inertia-normalised k_R of
-  RotorPy's SE(3) controller (544 s^-2; damping ratio 1 gives k_omega ~ 46.6 s^-1), gains
-  that fly both 30 g and 1.3 kg vehicles once normalised.
+Rotor order, positions and spin are gym-pybullet-drones' CF2X for every preset (z up, x
+forward): rotor k at (+-, +-) arm / sqrt 2 = (+x -y), (-x -y), (-x +y), (+x +y), reaction yaw
+torques -, +, -, + (km / kf) f_k, so diagonal rotors spin alike.
+
+Actuation (the inner loop lives in world.py):
+- "wrench": no actuators; the world's vectorised numpy loop sums the four rotor thrusts and
+  reaction torques (and the aerodynamic forces) into `data.xfrc_applied` every physics step;
+- "rotors": one MuJoCo motor per rotor on its site (gear: thrust along the site's z axis plus
+  the reaction torque km / kf), ctrlrange [0, rotor max thrust], first-order rotor lag as
+  the actuator's `filterexact` dynamics; the world writes rotor commands every physics step;
+- "orientation": lumped, no rotors: a collective thrust motor and MuJoCo's native orientation
+  servo (geodesic SO(3) PD, quaternion input), run by `mj_step(nstep)` with no Python per
+  physics step. The fast, coarse option.
 
 Goals are visual-only mocap spheres; optional columns (vertical cylinders from the ground to
 `column_height`) are collidable mocap bodies, moved per episode without recompiling.
@@ -20,6 +26,7 @@ Goals are visual-only mocap spheres; optional columns (vertical cylinders from t
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import math
 from dataclasses import dataclass
@@ -28,58 +35,155 @@ import mujoco
 import numpy as np
 
 GRAVITY = 9.81
+REFERENCE_AIR_DENSITY = 1.225      # kg/m^3: the density the presets' coefficients hold at
 
 _ROBOT_TYPE, _ROBOT_AFFINITY = 1, 1 | 2
 _STATIC_TYPE, _STATIC_AFFINITY = 2, 1
 
 ROBOT_RGBA = (0.15, 0.45, 0.85, 1.0)
 ROTOR_RGBA = (0.1, 0.1, 0.1, 0.6)
+FRONT_ROTOR_RGBA = (0.95, 0.3, 0.15, 0.8)
 GOAL_RGBA = (0.95, 0.35, 0.2, 0.6)
 COLUMN_RGBA = (0.35, 0.35, 0.35, 1.0)
+
+# gym-pybullet-drones' CF2X rotor layout in units of arm / sqrt 2, and reaction-torque signs.
+ROTOR_LAYOUT = np.array([[1.0, -1.0], [-1.0, -1.0], [-1.0, 1.0], [1.0, 1.0]])
+ROTOR_SPIN = np.array([-1.0, 1.0, -1.0, 1.0])
+DRAG_MODELS = ("rpm", "quadratic")
 
 
 @dataclass(frozen=True)
 class QuadrotorPreset:
-    """Physical parameters of one airframe (SI units; inertia is the diagonal, body frame)."""
+    """One airframe: physical parameters (SI units, inertia diagonal in the body frame) and
+    the inner-loop gains tuned for it. Rotor coefficients hold at REFERENCE_AIR_DENSITY."""
 
     name: str
-    mass: float                     # kg
-    inertia: tuple[float, float, float]   # kg m^2
-    arm_length: float               # m, centre to rotor axis (visuals only)
-    rotor_radius: float             # m (visuals only)
-    thrust_to_weight: float         # max collective thrust / weight
-    max_torque: float               # N m, norm cap of the attitude servo's torque
-    k_attitude: float = 544.0       # s^-2: servo kp = k_attitude * inertia[0]
-    motor_tau: float = 0.0          # s, first-order thrust filter (0: none)
+    mass: float                          # kg
+    inertia: tuple[float, float, float]  # kg m^2
+    arm_length: float                    # m, centre to rotor axis
+    prop_radius: float                   # m
+    kf: float                            # N / rpm^2: rotor thrust f = kf rpm^2
+    km: float                            # N m / rpm^2: reaction torque kf / km * f
+    max_rpm: float                       # rotor speed limit
+    rotor_tau: float                     # s, first-order lag of each rotor's thrust
+    max_tilt_deg: float                  # the converter's roll/pitch limit
+    drag_model: str                      # "rpm" (gym-pybullet-drones) or "quadratic" (AirSim)
+    drag_coeff: tuple[float, float, float]  # per body axis, see world._aero_force
+    k_angle: float                       # s^-1, roll/pitch error -> body rate (linear part)
+    k_yaw: float                         # s^-1, yaw error -> yaw rate (linear part)
+    k_rate: float                        # s^-1, body rate error -> angular acceleration
+    authority: float                     # share of the torque authority the braking plans on
+    lookahead: float                     # s, the braking acts on the error this far ahead
+    k_velocity: float                    # s^-1, inner velocity loop on the command's ramp
+    k_attitude: float = 544.0            # s^-2, the lumped "orientation" servo's kp / I_xx
+    gnd_eff_coeff: float = 11.36859      # gym-pybullet-drones' CF2X ground-effect coefficient
+    dw_coeff: tuple[float, float, float] = (2267.18, 0.16, -0.11)  # its CF2X downwash fit
+    rotor_z: float = 0.0                 # m, rotor plane above the centre of mass (visuals)
+
+    @property
+    def rotor_max_thrust(self) -> float:
+        return self.kf * self.max_rpm ** 2
 
     @property
     def max_thrust(self) -> float:
-        return self.thrust_to_weight * self.mass * GRAVITY
+        return 4.0 * self.rotor_max_thrust
+
+    @property
+    def thrust_to_weight(self) -> float:
+        return self.max_thrust / (self.mass * GRAVITY)
 
     @property
     def hover_thrust(self) -> float:
         return self.mass * GRAVITY
 
     @property
+    def torque_ratio(self) -> float:
+        """km / kf (m): reaction yaw torque per newton of rotor thrust."""
+        return self.km / self.kf
+
+    @property
+    def rotor_positions(self) -> np.ndarray:
+        """(4, 2) rotor hub x-y positions in the body frame."""
+        return ROTOR_LAYOUT * (self.arm_length / math.sqrt(2.0))
+
+    @property
+    def max_torque(self) -> float:
+        """Roll/pitch torque reachable at hover without changing the collective (N m): the
+        lumped "orientation" servo's cap."""
+        f_hover = self.hover_thrust / 4
+        margin = min(f_hover, self.rotor_max_thrust - f_hover)
+        return 4.0 * margin * self.arm_length / math.sqrt(2.0)
+
+    @property
     def attitude_kp(self) -> float:
         return self.k_attitude * self.inertia[0]
 
+    @property
+    def max_angular_accel(self) -> np.ndarray:
+        """(3,) rad/s^2 the rotors give each body axis around hover without moving the
+        collective: roll/pitch from max_torque, yaw from km / kf on the same thrust margin."""
+        f_hover = self.hover_thrust / 4
+        margin = min(f_hover, self.rotor_max_thrust - f_hover)
+        yaw = 4.0 * margin * self.torque_ratio
+        return np.array([self.max_torque, self.max_torque, yaw]) / np.asarray(self.inertia)
 
-# Crazyflie 2.x: mass/inertia of its system identification (Forster, ETH Zurich, 2015);
-# thrust/weight 2.25 as in gym-pybullet-drones' CF2X (4 x ~0.15 N); 5e-3 N m torque authority
-# (two motors at +-0.15 N on a 32.5 mm lever arm give ~1e-2 N m; half of it is usable around
-# hover). Menagerie's cf2.xml uses 1e-5 N m, ~500x too little. Motor lag: an assumed 20 ms
-# first-order thrust response (brushed coreless motors + 45 mm props).
-CRAZYFLIE = QuadrotorPreset("crazyflie", mass=0.027, inertia=(2.4e-5, 2.4e-5, 3.2e-5),
-                            arm_length=0.046, rotor_radius=0.023, thrust_to_weight=2.25,
-                            max_torque=5e-3, motor_tau=0.02)
+    def at_density(self, air_density: float) -> QuadrotorPreset:
+        """The preset in air of `air_density`: rotor thrust and torque scale with the density
+        ratio (AirSim's RotorActuator does the same)."""
+        r = air_density / REFERENCE_AIR_DENSITY
+        return dataclasses.replace(self, kf=self.kf * r, km=self.km * r)
 
-# AirSim's generic quadrotor: 1 kg, arm 0.2275 m, 4 rotors of 4.18 N max (thrust/weight 1.70),
-# 5 ms motor filter. Inertia from its body box (0.18 x 0.11 x 0.04 m, 0.78 kg) plus four
-# 55 g motors on the diagonals; roll/pitch torque cap 2 x 4.18 N x 0.2275 m x cos 45 = 1.34 N m.
-AIRSIM = QuadrotorPreset("airsim", mass=1.0, inertia=(6.6e-3, 7.9e-3, 1.43e-2),
-                         arm_length=0.2275, rotor_radius=0.12, thrust_to_weight=1.70,
-                         max_torque=1.34, motor_tau=0.005)
+
+def airsim_inertia(mass: float = 1.0, arm: float = 0.2275, box: tuple = (0.18, 0.11, 0.04),
+                   motor_mass: float = 0.055, rotor_z: float = 0.025
+                   ) -> tuple[float, float, float]:
+    """AirSim's MultiRotorParams::computeInertiaMatrix for its generic quad: a body box of the
+    mass left after four point-mass motors at the rotor hubs."""
+    box_mass = mass - 4 * motor_mass
+    bx, by, bz = box
+    ixx = box_mass / 12 * (by ** 2 + bz ** 2)
+    iyy = box_mass / 12 * (bx ** 2 + bz ** 2)
+    izz = box_mass / 12 * (bx ** 2 + by ** 2)
+    for x, y in ROTOR_LAYOUT * (arm / math.sqrt(2.0)):
+        ixx += motor_mass * (y ** 2 + rotor_z ** 2)
+        iyy += motor_mass * (x ** 2 + rotor_z ** 2)
+        izz += motor_mass * (x ** 2 + y ** 2)
+    return (float(ixx), float(iyy), float(izz))
+
+
+def _airsim_quadratic_drag(cd: float = 1.3 / 4, box: tuple = (0.18, 0.11, 0.04),
+                           prop_diameter: float = 0.2286, prop_height: float = 0.01
+                           ) -> tuple[float, float, float]:
+    """AirSim's MultiRotorPhysicsBody drag factors (m^2) per body axis: Cd / 2 times the box
+    face plus four propeller discs (pi D^2, AirSim's expression) or their edges (pi D h)."""
+    bx, by, bz = box
+    edge = 4 * math.pi * prop_diameter * prop_height
+    disc = 4 * math.pi * prop_diameter ** 2
+    return (cd / 2 * (by * bz + edge), cd / 2 * (bx * bz + edge), cd / 2 * (bx * by + disc))
+
+
+# Crazyflie 2.x in gym-pybullet-drones' CF2X model (assets/cf2x.urdf): every physical number
+# but rotor_tau is from there; see docs/models/crazyflie.md. Gains tuned on the tracking
+# benchmark (benchmarks/bench_quadrotor.py) for its ~530 rad/s^2 of angular acceleration.
+CRAZYFLIE = QuadrotorPreset(
+    "crazyflie", mass=0.027, inertia=(1.4e-5, 1.4e-5, 2.17e-5), arm_length=0.0397,
+    prop_radius=2.31348e-2, kf=3.16e-10, km=7.94e-12,
+    max_rpm=math.sqrt(2.25 * 0.027 * GRAVITY / (4 * 3.16e-10)), rotor_tau=0.02,
+    max_tilt_deg=30.0, drag_model="rpm", drag_coeff=(9.1785e-7, 9.1785e-7, 10.311e-7),
+    k_angle=60.0, k_yaw=5.0, k_rate=100.0, authority=0.75, lookahead=0.004, k_velocity=5.0)
+
+# AirSim's generic quadrotor (MultiRotorParams::setupFrameGenericQuad, RotorParams, simple_flight
+# angle limit); see docs/models/airsim.md. A tenth of the Crazyflie's angular acceleration:
+# slower gains, and no velocity feedback (it would only ring on so slow an attitude).
+_AIRSIM_RPM = 6396.667
+AIRSIM = QuadrotorPreset(
+    "airsim", mass=1.0, inertia=airsim_inertia(), arm_length=0.2275, prop_radius=0.2286 / 2,
+    kf=0.109919 * REFERENCE_AIR_DENSITY * 0.2286 ** 4 / 3600,
+    km=0.040164 * REFERENCE_AIR_DENSITY * 0.2286 ** 5 / (2 * math.pi * 3600),
+    max_rpm=_AIRSIM_RPM, rotor_tau=0.005, max_tilt_deg=math.degrees(math.pi / 5.5),
+    drag_model="quadratic", drag_coeff=_airsim_quadratic_drag(),
+    k_angle=30.0, k_yaw=3.0, k_rate=80.0, authority=0.9, lookahead=0.002, k_velocity=0.0,
+    rotor_z=0.025)
 
 PRESETS: dict[str, QuadrotorPreset] = {p.name: p for p in (CRAZYFLIE, AIRSIM)}
 
@@ -105,6 +209,7 @@ class QuadScene:
     thrust_ctrl: np.ndarray     # (B, N) index into data.ctrl of each thrust command
     quat_ctrl: np.ndarray       # (B, N, 4) indices into data.ctrl of each attitude quaternion
     body_ids: np.ndarray        # (B, N)
+    rotor_ctrl: np.ndarray      # (B, N, 4) indices into data.ctrl / data.act of rotor commands
 
 
 def arena_offsets(batch_size: int, spacing: float) -> np.ndarray:
@@ -114,19 +219,41 @@ def arena_offsets(batch_size: int, spacing: float) -> np.ndarray:
                      np.zeros(batch_size)], axis=1).astype(float)
 
 
+ACTUATIONS = ("wrench", "rotors", "orientation")
+
+
+def _add_visuals(body: mujoco.MjsBody, name: str, preset: QuadrotorPreset,
+                 robot_radius: float) -> None:
+    """Body, arms and propellers, drawn at least as large as the collision sphere so that a
+    vehicle looks as big as the space it occupies (visual only: contype 0)."""
+    reach = preset.arm_length + preset.prop_radius
+    s = max(1.0, 0.9 * robot_radius / reach)
+    arm, prop = s * preset.arm_length, s * preset.prop_radius
+    thick = 0.06 * arm
+    geoms = [body.add_geom(name=f"{name}_core", type=mujoco.mjtGeom.mjGEOM_BOX,
+                           size=[0.3 * arm, 0.2 * arm, 1.5 * thick], rgba=list(ROBOT_RGBA))]
+    for k, ang in enumerate((math.pi / 4, -math.pi / 4)):
+        geoms.append(body.add_geom(name=f"{name}_arm{k}", type=mujoco.mjtGeom.mjGEOM_BOX,
+                                   size=[arm, thick, thick], rgba=list(ROBOT_RGBA),
+                                   quat=[math.cos(ang / 2), 0, 0, math.sin(ang / 2)]))
+    for k, (x, y) in enumerate(ROTOR_LAYOUT * (arm / math.sqrt(2.0))):
+        rgba = FRONT_ROTOR_RGBA if x > 0 else ROTOR_RGBA
+        geoms.append(body.add_geom(name=f"{name}_rotor{k}", type=mujoco.mjtGeom.mjGEOM_CYLINDER,
+                                   size=[prop, 0.5 * thick, 0], pos=[x, y, 2 * thick],
+                                   rgba=list(rgba)))
+    for g in geoms:
+        g.contype = g.conaffinity = 0
+
+
 def build_spec(preset: QuadrotorPreset, n_robots: int, batch_size: int = 1, *,
                robot_radius: float = 0.1, goal_radius: float = 0.15,
                physics_timestep: float = 0.002, arena_spacing: float = 50.0,
                n_columns: int = 0, column_radius: float = 0.2, column_height: float = 8.0,
-               actuation: str = "orientation", visuals: bool = True,
-               air_density: float = 0.0) -> mujoco.MjSpec:
-    """MjSpec of `batch_size` arenas of `n_robots` quadrotors of `preset`.
-
-    actuation "orientation": thrust motor + native orientation servo (the default);
-    "wrench": no actuators, thrust and torques come from `data.xfrc_applied` (benchmarking).
-    """
-    if actuation not in ("orientation", "wrench"):
-        raise ValueError(f"actuation must be 'orientation' or 'wrench', got {actuation!r}")
+               actuation: str = "wrench", visuals: bool = True) -> mujoco.MjSpec:
+    """MjSpec of `batch_size` arenas of `n_robots` quadrotors of `preset` (see the module
+    docstring for the actuation modes; `preset` already at the task's air density)."""
+    if actuation not in ACTUATIONS:
+        raise ValueError(f"actuation must be one of {ACTUATIONS}, got {actuation!r}")
     n, b_total = n_robots, batch_size
     spec = mujoco.MjSpec()
     spec.modelname = f"quadrotors_{preset.name}_b{batch_size}_n{n}"
@@ -135,8 +262,6 @@ def build_spec(preset: QuadrotorPreset, n_robots: int, batch_size: int = 1, *,
     spec.option.gravity = [0.0, 0.0, -GRAVITY]
     spec.option.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
     spec.option.disableflags |= mujoco.mjtDisableBit.mjDSBL_AUTORESET
-    if air_density > 0:
-        spec.option.density = air_density
     bodies = batch_size * (2 * n + n_columns)
     spec.memory = int(4 << 20) + bodies * 6144 + (8 * batch_size * n + 64) * 2048
     spec.visual.global_.offwidth = 1280
@@ -154,36 +279,29 @@ def build_spec(preset: QuadrotorPreset, n_robots: int, batch_size: int = 1, *,
     floor.contype, floor.conaffinity = _STATIC_TYPE, _STATIC_AFFINITY
     world.add_site(name="ref", pos=[0, 0, 0], size=[0.01, 0, 0])
 
-    arm, rot = preset.arm_length, preset.rotor_radius
+    hubs = preset.rotor_positions
     for b in range(b_total):
         for i in range(n):
-            body = world.add_body(name=f"quad_{b}_{i}", pos=list(offsets[b] + [0, 0, 1.0]))
+            name = f"quad_{b}_{i}"
+            body = world.add_body(name=name, pos=list(offsets[b] + [0, 0, 1.0]))
             body.mass = preset.mass
             body.inertia = list(preset.inertia)
             body.ipos = [0.0, 0.0, 0.0]
             body.iquat = [1.0, 0.0, 0.0, 0.0]
             body.explicitinertial = True
-            body.add_freejoint(name=f"quad_{b}_{i}_free")
-            g = body.add_geom(name=f"quad_{b}_{i}_hull", type=mujoco.mjtGeom.mjGEOM_SPHERE,
-                              size=[robot_radius, 0, 0], rgba=[0.15, 0.45, 0.85, 0.15])
-            g.contype, g.conaffinity, g.condim = _ROBOT_TYPE, _ROBOT_AFFINITY, 3
+            body.add_freejoint(name=f"{name}_free")
+            # condim 6: rolling friction stops a crashed vehicle rolling away on the floor.
+            g = body.add_geom(name=f"{name}_hull", type=mujoco.mjtGeom.mjGEOM_SPHERE,
+                              size=[robot_radius, 0, 0], rgba=[0.15, 0.45, 0.85, 0.15],
+                              friction=[1.0, 0.005, 0.005])
+            g.contype, g.conaffinity, g.condim = _ROBOT_TYPE, _ROBOT_AFFINITY, 6
             g.group = 3
             if visuals:
-                for k, ang in enumerate((math.pi / 4, -math.pi / 4)):
-                    half = [arm, 0.1 * arm, 0.05 * arm]
-                    v = body.add_geom(name=f"quad_{b}_{i}_arm{k}", type=mujoco.mjtGeom.mjGEOM_BOX,
-                                      size=half, rgba=list(ROBOT_RGBA),
-                                      quat=[math.cos(ang / 2), 0, 0, math.sin(ang / 2)])
-                    v.contype = v.conaffinity = 0
-                for k in range(4):
-                    ang = math.pi / 4 + k * math.pi / 2
-                    v = body.add_geom(name=f"quad_{b}_{i}_rotor{k}",
-                                      type=mujoco.mjtGeom.mjGEOM_CYLINDER,
-                                      size=[rot, 0.002 + 0.01 * arm, 0],
-                                      pos=[arm * math.cos(ang), arm * math.sin(ang), 0.05 * arm],
-                                      rgba=list(ROTOR_RGBA))
-                    v.contype = v.conaffinity = 0
-            body.add_site(name=f"quad_{b}_{i}_imu", size=[0.005, 0, 0])
+                _add_visuals(body, name, preset, robot_radius)
+            body.add_site(name=f"{name}_imu", size=[0.005, 0, 0])
+            for k, (x, y) in enumerate(hubs):
+                body.add_site(name=f"{name}_rotor{k}_site", pos=[x, y, preset.rotor_z],
+                              size=[0.003, 0, 0])
     for b in range(b_total):
         for i in range(n):
             g_body = world.add_body(name=f"goal_{b}_{i}", mocap=True, pos=list(offsets[b]))
@@ -199,20 +317,32 @@ def build_spec(preset: QuadrotorPreset, n_robots: int, batch_size: int = 1, *,
                                 pos=[0, 0, column_height / 2], rgba=list(COLUMN_RGBA))
             g.contype, g.conaffinity, g.condim = _STATIC_TYPE, _STATIC_AFFINITY, 3
 
-    if actuation == "orientation":
-        for b in range(b_total):
-            for i in range(n):
-                site = f"quad_{b}_{i}_imu"
-                t = spec.add_actuator(name=f"quad_{b}_{i}_thrust", target=site,
+    for b in range(b_total):
+        for i in range(n):
+            name = f"quad_{b}_{i}"
+            if actuation == "rotors":
+                for k in range(4):
+                    r = spec.add_actuator(name=f"{name}_rotor{k}", target=f"{name}_rotor{k}_site",
+                                          trntype=mujoco.mjtTrn.mjTRN_SITE)
+                    r.set_to_motor()
+                    r.gear = [0, 0, 1, 0, 0, float(ROTOR_SPIN[k]) * preset.torque_ratio]
+                    r.ctrllimited = mujoco.mjtLimited.mjLIMITED_TRUE
+                    r.ctrlrange = [0.0, preset.rotor_max_thrust]
+                    if preset.rotor_tau > 0:
+                        r.dyntype = mujoco.mjtDyn.mjDYN_FILTEREXACT
+                        r.dynprm = [preset.rotor_tau] + [0.0] * 9
+            elif actuation == "orientation":
+                site = f"{name}_imu"
+                t = spec.add_actuator(name=f"{name}_thrust", target=site,
                                       trntype=mujoco.mjtTrn.mjTRN_SITE)
                 t.set_to_motor()
                 t.gear = [0, 0, 1, 0, 0, 0]
                 t.ctrllimited = mujoco.mjtLimited.mjLIMITED_TRUE
                 t.ctrlrange = [0.0, preset.max_thrust]
-                if preset.motor_tau > 0:
+                if preset.rotor_tau > 0:
                     t.dyntype = mujoco.mjtDyn.mjDYN_FILTEREXACT
-                    t.dynprm = [preset.motor_tau] + [0.0] * 9
-                a = spec.add_actuator(name=f"quad_{b}_{i}_attitude", target=site,
+                    t.dynprm = [preset.rotor_tau] + [0.0] * 9
+                a = spec.add_actuator(name=f"{name}_attitude", target=site,
                                       refsite="ref", trntype=mujoco.mjtTrn.mjTRN_SITE)
                 a.set_to_orientation(kp=preset.attitude_kp, dampratio=1.0,
                                      ctrlspec=int(mujoco.mjtCtrlChart.mjCHART_QUAT))
@@ -235,7 +365,6 @@ class _Key:
     column_height: float
     actuation: str
     visuals: bool
-    air_density: float
 
 
 @functools.lru_cache(maxsize=8)
@@ -244,24 +373,27 @@ def _compile(key: _Key) -> tuple[mujoco.MjModel, QuadScene]:
                       goal_radius=key.goal_radius, physics_timestep=key.physics_timestep,
                       arena_spacing=key.arena_spacing, n_columns=key.n_columns,
                       column_radius=key.column_radius, column_height=key.column_height,
-                      actuation=key.actuation, visuals=key.visuals, air_density=key.air_density)
+                      actuation=key.actuation, visuals=key.visuals)
     model = spec.compile()
     b, n, c = key.batch_size, key.n_robots, key.n_columns
     goal_mocap = np.arange(b * n).reshape(b, n)
     column_mocap = b * n + np.arange(b * c).reshape(b, c)
+    thrust_ctrl = np.zeros((b, n), int)
+    quat_ctrl = np.zeros((b, n, 4), int)
+    rotor_ctrl = np.zeros((b, n, 4), int)
     if key.actuation == "orientation":
         # Per quadrotor: thrust (1 control) then attitude quaternion (4 controls).
         base = 5 * np.arange(b * n).reshape(b, n)
         thrust_ctrl = base
         quat_ctrl = base[..., None] + 1 + np.arange(4)
         assert model.nu == 5 * b * n, model.nu
-    else:
-        thrust_ctrl = np.zeros((b, n), int)
-        quat_ctrl = np.zeros((b, n, 4), int)
+    elif key.actuation == "rotors":
+        rotor_ctrl = np.arange(4 * b * n).reshape(b, n, 4)
+        assert model.nu == 4 * b * n, model.nu
     body_ids = np.array([[mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, f"quad_{e}_{i}")
                           for i in range(n)] for e in range(b)], dtype=int)
     scene = QuadScene(b, n, c, arena_offsets(b, key.arena_spacing), goal_mocap, column_mocap,
-                      thrust_ctrl, quat_ctrl, body_ids)
+                      thrust_ctrl, quat_ctrl, body_ids, rotor_ctrl)
     return model, scene
 
 
@@ -270,7 +402,7 @@ def compile_scene(preset: QuadrotorPreset, n_robots: int, batch_size: int = 1,
     """Compiled (cached) model and layout; the model is shared: treat it as read-only."""
     defaults = dict(robot_radius=0.1, goal_radius=0.15, physics_timestep=0.002,
                     arena_spacing=50.0, n_columns=0, column_radius=0.2, column_height=8.0,
-                    actuation="orientation", visuals=True, air_density=0.0)
+                    actuation="wrench", visuals=True)
     unknown = sorted(set(kwargs) - set(defaults))
     if unknown:
         raise TypeError(f"unknown scene argument(s) {unknown}")

@@ -114,7 +114,7 @@ class ORCA3DFilter(SafetyLayer):
         wc = world.world_config
         pos, vel = world.positions, world.velocities
         preferred = self.predicted_velocity(obs, world, self.lookahead)
-        # A crashed robot is pinned where it stopped: it is a static sphere to the others.
+        # A crashed robot falls and lies on the floor: a static sphere to the others.
         frozen = np.asarray(world.crashed_mask, dtype=bool)
         preferred[frozen] = 0.0
         vel = np.where(frozen[..., None], 0.0, vel)

@@ -6,24 +6,35 @@ by several arenas would couple them through the constraint solver.
 
 Per control step (`world.control_timestep`, default 10 Hz) the policy's normalised action
 u (B, N, 3) becomes a desired acceleration a = u max_accel (minus the point-mass world's drag
-a_max / v_max * v when `point_mass_drag`), which `control.acceleration_to_commands` turns into
-collective thrust + attitude. The inner loop then runs at the physics rate (default 500 Hz):
+a_max / v_max * v when `point_mass_drag`). The inner loop then runs at the physics rate
+(default 500 Hz), vectorised over every vehicle of the batch:
 
-- actuation "wrench" (default): a vectorised numpy geometric SO(3) loop writes thrust (along the
-  robot's *actual* rotor axis, through a first-order motor filter) and torques (norm-capped at
-  the preset's torque limit) to `data.xfrc_applied` before every `mj_step(nstep=1)`;
-- actuation "orientation": the thrust motor and MuJoCo's native orientation servo run inside
-  `mj_step(nstep=substeps)`; no Python per physics step. Its site transmissions make every step
-  O(N * nv), i.e. quadratic in N (see benchmarks/bench_quadrotor.py for the measurements).
+1. velocity feedback (`velocity_feedback`): a_des = a + k_v (v_ref - v) with the point-mass
+   ramp v_ref = v_0 + a t from the step's start, so a lagging vehicle asks for more and the
+   velocity change over the step (what the point-mass policy plans with) is met;
+2. `control.acceleration_to_commands`: collective thrust + desired attitude (tilt, thrust
+   limits);
+3. attitude loop (`control.sqrt_attitude_torque`) -> body torque (the preset's gains);
+4. `control.mix` -> four rotor thrusts with roll/pitch > yaw > collective priority;
+5. rotors: first-order lag per rotor (`rotor_tau`); each rotor pushes along the body z axis at
+   its hub and twists by km / kf times its thrust;
+6. aerodynamics: the preset's drag model (`aero_drag`), ground effect and downwash
+   (gym-pybullet-drones' models), gusts, extra linear drag.
+
+actuation "wrench" (default) does 5-6 in numpy and writes the total to `data.xfrc_applied`;
+"rotors" writes the rotor commands to MuJoCo actuators that carry the lag and the forces;
+"orientation" is the lumped model (thrust motor + native attitude servo inside
+`mj_step(nstep=substeps)`, no rotors, no inner loop in Python, no aerodynamics but gusts and
+`air_drag`; its site transmissions make a step O(N * nv), see benchmarks/bench_quadrotor.py).
 
 Episodes start with a scripted take-off: from ground pads (the `starts` formation, in x-y) each
 robot climbs to `takeoff_altitude` under a position PD loop through the same converter; control
 passes to the policy once every robot hovers within `takeoff_tolerance` (or after
 `takeoff_timeout`, reported in `info["takeoff_ok"]`). After take-off a robot *crashes* when it
-touches anything (ground, a column, another robot; MuJoCo contacts checked every physics step in
-"wrench" mode, at the end of each control step in "orientation" mode) or tilts beyond
-`crash_tilt_deg`. A crashed robot is frozen where it crashed (pose pinned, no forces), still
-visible to the others, and no longer covers goals.
+touches anything (ground, a column, another robot; MuJoCo contacts checked every physics step,
+at the end of each control step in "orientation" mode) or tilts beyond `crash_tilt_deg`. A
+crashed robot's rotors stop: it falls under gravity and lies on the floor, still an obstacle
+the others can hit, and no longer covers goals.
 
 Observations are `observation.observe` of the 3-D world config on positions and velocities
 delayed by `latency` control steps (a ring buffer), so features equal the 3-D point-mass
@@ -32,12 +43,25 @@ world's. Reward: eq. (2) in 3-D (goals within goal_radius of a non-crashed robot
 
 from __future__ import annotations
 
+import dataclasses
+
 import mujoco
 import numpy as np
 
 from gpg_mujoco.quadrotor.config import QuadrotorConfig
-from gpg_mujoco.quadrotor.control import acceleration_to_commands, attitude_torque, quat_to_mat
-from gpg_mujoco.quadrotor.model import GRAVITY, compile_scene, get_preset
+from gpg_mujoco.quadrotor.control import (
+    acceleration_to_commands,
+    mix,
+    quat_to_mat,
+    rotor_wrench,
+    sqrt_attitude_torque,
+)
+from gpg_mujoco.quadrotor.model import (
+    GRAVITY,
+    REFERENCE_AIR_DENSITY,
+    compile_scene,
+    get_preset,
+)
 from gpg_mujoco.sim import reward as rw
 from gpg_mujoco.sim.config import ConfigError, FormationSpec
 from gpg_mujoco.sim.formations import sample_formation, validate_positions
@@ -67,7 +91,8 @@ class QuadrotorWorld:
             raise ValueError(f"batch_size must be an integer >= 1, got {batch_size!r}")
         self.config = config
         self.world_config = wc = config.world
-        self.preset = get_preset(config.preset)
+        self.preset = dataclasses.replace(get_preset(config.preset).at_density(
+            config.air_density), rotor_tau=config.rotor_tau)
         self.batch_size = b = batch_size
         self.n = n = wc.n_robots
         self.dim = 3
@@ -107,11 +132,21 @@ class QuadrotorWorld:
 
         p = self.preset
         self._inertia = np.asarray(p.inertia)
-        self._k_r = p.k_attitude
-        self._k_w = 2.0 * np.sqrt(p.k_attitude)          # damping ratio 1
         dt = wc.physics_timestep
-        self._motor_alpha = 1.0 if p.motor_tau <= 0 else 1.0 - np.exp(-dt / p.motor_tau)
+        self._rotor_alpha = 1.0 if p.rotor_tau <= 0 else 1.0 - np.exp(-dt / p.rotor_tau)
         self._cos_crash = np.cos(config.crash_tilt)
+        self._hubs = np.concatenate([p.rotor_positions, np.full((4, 1), p.rotor_z)], axis=1)
+        # gym-pybullet-drones' lower clip of the rotor height in its ground-effect model
+        self._gnd_clip = 0.25 * p.prop_radius * np.sqrt(15 * p.gnd_eff_coeff / 4)
+        self._density_ratio = config.air_density / REFERENCE_AIR_DENSITY
+        self._hover_margin = min(p.hover_thrust / 4, p.rotor_max_thrust - p.hover_thrust / 4)
+        self._accel_per_margin = np.array(              # rad/s^2 per newton of rotor margin
+            [4 * p.arm_length / np.sqrt(2.0), 4 * p.arm_length / np.sqrt(2.0),
+             4 * p.torque_ratio]) / self._inertia
+        if config.actuation == "rotors":       # every actuator is a rotor, in body order
+            self._d_ctrl = [d.ctrl.reshape(n, 4) for d in self._datas]
+            self._d_act = [d.act.reshape(n, 4) if p.rotor_tau > 0 else d.ctrl.reshape(n, 4)
+                           for d in self._datas]
 
         self.goals = np.zeros((b, n, 3))
         self.pads = np.zeros((b, n, 2))
@@ -135,8 +170,13 @@ class QuadrotorWorld:
         self.crash_step = np.full(bn, -1, dtype=np.int64)
         self._new_crash = np.zeros(bn, dtype=bool)
         self.armed = np.zeros(bn, dtype=bool)
-        self._frozen_qpos = np.zeros((bn, 7))
-        self._thrust = np.zeros(bn)                   # filtered (actual) thrust, N
+        self.rotor_thrust = np.zeros((bn, 4))        # actual (lagged) rotor thrusts, N
+        self._rotor_cmd = np.zeros((bn, 4))
+        self._accel_cmd = np.zeros((bn, 3))          # held for the control step
+        self._accel_ff = np.zeros((bn, 3))           # the command with its lead
+        self._accel_start = np.zeros((bn, 3))        # the vehicle's acceleration at the step
+        self._since = np.zeros(bn)                   # s since the command
+        self._v_ref = np.zeros((bn, 3))              # the velocity the lead should give
         self._thrust_cmd = np.zeros(bn)
         self._rot_des = np.broadcast_to(np.eye(3), (bn, 3, 3)).copy()
         self._quat_des = np.tile([1.0, 0.0, 0.0, 0.0], (bn, 1))
@@ -335,20 +375,134 @@ class QuadrotorWorld:
 
     # Control -------------------------------------------------------------------------
     def _apply_accel(self, accel: np.ndarray) -> None:
-        p = self.preset
-        cmd = acceleration_to_commands(accel.reshape(-1, 3), p.mass, p.max_thrust,
-                                       self.config.max_tilt)
+        """Hold a desired acceleration (B, N, 3) for the coming control step."""
         self.last_accel_command = accel.reshape(self.batch_size, self.n, 3).copy()
-        self._thrust_cmd = cmd.thrust
-        self._quat_des = cmd.quat
-        self._rot_des = quat_to_mat(cmd.quat)
+        self._accel_cmd = accel.reshape(-1, 3).copy()
+        # Where the vehicle was heading: the previous led command (a state-free recursion,
+        # stable for a lead < period / 2; the measured acceleration would count the
+        # attitude's momentum twice).
+        self._accel_start = self._accel_ff.copy()
+        self._accel_ff = self._accel_cmd
+        lag, period = self.config.acceleration_lead, self.world_config.control_timestep
+        if lag > 0:
+            # horizontal only: it needs the tilt to change; the collective is fast
+            self._accel_ff = self._accel_cmd.copy()
+            self._accel_ff[:, :2] += lag / (period - lag) * (
+                self._accel_cmd[:, :2] - self._accel_start[:, :2])
+        self._since[:] = 0.0
+        self._v_ref = self._qvel[:, :3].copy()
         if self.config.actuation == "orientation":
+            p = self.preset
+            cmd = acceleration_to_commands(self._accel_cmd, p.mass, p.max_thrust,
+                                           self.config.max_tilt)
             n = self.n
             thrust = np.where(self.crashed, 0.0, cmd.thrust)
+            # A crashed robot's servo aims at its own attitude: it damps, it does not right it.
+            quat = np.where(self.crashed[:, None], self._qpos[:, 3:7], cmd.quat)
             t_idx, q_idx = self.scene.thrust_ctrl[0], self.scene.quat_ctrl[0]
             for e, d in enumerate(self._datas):
                 d.ctrl[t_idx] = thrust[e * n:(e + 1) * n]
-                d.ctrl[q_idx] = cmd.quat[e * n:(e + 1) * n]
+                d.ctrl[q_idx] = quat[e * n:(e + 1) * n]
+
+    def _rotor_commands(self, rot: np.ndarray, moving: np.ndarray, drag: np.ndarray
+                        ) -> np.ndarray:
+        """Steps 1-4 of the inner loop: rotor thrust commands (BN, 4) at this physics step.
+
+        The vehicle knows its own drag model and cancels it (feed-forward of `drag`, as
+        rotor-drag compensation does), so a policy sees the point-mass world's drag only. With
+        `rotor_lag_compensation` the rotors are commanded what their lag turns into the wanted
+        thrusts by the end of the physics step, as far as the rotor range allows, so the lag
+        is felt as the slew limit (f_max - f) / tau rather than as a delay."""
+        p, cfg = self.preset, self.config
+        vel, omega = self._qvel[:, :3], self._qvel[:, 3:]
+        accel = self._accel_ff - drag / p.mass
+        if cfg.velocity_feedback:
+            accel = accel + p.k_velocity * (self._v_ref - vel)
+        cmd = acceleration_to_commands(accel, p.mass, p.max_thrust, cfg.max_tilt)
+        rot_des = quat_to_mat(cmd.quat)
+        # The collective that gives the wanted vertical acceleration at the *actual* tilt:
+        # while the attitude catches up, altitude is held and the lateral part follows the tilt.
+        t_z = cmd.achievable[:, 2] + GRAVITY
+        thrust = np.minimum(p.mass * t_z / np.maximum(rot[:, 2, 2], 0.5), p.max_thrust)
+        # angular accelerations the rotors give around this collective without moving it, but
+        # never less than around hover: attitude comes first (the mixer moves the collective)
+        margin = np.maximum(np.minimum(thrust / 4, p.rotor_max_thrust - thrust / 4),
+                            self._hover_margin)[:, None]
+        tau = sqrt_attitude_torque(rot, rot_des, omega, self._inertia, p.k_angle, p.k_yaw,
+                                   p.k_rate, p.authority * margin * self._accel_per_margin,
+                                   lookahead=p.lookahead, accel_now=self._ang_accel_now(omega))
+        f = mix(thrust, tau, p)
+        if cfg.rotor_lag_compensation and self._rotor_alpha < 1.0:
+            # one speed-up factor per vehicle, the largest (up to the lag's inverse) that keeps
+            # every rotor in range: the change keeps its direction, hence the mixer's priorities
+            rotor = self.rotor_thrust
+            step = f - rotor
+            room = np.where(step > 0, p.rotor_max_thrust - rotor, rotor)
+            k = np.min(np.where(np.abs(step) > 1e-12, room / np.maximum(np.abs(step), 1e-12),
+                                np.inf), axis=1, keepdims=True)
+            f = rotor + np.clip(k, 1.0, 1.0 / self._rotor_alpha) * step
+        f[self.crashed | ~moving] = 0.0
+        return f
+
+    def _ang_accel_now(self, omega: np.ndarray) -> np.ndarray:
+        """Body angular acceleration (BN, 3) the rotors' present thrusts give."""
+        _, torque = rotor_wrench(self.rotor_thrust, self.preset)
+        i_w = self._inertia * omega
+        return (torque - np.cross(omega, i_w)) / self._inertia
+
+    def _aero_force(self, rot: np.ndarray, rotor: np.ndarray, episodes: np.ndarray
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+        """Step 6: the preset's drag (BN, 3), the other aerodynamic and wind forces (BN, 3),
+        both world frame, and the per-rotor ground-effect thrust gains (BN, 4) or None."""
+        p, cfg = self.preset, self.config
+        vel = self._qvel[:, :3]
+        drag = np.zeros_like(vel)
+        other = self._gust.copy()
+        gain = None
+        if cfg.aero_drag:
+            if p.drag_model == "rpm":
+                # gym-pybullet-drones' _drag: -DRAG_COEFF * v * sum of rotor speeds (rad/s),
+                # per world axis as its LINK_FRAME round trip leaves it
+                omega = (2 * np.pi / 60) * np.sqrt(rotor / p.kf).sum(axis=1, keepdims=True)
+                drag = -self._density_ratio * np.asarray(p.drag_coeff) * omega * vel
+            else:
+                # AirSim's face drag: -rho k v|v| per body axis
+                vb = np.einsum("nji,nj->ni", rot, vel)
+                fb = -cfg.air_density * np.asarray(p.drag_coeff) * vb * np.abs(vb)
+                drag = np.einsum("nij,nj->ni", rot, fb)
+        if cfg.ground_effect:
+            # gym-pybullet-drones' _groundEffect: f_k KF GND_EFF_COEFF (r / 4 h_k)^2 along the
+            # body z at each rotor, h_k its hub height (clipped), only while not upside down
+            hub_z = self._qpos[:, 2:3] + np.einsum("nj,kj->nk", rot[:, 2, :], self._hubs)
+            h = np.maximum(hub_z, self._gnd_clip)
+            gain = p.gnd_eff_coeff * (p.prop_radius / (4 * h)) ** 2
+            gain[rot[:, 2, 2] <= 0] = 0.0
+        if cfg.downwash:
+            other[:, 2] += self._downwash(episodes)
+        if cfg.air_drag > 0:
+            other -= cfg.air_drag * vel
+        return drag, other, gain
+
+    def _downwash(self, episodes: np.ndarray) -> np.ndarray:
+        """gym-pybullet-drones' _downwash: every vehicle within 10 m horizontally *above*
+        another pushes it down by alpha exp(-(d_xy / beta)^2 / 2), alpha = c1 (r / 4 dz)^2,
+        beta = c2 dz + c3; a crashed vehicle's stopped rotors blow nothing."""
+        p, n = self.preset, self.n
+        c1, c2, c3 = p.dw_coeff
+        out = np.zeros(self.batch_size * n)
+        pos = self._qpos[:, :3]
+        for e in episodes:
+            rows = slice(e * n, (e + 1) * n)
+            q = pos[rows]
+            dz = q[None, :, 2] - q[:, None, 2]               # [i, j]: j above i
+            dxy = np.linalg.norm(q[None, :, :2] - q[:, None, :2], axis=2)
+            live = (dz > 0) & (dxy < 10) & ~self.crashed[rows][None, :]
+            dz = np.where(live, dz, 1.0)
+            alpha = c1 * (p.prop_radius / (4 * dz)) ** 2
+            beta = c2 * dz + c3
+            push = alpha * np.exp(-0.5 * (dxy / beta) ** 2)
+            out[rows] = -np.where(live, push, 0.0).sum(axis=1)
+        return out
 
     def _update_gusts(self, episodes: np.ndarray) -> None:
         """Advance the gust force of the given episodes, each from its own stream."""
@@ -375,14 +529,13 @@ class QuadrotorWorld:
     def _physics(self, nstep: int, active: np.ndarray | None = None) -> None:
         """Advance the `active` episodes (all by default) nstep physics steps with the
         current commands, detecting crashes; the others do not move."""
-        cfg = self.config
-        mass = self.preset.mass
+        cfg, wc = self.config, self.world_config
         episodes = np.flatnonzero(np.ones(self.batch_size, bool) if active is None else active)
         if not len(episodes):
             return
         self._update_gusts(episodes)
-        extra = self._gust.copy()
         if cfg.actuation == "orientation":
+            extra = self._gust.copy()
             if cfg.air_drag > 0:
                 extra -= cfg.air_drag * self._qvel[:, :3]
             extra[self.crashed] = 0.0
@@ -390,33 +543,45 @@ class QuadrotorWorld:
             self._xfrc[:, 3:] = 0.0
             self._step_data(episodes, nstep)
             self._check_crashes(episodes)
-            self._pin_frozen()
             return
-        xfrc, qpos, qvel = self._xfrc, self._qpos, self._qvel
+        p = self.preset
+        xfrc, qpos = self._xfrc, self._qpos
         moving = np.repeat(np.isin(np.arange(self.batch_size), episodes), self.n)
-        alpha, active_rows = self._motor_alpha, ~self.crashed
-        any_crashed = bool(self.crashed.any())
+        alpha, dt = self._rotor_alpha, wc.physics_timestep
+        native = cfg.actuation == "rotors"
         for _ in range(nstep):
             rot = quat_to_mat(qpos[:, 3:7])
-            tau = attitude_torque(rot, self._rot_des, qvel[:, 3:], self._inertia, self._k_r,
-                                  self._k_w, self.preset.max_torque)
-            self._thrust += np.where(moving, alpha * (self._thrust_cmd - self._thrust), 0.0)
-            force = rot[:, :, 2] * self._thrust[:, None] + extra
-            if cfg.air_drag > 0:
-                force -= cfg.air_drag * qvel[:, :3]
-            xfrc[:, :3] = force
-            xfrc[:, 3:] = np.einsum("nij,nj->ni", rot, tau)
-            if any_crashed:
-                xfrc[~active_rows] = 0.0
-                xfrc[~active_rows, 2] = mass * GRAVITY
+            if native:
+                for e in episodes:
+                    self.rotor_thrust[e * self.n:(e + 1) * self.n] = self._d_act[e]
+            rotor = self.rotor_thrust
+            drag, force, gain = self._aero_force(rot, rotor, episodes)
+            cmd = self._rotor_commands(rot, moving, drag)
+            force += drag
+            if native:
+                thrust = np.zeros(len(rotor))
+                torque = np.zeros((len(rotor), 3))
+                if gain is not None:
+                    thrust, torque = rotor_wrench(rotor * gain, p)
+                for e in episodes:
+                    self._d_ctrl[e][:] = cmd[e * self.n:(e + 1) * self.n]
+            else:
+                thrust, torque = rotor_wrench(rotor if gain is None else rotor * (1 + gain), p)
+            xfrc[:, :3] = force + rot[:, :, 2] * thrust[:, None]
+            xfrc[:, 3:] = np.einsum("nij,nj->ni", rot, torque)
             self._step_data(episodes, 1)
+            if not native:        # exact first-order lag over the step, as filterexact
+                self.rotor_thrust = np.where(moving[:, None], rotor + alpha * (cmd - rotor),
+                                             rotor)
+                self.rotor_thrust[self.crashed] = 0.0
+            # the point-mass velocity the loop aims at: with a lead, the old acceleration for
+            # the lead time, the led command after it (the step mean is then the command)
+            late = (self._since >= cfg.acceleration_lead)[:, None]
+            model_acc = np.where(late, self._accel_ff, self._accel_start)
+            self._v_ref[moving] += model_acc[moving] * dt
+            self._since[moving] += dt
             if self.armed.any() or any(self._datas[e].ncon for e in episodes):
                 self._check_crashes(episodes, rot)
-                if self._new_crash.any():
-                    active_rows = ~self.crashed
-                    any_crashed = True
-            if any_crashed:
-                self._pin_frozen()
 
     def _check_crashes(self, episodes: np.ndarray, rot: np.ndarray | None = None) -> None:
         n = self.n
@@ -453,22 +618,16 @@ class QuadrotorWorld:
         if new.any():
             idx = np.flatnonzero(new)
             self.crashed[idx] = True
-            self._frozen_qpos[idx] = self._qpos[idx]
-            self._frozen_qpos[idx, 3:] /= np.linalg.norm(self._frozen_qpos[idx, 3:], axis=1,
-                                                         keepdims=True)
-            self._thrust[idx] = 0.0
+            self.rotor_thrust[idx] = 0.0        # rotors off: it falls
+            if self.config.actuation == "rotors":
+                for i in idx:
+                    e, k = divmod(int(i), n)
+                    self._d_act[e][k] = 0.0
+                    self._d_ctrl[e][k] = 0.0
             step = np.repeat(self.steps, self.n)
             self.crash_step[idx] = step[idx]
             for i in idx:
                 self.crash_kind[i] = kinds[int(i)]
-
-    def _pin_frozen(self) -> None:
-        if not self.crashed.any():
-            return
-        idx = np.flatnonzero(self.crashed)
-        self._qpos[idx] = self._frozen_qpos[idx]
-        self._qvel[idx] = 0.0
-        self._push(np.unique(idx // self.n))
 
     # Policy interface ------------------------------------------------------------------
     def _check_actions(self, actions: np.ndarray) -> np.ndarray:
