@@ -133,13 +133,17 @@ def test_drag_is_on_by_default_with_the_published_coefficient():
 def test_ground_effect_and_downwash_follow_gym_pybullet_drones():
     w = _world(2, ground_effect=True, downwash=True, starts={"name": "line", "spacing": 1.0})
     w.reset()
-    w._qpos[:, :3] = [[0.0, 0.0, 0.3], [0.0, 0.0, 0.8]]           # 1 right above 0
+    w._qpos[:, :3] = [[0.0, 0.0, 0.3], [0.0, 0.0, 1.1]]           # 1 right above 0
     rot = np.broadcast_to(np.eye(3), (2, 3, 3))
     _, other, gain = w._aero_force(rot, w.rotor_thrust, np.arange(1))
     np.testing.assert_allclose(gain[0], 11.36859 * (P.prop_radius / (4 * 0.3)) ** 2)
-    alpha = 2267.18 * (P.prop_radius / (4 * 0.5)) ** 2
+    alpha = 2267.18 * (P.prop_radius / (4 * 0.8)) ** 2
+    assert alpha < w.rotor_thrust[1].sum()                       # below the momentum cap
     assert other[0, 2] == pytest.approx(-alpha)                  # centred below: exp(0) = 1
     assert other[1, 2] == 0.0                                    # nobody above robot 1
+    w._qpos[1, 2] = 0.3 + 1e-4                                   # level: the fit diverges
+    _, other, _ = w._aero_force(rot, w.rotor_thrust, np.arange(1))
+    assert other[0, 2] == 0.0 and other[1, 2] == 0.0
 
 
 def test_air_density_scales_rotors_and_drag():
@@ -194,5 +198,5 @@ def test_a_vehicle_that_hits_a_crashed_one_on_the_ground_crashes():
 def test_presets_respond_differently():
     cf = step_response("crazyflie", "wrench", accel=(2.0, 0.0, 0.0), duration=0.6)
     air = step_response("airsim", "wrench", accel=(2.0, 0.0, 0.0), duration=0.6)
-    assert cf["rise_time_s"] < 0.7 * air["rise_time_s"]
-    assert cf["first_period_mean_accel"] > 1.3 * air["first_period_mean_accel"]
+    assert cf["rise_time_s"] < 0.8 * air["rise_time_s"]
+    assert cf["first_period_mean_accel"] > 1.15 * air["first_period_mean_accel"]

@@ -182,7 +182,7 @@ AIRSIM = QuadrotorPreset(
     km=0.040164 * REFERENCE_AIR_DENSITY * 0.2286 ** 5 / (2 * math.pi * 3600),
     max_rpm=_AIRSIM_RPM, rotor_tau=0.005, max_tilt_deg=math.degrees(math.pi / 5.5),
     drag_model="quadratic", drag_coeff=_airsim_quadratic_drag(),
-    k_angle=30.0, k_yaw=3.0, k_rate=80.0, authority=0.9, lookahead=0.002, k_velocity=0.0,
+    k_angle=60.0, k_yaw=3.0, k_rate=120.0, authority=0.9, lookahead=0.004, k_velocity=0.0,
     rotor_z=0.025)
 
 PRESETS: dict[str, QuadrotorPreset] = {p.name: p for p in (CRAZYFLIE, AIRSIM)}

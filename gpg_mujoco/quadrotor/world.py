@@ -486,21 +486,26 @@ class QuadrotorWorld:
     def _downwash(self, episodes: np.ndarray) -> np.ndarray:
         """gym-pybullet-drones' _downwash: every vehicle within 10 m horizontally *above*
         another pushes it down by alpha exp(-(d_xy / beta)^2 / 2), alpha = c1 (r / 4 dz)^2,
-        beta = c2 dz + c3; a crashed vehicle's stopped rotors blow nothing."""
+        beta = c2 dz + c3. Its fit diverges as dz -> 0, so two guards: only a vehicle wholly
+        below (dz > 2 robot_radius) is pushed, and by no more than the upper vehicle's
+        thrust (the momentum its wake carries); a crashed vehicle's stopped rotors blow
+        nothing."""
         p, n = self.preset, self.n
         c1, c2, c3 = p.dw_coeff
         out = np.zeros(self.batch_size * n)
         pos = self._qpos[:, :3]
+        thrust = self.rotor_thrust.sum(axis=1)
+        clear = 2 * self.world_config.robot_radius
         for e in episodes:
             rows = slice(e * n, (e + 1) * n)
             q = pos[rows]
             dz = q[None, :, 2] - q[:, None, 2]               # [i, j]: j above i
             dxy = np.linalg.norm(q[None, :, :2] - q[:, None, :2], axis=2)
-            live = (dz > 0) & (dxy < 10) & ~self.crashed[rows][None, :]
+            live = (dz > clear) & (dxy < 10) & ~self.crashed[rows][None, :]
             dz = np.where(live, dz, 1.0)
             alpha = c1 * (p.prop_radius / (4 * dz)) ** 2
-            beta = c2 * dz + c3
-            push = alpha * np.exp(-0.5 * (dxy / beta) ** 2)
+            beta2 = np.maximum((c2 * dz + c3) ** 2, 1e-12)
+            push = np.minimum(alpha * np.exp(-0.5 * dxy ** 2 / beta2), thrust[rows][None, :])
             out[rows] = -np.where(live, push, 0.0).sum(axis=1)
         return out
 
