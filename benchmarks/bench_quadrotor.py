@@ -48,8 +48,10 @@ from gpg_mujoco.quadrotor.analysis import (
     SeparationFilter,
     evaluate,
     step_response,
+    time_optimal_tilt_floor,
     tracking_error,
 )
+from gpg_mujoco.quadrotor.model import PRESETS
 from gpg_mujoco.quadrotor.orca3d import SWARM_ORCA, ORCA3DFilter
 
 
@@ -205,6 +207,13 @@ def tracking_table(presets: tuple[str, ...] = ("crazyflie", "airsim")) -> dict:
                   f"{100 * row['ratio_mean']:5.1f} % (max {100 * row['ratio_max']:5.1f} %), "
                   f"axes x y z {ax[0]:.2f} {ax[1]:.2f} {ax[2]:.2f}"
                   + ("  CRASHED" if row["crashed"] else ""), flush=True)
+        alpha = float(PRESETS[preset].max_angular_accel[:2].min())
+        floor = [time_optimal_tilt_floor(alpha, seed=s) for s in TRACKING_SEEDS]
+        rows.append({"preset": preset, "variant": "time-optimal tilt floor",
+                     "max_angular_accel": alpha, "ratio_mean": float(np.mean(floor)),
+                     "ratio_max": float(np.max(floor))})
+        print(f"  {'floor: time-optimal tilt, no lag':36s} at {alpha:.0f} rad/s^2: "
+              f"{100 * np.mean(floor):5.1f} % (max {100 * np.max(floor):5.1f} %)", flush=True)
         for a in ((2.0, 0.0, 0.0), (0.0, 2.0, 0.0), (0.0, 0.0, 2.0)):
             r = step_response(preset, "wrench", accel=a, duration=1.0)
             r = {k: v for k, v in r.items() if k not in ("time_s", "accel_along_command")}

@@ -17,6 +17,7 @@ from typing import Any
 import numpy as np
 
 from gpg_mujoco.quadrotor.config import QuadrotorConfig
+from gpg_mujoco.quadrotor.model import GRAVITY
 from gpg_mujoco.quadrotor.world import QuadrotorWorld
 
 
@@ -118,6 +119,36 @@ def tracking_error(preset: str = "crazyflie", actuation: str = "wrench",
             "rms_command": float(np.sqrt((c ** 2).sum(axis=1).mean())),
             "rms_error_per_axis": np.sqrt((e ** 2).mean(axis=0)).tolist(),
             "crashed": bool(world.crashed.any())}
+
+
+def time_optimal_tilt_floor(max_angular_accel: float, control_hz: float = 10.0,
+                            periods: int = 60, max_accel: float = 2.0, seed: int = 0,
+                            dt: float = 5e-4) -> float:
+    """`tracking_error`'s ratio (RMS error / command RMS) for an idealised vehicle: each tilt
+    axis moves time-optimally (bang-bang at +-max_angular_accel, rest-to-rest switching
+    curve), no rotor lag, exact vertical. A floor for any controller that does not overshoot
+    its tilt to make up the lag; the same random commands as `tracking_error(seed=seed)`."""
+    rng = np.random.default_rng(seed)
+    period = 1.0 / control_hz
+    a_max = float(max_angular_accel)
+    th, w = np.zeros(2), np.zeros(2)
+    errs, cmds = [], []
+    for _ in range(periods):
+        u = rng.uniform(-1, 1, size=3)
+        u /= max(1.0, np.linalg.norm(u))
+        a = u * max_accel
+        target = np.arctan(a[:2] / GRAVITY)
+        mean = np.zeros(2)
+        for _ in range(int(round(period / dt))):
+            s = th - target + w * np.abs(w) / (2 * a_max)
+            alpha = np.where(np.abs(s) < 1e-9, -w / dt, -a_max * np.sign(s))
+            w += np.clip(alpha, -a_max, a_max) * dt
+            th += w * dt
+            mean += GRAVITY * np.tan(th) * dt / period
+        errs.append(np.r_[mean - a[:2], 0.0])
+        cmds.append(a)
+    e, c = np.array(errs), np.array(cmds)
+    return float(np.sqrt((e ** 2).sum(axis=1).mean() / (c ** 2).sum(axis=1).mean()))
 
 
 # Swarm evaluation ----------------------------------------------------------------------------
