@@ -20,6 +20,12 @@ switched off or replaced (the table says which); and the 2 m/s^2 step responses 
 (rise, settling, overshoot at the physics rate, and the mean acceleration over the first
 100 ms, what a 10 Hz policy sees of a step).
 
+--crosscheck: the same hover and 2 m/s^2 lateral step flown in Crazyflow 0.4.0 (first-principles
+dynamics, its Mellinger attitude controller) with gym-pybullet-drones' CF2X numbers put into
+its dynamics and controller, beside this project's crazyflie preset; one plot
+(docs/results/quadrotor_crazyflow.png). Crazyflow pins its own MuJoCo/JAX, so it runs in its
+own virtual environment, created on first use under build/crazyflow_venv (gitignored).
+
 --transfer: swarm episodes on quadrotors/cube and quadrotors/word_w (N = --swarm, --seeds
 seeds) flown by a policy checkpoint trained on the 3-D point-mass world (--policy; loaded with
 the quadrotor observation layout, so a mismatch fails loudly) or, without --policy, by the
@@ -34,7 +40,11 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
+import os
 import platform
+import subprocess
+import sys
 import time
 from pathlib import Path
 
@@ -144,6 +154,10 @@ def main() -> None:
     ap.add_argument("--no-speed", action="store_true", help="skip speed and tracking")
     ap.add_argument("--tracking-only", action="store_true",
                     help="only the tracking table and step responses")
+    ap.add_argument("--crosscheck", action="store_true",
+                    help="only the Crazyflow cross-check and its plot (see above)")
+    ap.add_argument("--plot", default="docs/results/quadrotor_crazyflow.png",
+                    help="where --crosscheck writes its plot")
     ap.add_argument("--transfer", action="store_true", help="swarm episodes (see above)")
     ap.add_argument("--policy", default=None, help="checkpoint for --transfer")
     ap.add_argument("--swarm", type=int, default=50, help="robots for --transfer")
@@ -156,7 +170,9 @@ def main() -> None:
     args = ap.parse_args()
     result: dict = {"mujoco": mujoco.__version__,
                     "machine": platform.processor() or platform.machine()}
-    if args.tracking_only:
+    if args.crosscheck:
+        result.update(crosscheck(Path(args.plot)))
+    elif args.tracking_only:
         result.update(tracking_table())
     elif not args.no_speed:
         result.update(benchmark(args.quick))
@@ -224,6 +240,149 @@ def tracking_table(presets: tuple[str, ...] = ("crazyflie", "airsim")) -> dict:
                   f"{1e3 * r['settling_time_s']:.0f} ms, overshoot {100 * r['overshoot_rel']:.0f}"
                   f" %, steady error {100 * r['steady_state_error_rel']:.2g} %", flush=True)
     return {"tracking_table": rows, "step_response": steps}
+
+
+CRAZYFLOW_VENV = Path(__file__).resolve().parents[1] / "build" / "crazyflow_venv"
+CRAZYFLOW_SPEC = "crazyflow==0.4.0"
+
+# Runs inside Crazyflow's venv: reads the CF2X numbers and the manoeuvre as JSON on stdin,
+# prints the velocity at every 500 Hz step as JSON.
+_CRAZYFLOW_CHILD = r"""
+import json, sys
+import numpy as np
+import jax.numpy as jnp
+from crazyflow.control import Control
+from crazyflow.sim import Sim
+
+a = json.load(sys.stdin)
+sim = Sim(drone="cf2x_L250", dynamics="first_principles", control=Control.attitude,
+          freq=a["freq"], attitude_freq=a["freq"])
+d = sim.data
+
+
+def like(old, x):  # x in the shape of the parameter it replaces (batched per world)
+    x = np.asarray(x, dtype=np.float32)
+    return jnp.asarray(np.broadcast_to(x.reshape(()) if x.size == 1 else x, np.shape(old)))
+
+
+J = np.diag(a["inertia"])
+new = {"mass": [a["mass"]], "L": [a["lever"]], "J": J, "J_inv": np.linalg.inv(J),
+       "rpm2thrust": [0.0, 0.0, a["kf"]], "rpm2torque": [0.0, 0.0, a["km"]],
+       "drag_matrix": np.diag(a["drag"])}
+if a["rotor_dyn_coef"]:
+    new["rotor_dyn_coef"] = a["rotor_dyn_coef"]
+params = d.params.replace(**{k: like(getattr(d.params, k), v) for k, v in new.items()})
+ctrl = {"thrust_max": [a["rotor_max_thrust"]], "L": [a["lever"]],
+        "thrust2torque": [a["km"] / a["kf"]], "rpm2thrust": [0.0, 0.0, a["kf"]]}
+att, ft = d.controls.attitude, d.controls.force_torque
+att = att.replace(params={k: like(v, ctrl[k]) if k in ctrl else v
+                          for k, v in att.params.items()})
+ft = ft.replace(params={k: like(v, ctrl[k]) if k in ctrl else v
+                        for k, v in ft.params.items()})
+controls = d.controls.replace(attitude=att, force_torque=ft)
+f32 = lambda x: jnp.asarray(np.asarray(x, dtype=np.float32))
+hover_rpm = float(np.sqrt(a["mass"] * 9.81 / (4 * a["kf"])))
+states = d.states.replace(pos=f32([[[0.0, 0.0, 1.0]]]),
+                          rotor_vel=f32([[[hover_rpm] * 4]]))
+sim.data = d.replace(params=params, controls=controls, states=states)
+vel, pos = [], []
+for cmd, n in a["segments"]:
+    sim.attitude_control(f32([[cmd]]))
+    for _ in range(n):
+        sim.step(1)
+        vel.append(np.asarray(sim.data.states.vel)[0, 0].tolist())
+        pos.append(np.asarray(sim.data.states.pos)[0, 0].tolist())
+print(json.dumps({"vel": vel, "pos": pos}))
+"""
+
+
+def _crazyflow_python() -> Path:
+    """Crazyflow's interpreter, its venv created and filled on first use."""
+    py = CRAZYFLOW_VENV / "bin" / "python"
+    if not py.exists():
+        print(f"creating {CRAZYFLOW_VENV} with {CRAZYFLOW_SPEC} (first use)", flush=True)
+        subprocess.run([sys.executable, "-m", "venv", str(CRAZYFLOW_VENV)], check=True)
+        subprocess.run([str(py), "-m", "pip", "install", "-q", CRAZYFLOW_SPEC], check=True)
+    return py
+
+
+def crosscheck(out_png: Path, hover_s: float = 0.5, step_s: float = 1.0,
+               accel: float = 2.0) -> dict:
+    """Hover, then a lateral step, in Crazyflow and here, with the CF2X numbers."""
+    from gpg_mujoco.quadrotor.analysis import _single
+    from gpg_mujoco.quadrotor.control import acceleration_to_commands
+
+    p = PRESETS["crazyflie"]
+    freq = 500
+    # The attitude command of the exact acceleration map, as both inner loops receive it.
+    cmd = acceleration_to_commands(np.array([accel, 0.0, 0.0]), p.mass, p.max_thrust)
+    hover = [0.0, 0.0, 0.0, p.hover_thrust]
+    step = [float(cmd.roll), float(cmd.pitch), 0.0, float(cmd.thrust)]
+    omega = 2 * math.pi / 60 * math.sqrt(p.hover_thrust / 4 / p.kf) * 4
+    args = {"freq": freq, "mass": p.mass, "inertia": list(p.inertia),
+            "lever": p.arm_length / math.sqrt(2), "kf": p.kf, "km": p.km,
+            "rotor_max_thrust": p.rotor_max_thrust,
+            # gym-pybullet-drones' rpm drag, linearised at hover (Crazyflow's drag is linear)
+            "drag": [-c * omega for c in p.drag_coeff],
+            "segments": [[hover, int(hover_s * freq)], [step, int(step_s * freq)]]}
+    py = _crazyflow_python()
+    runs = {}
+    env = dict(os.environ, OMP_NUM_THREADS="1", JAX_PLATFORMS="cpu")
+    for label, coef in (("Crazyflow, its identified rotor dynamics", None),
+                        ("Crazyflow, rotors matched to rotor_tau 0.02 s", [25.0, 0.0, 25.0, 0.0])):
+        res = subprocess.run([str(py), "-c", _CRAZYFLOW_CHILD], input=json.dumps(
+            dict(args, rotor_dyn_coef=coef)), capture_output=True, text=True, env=env,
+            check=True)
+        runs[label] = json.loads(res.stdout.strip().splitlines()[-1])
+    # This project: the crazyflie preset hovering at 1 m, the acceleration re-sent at 10 Hz.
+    for label, extra in (("gpg-mujoco crazyflie (shipped loop)", {}),
+                         ("gpg-mujoco, no velocity feedback", {"velocity_feedback": False})):
+        w = _single("crazyflie", "wrench", 1.0 / freq, freq // 10, accel, altitude=1.0,
+                    **extra)
+        vel, pos = [], []
+        for k in range(int((hover_s + step_s) * freq)):
+            if k % (freq // 10) == 0:
+                u = [0.0, 0.0, 0.0] if k < hover_s * freq else [1.0, 0.0, 0.0]
+                w._apply_accel(w.acceleration_command(np.array([[u]])))
+            w._physics(1)
+            vel.append(w.velocities[0, 0].tolist())
+            pos.append(w.positions[0, 0].tolist())
+        runs[label] = {"vel": vel, "pos": pos}
+    t = np.arange(1, int((hover_s + step_s) * freq) + 1) / freq - hover_s
+    summary = {}
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    fig, (ax1, ax2) = plt.subplots(2, 1, figsize=(7, 6), sharex=True)
+    for label, r in runs.items():
+        v, q = np.array(r["vel"]), np.array(r["pos"])
+        acc = np.diff(np.r_[v[:1] * 0 + v[0], v], axis=0)[:, 0] * freq
+        i0 = int(hover_s * freq)
+        first = float((v[i0 + freq // 10 - 1, 0] - v[i0 - 1, 0]) * 10)
+        summary[label] = {"first_100ms_mean_accel": first,
+                          "accel_at_0.5s": float(np.mean(acc[i0 + freq // 2 - 10:
+                                                             i0 + freq // 2 + 10])),
+                          "hover_drift_m": float(np.linalg.norm(q[i0 - 1] - [0, 0, 1.0])
+                                                 if "Crazyflow" in label else
+                                                 np.linalg.norm(q[i0 - 1] - q[0])),
+                          "altitude_change_m": float(q[-1, 2] - q[i0 - 1, 2])}
+        ax1.plot(t, acc, label=label, lw=1.2)
+        ax2.plot(t, q[:, 2] - q[i0 - 1, 2], lw=1.2)
+        print(f"  {label:46s} first 100 ms {first:5.2f} m/s^2, at 0.5 s "
+              f"{summary[label]['accel_at_0.5s']:5.2f} m/s^2, altitude change "
+              f"{summary[label]['altitude_change_m']:+.3f} m", flush=True)
+    ax1.axhline(accel, color="k", lw=0.6, ls="--")
+    ax1.set_ylabel("x acceleration (m/s^2)")
+    ax1.set_ylim(-1.0, 3.5)
+    ax1.legend(fontsize=7)
+    ax1.set_title("CF2X: hover, then a 2 m/s^2 lateral step at t = 0")
+    ax2.set_ylabel("altitude change (m)")
+    ax2.set_xlabel("time since the step (s)")
+    fig.tight_layout()
+    out_png.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out_png, dpi=110)
+    print(f"wrote {out_png}")
+    return {"crosscheck": summary}
 
 
 def benchmark(quick: bool) -> dict:
