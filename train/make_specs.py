@@ -20,6 +20,7 @@ RETUNED = {
     ("obstacles", 5): {"dagger": 150, "margin": 0.3, "pg": 40, "pg_lr": 1e-4},
     # The 64-wide network underfits the 10-robot assignment (imitation loss 0.07-0.08 after
     # 100 iterations); 256 wide reaches 0.02-0.03 and lifts strict success 0.64 -> 0.72.
+    # FAST (below) then brings it to 128 wide.
     ("single_integrator", 10): {"dagger": 150, "epochs": 3, "hidden": "[256, 256]"},
     # With near-contact weighting (NEAR), 128 wide and 150 DAgger iterations x 3 epochs lift
     # the point mass's stage evaluation 0.94/0.69 -> 0.98/0.71 (coverage / strict); 40 GPG
@@ -47,6 +48,17 @@ RETUNED = {
     ("obstacles", 10): {"dagger": 150, "epochs": 3, "hidden": "[128, 128]", "margin": 0.3,
                         "push": ", robot_push = 0.5"},
 }
+# Training in minutes: the 10-robot DAgger fits cost ~95 % of their training (bench_training.py):
+# 3 epochs over an 8-iteration buffer, so every iteration after the 8th fitted 24 iterations' data.
+# Their graphs are complete (degree N - 1 plus the robot itself), where S^2 = S: a third tap adds
+# compute and nothing a second cannot express. Tried on single_integrator_10 (validation split,
+# 200 episodes, coverage / strict; CPU seconds of the whole training, one thread): 256 wide,
+# 3 taps, buffer 8 x 3 epochs (shipped until then) 0.985/0.845 (5283 s of wall time when
+# trained); 128 wide, 3 taps, buffer 4 x 1 epoch 0.96/0.705 (426 s); 256 wide, 2 taps, buffer
+# 4 x 1 0.995/0.79 (529 s); 128 wide, 2 taps, buffer 8 x 1 epoch 1.00/0.84 (435 s). That one
+# (FAST) for all three: point mass 0.985/0.895 (was 0.96/0.875; 536 s), obstacles 0.955/0.77
+# (was 0.955/0.775; 569 s), on the same validation episodes.
+FAST = {"hidden": "[128, 128]", "taps": 2, "epochs": 1}
 # A second, longer GPG stage after the first (obstacles_5 only). The 10-robot settings, with
 # free goals, stop after the first: a second one lowered every 10-robot student (stage
 # evaluations, coverage / strict: single integrator 1.00/0.70 -> 0.93/0.61, point mass
@@ -102,7 +114,7 @@ task_overrides = {{ sense_goals = {n}, sense_robots = {m}, degree = {m}{free} }}
 batch_episodes = 32
 world = {{ episode_steps = 100, reward = "shaped", collision_penalty = 5.0 }}
 seed = 0
-policy = {{ kind = "gnn", hidden = {hidden}, taps = 3, log_std_init = -1.0 }}
+policy = {{ kind = "gnn", hidden = {hidden}, taps = {taps}, log_std_init = -1.0 }}
 checkpoint_every = 5
 
 [[stages]]
@@ -129,8 +141,10 @@ def main() -> None:
         for n in (3, 5, 10):
             knobs = {"dagger": {3: 80, 5: 100, 10: 100}[n], "pg": {3: 30, 5: 30, 10: 20}[n],
                      "margin": 0.2, "pg_lr": 3e-5, "epochs": 2, "hidden": "[64, 64]",
-                     "push": ""}
+                     "push": "", "taps": 3}
             knobs.update(RETUNED.get((setting, n), {}))
+            if (setting, n) in TEN_ROBOTS:
+                knobs.update(FAST)
             free = ", sense_free_goals = true" if (setting, n) in FREE_GOALS else ""
             near = ", near_weight = 10.0, near_gap = 0.2" if (setting, n) in NEAR else ""
             anchored = ANCHORED.get((setting, n))
