@@ -150,6 +150,12 @@ def test_air_density_scales_rotors_and_drag():
     w = _world(air_density=0.9)
     r = 0.9 / REFERENCE_AIR_DENSITY
     assert w.preset.rotor_max_thrust == pytest.approx(r * F_MAX)
+    w.reset()
+    v = np.array([1.0, 0.0, 0.0])
+    w._qvel[0, :3] = v
+    drag, _, _ = w._aero_force(np.eye(3)[None], w.rotor_thrust, np.arange(1))
+    omega = (2 * math.pi / 60) * np.sqrt(w.rotor_thrust[0] / (r * P.kf)).sum()
+    np.testing.assert_allclose(drag[0], -r * np.array(P.drag_coeff) * omega * v, rtol=1e-12)
     with pytest.raises(ConfigError, match="air_density"):
         QuadrotorConfig.from_dict({"air_density": 0.0})
     with pytest.raises(ConfigError, match="rotor_tau"):
