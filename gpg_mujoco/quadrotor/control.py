@@ -101,6 +101,17 @@ def roll_pitch_of(q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return roll, pitch
 
 
+def attitude_error(rot: np.ndarray, rot_des: np.ndarray) -> np.ndarray:
+    """e_R = vee(R_d^T R - R^T R_d) / 2 (N, 3): the SO(3) attitude error both loops act on."""
+    e = np.matmul(rot_des.transpose(0, 2, 1), rot)       # R_d^T R
+    e_r = np.empty(rot.shape[:-2] + (3,))
+    e_r[:, 0] = e[:, 2, 1] - e[:, 1, 2]
+    e_r[:, 1] = e[:, 0, 2] - e[:, 2, 0]
+    e_r[:, 2] = e[:, 1, 0] - e[:, 0, 1]
+    e_r *= 0.5
+    return e_r
+
+
 def attitude_torque(rot: np.ndarray, rot_des: np.ndarray, omega: np.ndarray,
                     inertia: np.ndarray, k_r: float, k_w: float,
                     max_torque: float = np.inf) -> np.ndarray:
@@ -110,12 +121,7 @@ def attitude_torque(rot: np.ndarray, rot_des: np.ndarray, omega: np.ndarray,
     the norm capped at max_torque (direction kept, like the native orientation servo). The
     rotor-level vehicles leave the cap at infinity: their mixer saturates per rotor instead.
     """
-    e = np.matmul(rot_des.transpose(0, 2, 1), rot)       # R_d^T R
-    e_r = np.empty_like(omega)
-    e_r[:, 0] = e[:, 2, 1] - e[:, 1, 2]
-    e_r[:, 1] = e[:, 0, 2] - e[:, 2, 0]
-    e_r[:, 2] = e[:, 1, 0] - e[:, 0, 1]
-    e_r *= 0.5
+    e_r = attitude_error(rot, rot_des)
     i_w = inertia * omega
     gyro = np.empty_like(omega)                           # omega x (I omega)
     gyro[:, 0] = omega[:, 1] * i_w[:, 2] - omega[:, 2] * i_w[:, 1]
@@ -154,12 +160,7 @@ def sqrt_attitude_torque(rot: np.ndarray, rot_des: np.ndarray, omega: np.ndarray
     the rotors on large errors or is slow on small ones; and a, set below the rotors' full
     authority, leaves them room to overdrive their lag.
     """
-    e = np.matmul(rot_des.transpose(0, 2, 1), rot)       # R_d^T R
-    e_r = np.empty_like(omega)
-    e_r[:, 0] = e[:, 2, 1] - e[:, 1, 2]
-    e_r[:, 1] = e[:, 0, 2] - e[:, 2, 0]
-    e_r[:, 2] = e[:, 1, 0] - e[:, 0, 1]
-    e_r *= 0.5
+    e_r = attitude_error(rot, rot_des)
     w_eff = omega
     if lookahead > 0:
         acc = np.zeros_like(omega) if accel_now is None else accel_now
