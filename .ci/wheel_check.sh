@@ -86,6 +86,6 @@ EOF
 policy=$("$bin/python" -c \
   'from gpg_mujoco.resources import policies_dir; print(policies_dir() / "single_integrator_5")')
 "$bin/gpg-mujoco" render --task disks/single_integrator_5 --policy "$policy" --steps 4 \
-  --width 64 --height 64 --out render.gif --quiet
+  --size 64x64 --out render.gif --quiet
 test -s render.gif
 echo "wheel check passed in $((SECONDS - start)) s"
