@@ -41,7 +41,9 @@ def test_task_senses_as_the_shipped_policy_and_exposes_only_features():
     assert task.action_spec(env)[GROUP, "action"].shape == (5, 2)
     # Judged on the task as the suite defines it, with only the sensing carried over.
     ev = task.evaluation_config()
-    assert (ev.reward, ev.episode_steps, ev.sense_goals) == ("coverage", 200, 5)
+    assert (ev.reward, ev.episode_steps, ev.sense_goals) == (
+        "coverage", 200, meta["task_overrides"]["sense_goals"])
+    assert ev.sense_free_goals == meta["task_overrides"].get("sense_free_goals", False)
     with pytest.raises(ValueError, match="unknown task"):
         bt.disks_task("no_such_task")
     with pytest.raises(ValueError, match="continuous"):
