@@ -43,13 +43,14 @@ DEFAULT_SPECS = [ROOT / "train" / f"{s}_10.toml"
                  for s in ("single_integrator", "point_mass", "obstacles")]
 
 
-def timed(fn, repeats: int) -> float:
-    times = []
+def timed(fn, repeats: int) -> tuple[float, object]:
+    """(median seconds of `repeats` calls, the last call's result)."""
+    times, result = [], None
     for _ in range(repeats):
         t0 = time.perf_counter()
-        fn()
+        result = fn()
         times.append(time.perf_counter() - t0)
-    return float(np.median(times))
+    return float(np.median(times)), result
 
 
 def bench_stage(cfg: tr.TrainConfig, s_idx: int, policy: torch.nn.Module, repeats: int
@@ -64,14 +65,13 @@ def bench_stage(cfg: tr.TrainConfig, s_idx: int, policy: torch.nn.Module, repeat
     if im is not None and im.iterations:
         opt = torch.optim.Adam(policy.parameters(), lr=im.lr)
         kw = {"expert": im.expert, "beta": 0.5, "expert_kwargs": im.expert_kwargs}
-        collect = timed(lambda: rollouts.collect(policy, [s_idx, 0, 0], **kw), repeats)
-        batch = rollouts.collect(policy, [s_idx, 0, 0], **kw)
+        collect, batch = timed(lambda: rollouts.collect(policy, [s_idx, 0, 0], **kw), repeats)
         one = {k: batch[k] for k in ("features", "graph", "labels", "clearance")
                if batch[k] is not None}
 
         def fit(fill: int) -> float:
             data = {k: torch.cat([v] * fill, dim=1) for k, v in one.items()}
-            return timed(lambda: tr.imitation_update(policy, opt, data, im, [0]), repeats)
+            return timed(lambda: tr.imitation_update(policy, opt, data, im, [0]), repeats)[0]
 
         fit_1, fit_full = fit(1), fit(im.buffer)
         # The buffer fills over the first `buffer` iterations: iteration i fits min(i+1, B).
@@ -82,9 +82,8 @@ def bench_stage(cfg: tr.TrainConfig, s_idx: int, policy: torch.nn.Module, repeat
                        "iterations_per_s": 1.0 / (collect + fit_full), "projected_s": stage_s})
     if cfg.iterations:
         opt = torch.optim.Adam(policy.parameters(), lr=cfg.lr)
-        collect = timed(lambda: rollouts.collect(policy, [s_idx, 1, 0]), repeats)
-        batch = rollouts.collect(policy, [s_idx, 1, 0])
-        update = timed(lambda: tr.pg_update(policy, opt, batch, cfg, n), repeats)
+        collect, batch = timed(lambda: rollouts.collect(policy, [s_idx, 1, 0]), repeats)
+        update = timed(lambda: tr.pg_update(policy, opt, batch, cfg, n), repeats)[0]
         phases.append({"stage": cfg.name, "phase": "pg", "iterations": cfg.iterations,
                        "collect_s": collect, "update_s": update,
                        "iterations_per_s": 1.0 / (collect + update),
