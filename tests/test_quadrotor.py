@@ -267,3 +267,6 @@ def test_baseline_covers_small_cube_without_crashes():
     cfg = quadrotors.task_config("cube", n_robots=12, episode_steps=150)
     (run,) = evaluate(AssignedGoalController(), cfg, [0])
     assert run["coverage"] == 1.0 and run["crashed_robots"] == 0
+    # the baseline's commands, smooth in time, are tracked well inside the 30 % the random
+    # commands of tracking_error are held to
+    assert 0.0 < run["tracking_rms_error"] < 0.3 * run["tracking_rms_command"]

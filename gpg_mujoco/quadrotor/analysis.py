@@ -11,6 +11,7 @@ acceleration over each control period against the command (RMS, m/s^2).
 
 from __future__ import annotations
 
+import math
 import time
 from typing import Any
 
@@ -200,6 +201,11 @@ def evaluate(controller: Any, config: QuadrotorConfig, seeds: list[int] | tuple[
     Coverage is eq. (2) / N at the final step; `max_coverage` is the best over the episode;
     crashes are robots that crashed (one count per robot). An episode stops early once every
     goal has stayed covered for `hold_steps` control steps.
+
+    Tracking of the commands this controller actually sends (not `tracking_error`'s random
+    ones): over every control step and vehicle still flying after it, the mean acceleration
+    over the period against the acceleration the world was told to hold (drag term included,
+    what a point-mass policy plans with); `tracking_rms_error` / `tracking_rms_command`.
     """
     out = []
     for seed in seeds:
@@ -209,9 +215,17 @@ def evaluate(controller: Any, config: QuadrotorConfig, seeds: list[int] | tuple[
             controller.targets = None
         held, best, t0 = 0, 0.0, time.perf_counter()
         first_full = None
+        sq_err = sq_cmd = samples = 0.0
         while True:
+            v0 = world.velocities[0]
             r = world.step(controller(obs, world))
             obs = r.observation
+            flying = ~world.crashed.reshape(world.batch_size, world.n)[0]
+            achieved = (world.velocities[0] - v0) / world.control_timestep
+            cmd = world.last_accel_command[0]
+            sq_err += float(((achieved - cmd)[flying] ** 2).sum())
+            sq_cmd += float((cmd[flying] ** 2).sum())
+            samples += int(flying.sum())
             cov = float(r.info["coverage"][0])
             best = max(best, cov)
             held = held + 1 if r.info["all_covered"][0] else 0
@@ -228,6 +242,8 @@ def evaluate(controller: Any, config: QuadrotorConfig, seeds: list[int] | tuple[
                                                 first_full * world.control_timestep),
                     "takeoff_s": float(world.takeoff_time[0]),
                     "control_steps": int(world.steps[0]),
+                    "tracking_rms_error": math.sqrt(sq_err / max(samples, 1)),
+                    "tracking_rms_command": math.sqrt(sq_cmd / max(samples, 1)),
                     "wall_s": time.perf_counter() - t0})
     return out
 
