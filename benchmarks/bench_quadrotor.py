@@ -5,6 +5,9 @@
                                                               [--tracking-only]
                                                               [--transfer [--policy CKPT]]
                                                               [--safety [orca]]
+                                                              [--steps K | --crossings C]
+                                                              [--words WORD ...]
+                                                              [--records FILE]
 
 Speed: physics steps/s (and robot-steps/s) of one arena of N quadrotors, for the inner loops:
 "wrench" (numpy rotor-level loop -> xfrc_applied, one mj_step per physics step), "rotors"
@@ -34,6 +37,24 @@ assigned-goal geometric baseline (analysis.AssignedGoalController; centralised a
 
     python benchmarks/bench_quadrotor.py --no-speed --transfer --safety orca --swarm 50 \
         --seeds 20 --policy assets/policies/transfer_free_goals_3d/policy.pt
+
+Horizon (--transfer): --steps fixes it; without --steps each episode gets the disks transfer
+study's rule (gpg_mujoco.studies.transfer.episode_steps, CROSSINGS = 4): the time to cross the
+whole layout --crossings (4) times at max_speed, plus 10 s, the layout's size being the
+diagonal of the box around the goals and the take-off points (pads at take-off altitude).
+That diagonal is at least the farthest start-to-goal distance, so the horizon is at least
+4 x farthest / max_speed + 10 s (at N = 300: cube 114 s, W 255 s, GPG 141 s). An episode still
+stops once every goal stayed covered 20 control steps (analysis.evaluate).
+
+Words (--words GPG, or --tasks word:GPG): the word on word_w's vertical plane, its size set so
+that its closest goal pair equals that of the W at the same N (text scale max(8, 0.15 N)), so a
+word is never denser than the W.
+
+Records (--records, default results/bench_quadrotor_episodes.json): one JSON record per
+(task, N, method incl. safety layer, horizon rule, seed), written as each episode ends, with
+wall and CPU time, the horizon, a coverage trace every 5 s and the final state (uncovered
+goals, robots on no goal); a rerun skips the recorded episodes, so an interrupted study resumes.
+--first-seed and --seeds pick the seeds.
 """
 
 from __future__ import annotations
@@ -95,11 +116,145 @@ def speed(n: int, actuation: str, takeoff_s: float, control_steps: int) -> dict:
     return out
 
 
+# Horizon rule of --transfer when --steps is not given: the disks transfer study's
+# (gpg_mujoco.studies.transfer.episode_steps with its CROSSINGS = 4): time to cross the whole
+# layout (the diagonal of the box around the goals and the take-off points) 4 times at
+# max_speed, plus 10 s. That diagonal bounds every start-to-goal distance, so the horizon is at
+# least 4 x (farthest start-to-goal distance) / max_speed + 10 s.
+HORIZON_CROSSINGS = 4.0
+WORD_TASK = "word:"   # task names "word:GPG": a user-chosen word drawn like quadrotors/word_w
+
+
+def w_scale(n: int) -> float:
+    """Text scale of the W at N robots (its closest goal pair shrinks with N: kept >= 0.25 m)."""
+    return max(8.0, 0.15 * n)
+
+
+def task_overrides(task: str, n: int) -> tuple[str, dict]:
+    """(quadrotor task, goal overrides) of a --transfer task name at N robots.
+
+    word_w: the W at text scale w_scale(n). "word:TEXT": TEXT on word_w's vertical plane,
+    sized so that its closest goal pair equals the closest pair of the W at this N (the text
+    formation's `spacing`), so the word is no denser than the W."""
+    if task == "word_w":
+        return task, {"goals": {"name": "text", "text": "W", "scale": w_scale(n)}}
+    if task.startswith(WORD_TASK):
+        from scipy.spatial.distance import pdist
+
+        from gpg_mujoco.suite.quadrotors import task_config
+
+        text = task[len(WORD_TASK):]
+        w_goals = _layout(task_config("word_w", n_robots=n, **task_overrides("word_w", n)[1]),
+                          0)[0]
+        spacing = float(pdist(w_goals).min())
+        return "word_w", {"goals": {"name": "text", "text": text, "spacing": spacing}}
+    return task, {}
+
+
+def _layout(cfg, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """(goals (N, 3), take-off points (N, 3)) of episode `seed`, drawn as QuadrotorWorld.reset
+    draws them (the generator (seed, 0) of a world seeded with `seed`); no take-off is flown."""
+    world = QuadrotorWorld(cfg, seed=seed)
+    rng = np.random.default_rng([seed, 0])
+    goals = world._sample_goals(rng)
+    pads = world._sample_pads(rng)
+    return goals, np.c_[pads, np.full(len(pads), cfg.takeoff_altitude)]
+
+
+def horizon_steps(goals: np.ndarray, starts: np.ndarray, cfg,
+                  crossings: float = HORIZON_CROSSINGS) -> int:
+    """Control steps of the --transfer horizon rule (see HORIZON_CROSSINGS)."""
+    from gpg_mujoco.studies.transfer import episode_steps
+
+    return episode_steps(goals, starts, cfg.world, crossings)
+
+
+class _Watch:
+    """Passes calls through to `controller`, keeping the world it flies and a coverage trace."""
+
+    def __init__(self, controller, every: int = 50) -> None:
+        object.__setattr__(self, "controller", controller)
+        object.__setattr__(self, "world", None)
+        object.__setattr__(self, "every", every)
+        object.__setattr__(self, "trace", [])
+
+    def __getattr__(self, name):
+        return getattr(self.controller, name)
+
+    def __setattr__(self, name, value) -> None:
+        if name == "targets":
+            setattr(self.controller, name, value)
+        else:
+            object.__setattr__(self, name, value)
+
+    def __call__(self, obs, world):
+        if world is not self.world:
+            object.__setattr__(self, "world", world)
+            object.__setattr__(self, "trace", [])
+        if int(world.steps[0]) % self.every == 0:
+            self.trace.append([int(world.steps[0]) * world.control_timestep,
+                               final_state(world)["coverage"]])
+        return self.controller(obs, world)
+
+
+def final_state(world) -> dict:
+    """Where the swarm stands: uncovered goals, robots on no goal, their speeds."""
+    wc = world.world_config
+    pos, goals = world.positions[0], world.goals[0]
+    alive = ~world.crashed_mask[0]
+    d = np.linalg.norm(goals[:, None] - pos[None], axis=2)          # (goals, robots)
+    d[:, ~alive] = np.inf
+    covered = d.min(1) <= wc.goal_radius
+    on_goal = (d <= wc.goal_radius).any(0)
+    free = alive & ~on_goal
+    speed = np.linalg.norm(world.velocities[0], axis=1)
+    out = {"coverage": float(covered.mean()), "uncovered_goals": int((~covered).sum()),
+           "free_robots": int(free.sum())}
+    if (~covered).any():
+        ug = goals[~covered]
+        out.update({"uncovered_goal_nearest_robot_m": [float(np.median(d[~covered].min(1))),
+                                                       float(d[~covered].min(1).max())],
+                    "uncovered_goal_box": [ug.min(0).round(2).tolist(),
+                                           ug.max(0).round(2).tolist()],
+                    "free_robot_mean_speed": float(speed[free].mean()) if free.any() else 0.0,
+                    "free_robot_nearest_uncovered_goal_m": (
+                        float(np.median(d[~covered][:, free].min(0))) if free.any() else None)})
+    return out
+
+
+def load_records(path: Path | None) -> list[dict]:
+    if path is None or not path.exists():
+        return []
+    return json.loads(path.read_text())["records"]
+
+
+def save_records(path: Path, records: list[dict]) -> None:
+    """Write all records atomically (a killed run leaves the last complete file)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    tmp.write_text(json.dumps({"records": records}, indent=1))
+    os.replace(tmp, path)
+
+
+def record_key(r: dict) -> tuple:
+    return (r["task"], r["n_robots"], r["method"], r["horizon_rule"], r["seed"])
+
+
 def transfer(policy_path: str | None, n: int, seeds: int, safety: str | None = None,
-             steps: int = 900, tasks: tuple[str, ...] = ("cube", "word_w")) -> dict:
-    """Swarm episodes on the cube and the W; the policy senses what it was trained with."""
+             steps: int | None = None, tasks: tuple[str, ...] = ("cube", "word_w"),
+             records_path: str | Path | None = None, first_seed: int = 0,
+             crossings: float = HORIZON_CROSSINGS) -> dict:
+    """Swarm episodes on the cube, the W and words; the policy senses what it was trained with.
+
+    `steps` fixes the horizon; None scales it per episode to the layout (horizon_steps).
+    Each episode is one record in `records_path` (JSON), written as soon as it ends; records
+    already there (same task, N, method, horizon rule, seed) are kept and not flown again."""
     from gpg_mujoco.suite.quadrotors import task_config
 
+    records_path = None if records_path is None else Path(records_path)
+    records = load_records(records_path)
+    done = {record_key(r): r for r in records}
+    rule = f"steps={steps}" if steps is not None else f"crossings={crossings:g}"
     results = {}
     policy = sensing = None
     if policy_path:
@@ -110,10 +265,9 @@ def transfer(policy_path: str | None, n: int, seeds: int, safety: str | None = N
         policy.eval()
         sensing = sensing_of(ckpt["metadata"])
     for task in tasks:
-        overrides: dict = {"n_robots": n, "episode_steps": steps, **(sensing or {})}
-        if task == "word_w":      # the W's closest pair shrinks with N: keep it >= 0.25 m
-            overrides["goals"] = {"name": "text", "text": "W", "scale": max(8.0, 0.15 * n)}
-        cfg = task_config(task, **overrides)
+        base, goal_overrides = task_overrides(task, n)
+        overrides: dict = {"n_robots": n, **goal_overrides, **(sensing or {})}
+        cfg = task_config(base, **overrides)
         if policy is not None:
             from gpg_mujoco.controllers import policy_controller
             from gpg_mujoco.sim.observation import ObservationLayout
@@ -131,9 +285,54 @@ def transfer(policy_path: str | None, n: int, seeds: int, safety: str | None = N
         elif safety == "orca":
             controller = ORCA3DFilter(controller, **SWARM_ORCA)
             method += "+orca3d"
-        runs = evaluate(controller, cfg, list(range(seeds)))
-        summary = {"method": method, "n_robots": n, "episodes": len(runs),
-                   "interventions": int(getattr(controller, "interventions", 0)),
+        watch = _Watch(controller)
+        runs = []
+        for seed in range(first_seed, first_seed + seeds):
+            key = (task, n, method, rule, seed)
+            if key in done:
+                runs.append(done[key])
+                print(f"  {task} seed {seed}: done before (coverage "
+                      f"{done[key]['coverage']:.3f}), skipped", flush=True)
+                continue
+            goals, starts = _layout(cfg, seed)
+            horizon = steps if steps is not None else horizon_steps(goals, starts, cfg,
+                                                                    crossings)
+            before = int(getattr(controller, "interventions", 0))
+            cpu0, wall0 = time.process_time(), time.perf_counter()
+            run = evaluate(watch, cfg.replace(episode_steps=horizon), [seed])[0]
+            cpu, wall = time.process_time() - cpu0, time.perf_counter() - wall0
+            # evaluate's wall_s is the flight after take-off; wall_s here is the whole
+            # episode (model build, scripted take-off, flight), as cpu_s is
+            run["flight_wall_s"] = run.pop("wall_s")
+            world = watch.world
+            if not np.allclose(world.goals[0], goals):  # the horizon was of this layout
+                raise RuntimeError(f"{task} seed {seed}: the layout drawn differs from the "
+                                   "episode's")
+            dist = np.linalg.norm(goals[:, None] - starts[None], axis=2)
+            from scipy.spatial.distance import pdist
+
+            run.update({"task": task, "method": method, "safety": safety or "none",
+                        "horizon_rule": rule, "episode_steps": horizon,
+                        "farthest_start_goal_m": float(dist.max()),
+                        "closest_goal_pair_m": float(pdist(goals).min()),
+                        "goal_spec": {"name": cfg.world.goals.name,
+                                      "scale": cfg.world.goals.scale,
+                                      "params": dict(cfg.world.goals.params)},
+                        "interventions": int(getattr(controller, "interventions", 0)) - before,
+                        "wall_s": wall, "cpu_s": cpu, "final_state": final_state(world),
+                        "coverage_trace": watch.trace})
+            runs.append(run)
+            if records_path is not None:
+                records = [r for r in records if record_key(r) != key] + [run]
+                save_records(records_path, records)
+            full = run["time_to_full_coverage_s"]
+            print(f"  {task} N={n} seed {seed}: coverage {run['coverage']:.3f}, crashed "
+                  f"{run['crashed_robots']}, full at "
+                  f"{'-' if full is None else f'{full:.1f} s'}, "
+                  f"{run['control_steps']}/{horizon} steps, wall {run['wall_s']:.0f} s, "
+                  f"CPU {cpu:.0f} s", flush=True)
+        summary = {"method": method, "n_robots": n, "episodes": len(runs), "horizon_rule": rule,
+                   "interventions": int(sum(r.get("interventions", 0) for r in runs)),
                    "mean_coverage": float(np.mean([r["coverage"] for r in runs])),
                    "min_coverage": float(np.min([r["coverage"] for r in runs])),
                    "crashed_robots_total": int(sum(r["crashed_robots"] for r in runs)),
@@ -147,8 +346,105 @@ def transfer(policy_path: str | None, n: int, seeds: int, safety: str | None = N
     return results
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+def wilson(k: int, n: int, z: float = 1.96) -> tuple[float, float]:
+    """Wilson score interval of k successes in n trials (95 % by default)."""
+    if n == 0:
+        return 0.0, 1.0
+    p, z2 = k / n, z * z
+    centre = (p + z2 / (2 * n)) / (1 + z2 / n)
+    half = z * math.sqrt(p * (1 - p) / n + z2 / (4 * n * n)) / (1 + z2 / n)
+    return max(0.0, centre - half), min(1.0, centre + half)
+
+
+def report(records: list[dict], target: int = 20) -> str:
+    """Markdown: one table row per (task, N, method, horizon rule) of the episode records."""
+    groups: dict[tuple, list[dict]] = {}
+    for r in records:
+        groups.setdefault((r["task"], r["n_robots"], r["safety"], r["horizon_rule"]),
+                          []).append(r)
+    head = ("| task | N | safety | seeds done | coverage mean / min | coverage 1.00 (Wilson 95 %)"
+            " | crashed vehicles (total) | episodes with 0 crashes | time to full coverage, s:"
+            " mean (range) | control steps: mean (range) / horizon | wall s / episode: mean "
+            "(range) | CPU s / episode: mean (range) |")
+    lines = [head, "|" + "---|" * head.count(" | ") + "---|"]
+
+    def rng(xs: list[float], f: str = ".0f") -> str:
+        return "-" if not xs else (f"{np.mean(xs):{f}} ({min(xs):{f}}-{max(xs):{f}})")
+
+    for (task, n, safety, rule), rs in sorted(groups.items()):
+        rs = sorted(rs, key=lambda r: r["seed"])
+        cov = [r["coverage"] for r in rs]
+        k = sum(c >= 1.0 for c in cov)
+        lo, hi = wilson(k, len(rs))
+        full = [r["time_to_full_coverage_s"] for r in rs if r["time_to_full_coverage_s"]
+                is not None]
+        horizons = sorted({r["episode_steps"] for r in rs})
+        seeds = [r["seed"] for r in rs]
+        seed_txt = (f"{len(rs)}/{target} (seeds {seeds[0]}-{seeds[-1]})"
+                    if seeds == list(range(seeds[0], seeds[-1] + 1)) else
+                    f"{len(rs)}/{target} (seeds {', '.join(map(str, seeds))})")
+        lines.append(
+            f"| {task} | {n} | {safety} | {seed_txt} | {np.mean(cov):.3f} / {min(cov):.3f} | "
+            f"{k}/{len(rs)} ({lo:.2f}-{hi:.2f}) | {sum(r['crashed_robots'] for r in rs)} | "
+            f"{sum(r['crashed_robots'] == 0 for r in rs)}/{len(rs)} | "
+            f"{rng(full, '.1f')} ({len(full)} reached) | "
+            f"{rng([r['control_steps'] for r in rs])} / "
+            f"{horizons[0] if len(horizons) == 1 else f'{horizons[0]}-{horizons[-1]}'} "
+            f"({rule}) | "
+            f"{rng([r['wall_s'] for r in rs])} | {rng([r['cpu_s'] for r in rs])} |")
+    return "\n".join(lines)
+
+
+class _Parser(argparse.ArgumentParser):
+    """Bad option values: one line naming the option and what it allows."""
+
+    def error(self, message: str) -> None:
+        self.exit(2, f"{self.prog}: error: {message}\n")
+
+
+def _bounded(kind: type, low: float, name: str, strict: bool = False):
+    """argparse type: a `kind` number >= low (> low if strict), else one clear line."""
+    def parse(text: str):
+        try:
+            value = kind(text)
+        except ValueError:
+            value = None
+        if value is None or not math.isfinite(value) or (value <= low if strict
+                                                         else value < low):
+            word = "integer" if kind is int else "number"
+            raise argparse.ArgumentTypeError(
+                f"must be {'an' if kind is int else 'a'} {word} "
+                f"{'>' if strict else '>='} {low:g}, got {text!r}")
+        return value
+    parse.__name__ = name
+    return parse
+
+
+def _word(text: str) -> str:
+    from gpg_mujoco.sim.font import SUPPORTED
+
+    bad = sorted({c for c in text.upper() if c not in SUPPORTED})
+    if not text.strip() or bad:
+        raise argparse.ArgumentTypeError(
+            f"takes words of the characters {SUPPORTED.strip()!r} and space (lower "
+            f"case drawn as capitals), got {text!r}" + (f" (not drawable: {bad})" if bad else ""))
+    return text.upper()
+
+
+def _quadrotor_task(name: str) -> str:
+    from gpg_mujoco.tasks import domain_tasks
+
+    known = sorted(domain_tasks("quadrotors"))
+    if name not in known and not name.startswith(WORD_TASK):
+        raise argparse.ArgumentTypeError(
+            f"takes quadrotor tasks {known} or {WORD_TASK}TEXT, got {name!r}")
+    if name.startswith(WORD_TASK):
+        return WORD_TASK + _word(name[len(WORD_TASK):])
+    return name
+
+
+def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
+    ap = _Parser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", default="results/bench_quadrotor.json")
     ap.add_argument("--quick", action="store_true", help="N = 10, 100 only")
     ap.add_argument("--no-speed", action="store_true", help="skip speed and tracking")
@@ -160,14 +456,42 @@ def main() -> None:
                     help="where --crosscheck writes its plot")
     ap.add_argument("--transfer", action="store_true", help="swarm episodes (see above)")
     ap.add_argument("--policy", default=None, help="checkpoint for --transfer")
-    ap.add_argument("--swarm", type=int, default=50, help="robots for --transfer")
-    ap.add_argument("--seeds", type=int, default=5, help="episodes per task for --transfer")
+    ap.add_argument("--swarm", type=_bounded(int, 2, "--swarm"), default=50,
+                    help="robots for --transfer (>= 2)")
+    ap.add_argument("--seeds", type=_bounded(int, 1, "--seeds"), default=5,
+                    help="episodes per task for --transfer (>= 1): seeds --first-seed, ...")
+    ap.add_argument("--first-seed", type=_bounded(int, 0, "--first-seed"), default=0,
+                    help="first seed for --transfer (>= 0)")
     ap.add_argument("--safety", nargs="?", const="separation", choices=("separation", "orca"),
                     help="wrap the controller in a decentralised safety layer: the "
                          "SeparationFilter (bare --safety) or 3-D ORCA (orca3d.ORCA3DFilter)")
-    ap.add_argument("--steps", type=int, default=900, help="control steps per episode")
-    ap.add_argument("--tasks", nargs="+", default=["cube", "word_w"])
-    args = ap.parse_args()
+    ap.add_argument("--steps", type=_bounded(int, 1, "--steps"), default=None,
+                    help="control steps per episode (>= 1); default: scaled to each "
+                         "episode's layout (--crossings, see above)")
+    ap.add_argument("--crossings", type=_bounded(float, 0.0, "--crossings", strict=True),
+                    default=HORIZON_CROSSINGS,
+                    help="horizon without --steps: layout crossings at max_speed (> 0), "
+                         "+ 10 s")
+    ap.add_argument("--tasks", nargs="+", type=_quadrotor_task, default=["cube", "word_w"],
+                    help="quadrotor tasks, or word:TEXT")
+    ap.add_argument("--words", nargs="+", type=_word, default=[],
+                    help="words drawn on word_w's vertical plane, as dense as the W "
+                         "(added to --tasks as word:TEXT), e.g. --words GPG")
+    ap.add_argument("--records", default="results/bench_quadrotor_episodes.json",
+                    help="--transfer: one record per episode, written as each ends; a rerun "
+                         "skips the episodes recorded there ('' for none)")
+    ap.add_argument("--report", metavar="RECORDS", default=None,
+                    help="only print the markdown table of an episode records file")
+    args = ap.parse_args(argv)
+    args.tasks = list(dict.fromkeys(args.tasks + [WORD_TASK + w for w in args.words]))
+    return args
+
+
+def main(argv: list[str] | None = None) -> None:
+    args = parse_args(argv)
+    if args.report:
+        print(report(load_records(Path(args.report))))
+        return
     result: dict = {"mujoco": mujoco.__version__,
                     "machine": platform.processor() or platform.machine()}
     if args.crosscheck:
@@ -180,7 +504,9 @@ def main() -> None:
     if args.transfer:
         result["transfer"] = transfer(args.policy, args.swarm, args.seeds,
                                       safety=args.safety, steps=args.steps,
-                                      tasks=tuple(args.tasks))
+                                      tasks=tuple(args.tasks),
+                                      records_path=args.records or None,
+                                      first_seed=args.first_seed, crossings=args.crossings)
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(result, indent=2))
