@@ -43,12 +43,12 @@ study's rule (gpg_mujoco.studies.transfer.episode_steps, CROSSINGS = 4): the tim
 whole layout --crossings (4) times at max_speed, plus 10 s, the layout's size being the
 diagonal of the box around the goals and the take-off points (pads at take-off altitude).
 That diagonal is at least the farthest start-to-goal distance, so the horizon is at least
-4 x farthest / max_speed + 10 s (at N = 300: cube 114 s, W 255 s, GPG 141 s). An episode still
+4 x farthest / max_speed + 10 s (at N = 300: cube 114 s, W 255 s, GPG 217 s). An episode still
 stops once every goal stayed covered 20 control steps (analysis.evaluate).
 
-Words (--words GPG, or --tasks word:GPG): the word on word_w's vertical plane, its size set so
-that its closest goal pair equals that of the W at the same N (text scale max(8, 0.15 N)), so a
-word is never denser than the W.
+Words (--words GPG, or --tasks word:GPG): the word on word_w's vertical plane at the W's text
+scale, max(8, 0.15 N), enlarged should its closest goal pair come out below the W's at that N
+(task_overrides), so a word is never denser than the W.
 
 Records (--records, default results/bench_quadrotor_episodes.json): one JSON record per
 (task, N, method incl. safety layer, horizon rule, seed), written as each episode ends, with
@@ -133,9 +133,12 @@ def w_scale(n: int) -> float:
 def task_overrides(task: str, n: int) -> tuple[str, dict]:
     """(quadrotor task, goal overrides) of a --transfer task name at N robots.
 
-    word_w: the W at text scale w_scale(n). "word:TEXT": TEXT on word_w's vertical plane,
-    sized so that its closest goal pair equals the closest pair of the W at this N (the text
-    formation's `spacing`), so the word is no denser than the W."""
+    word_w: the W at text scale w_scale(n). "word:TEXT": TEXT on word_w's vertical plane at
+    the same text scale; should its closest goal pair come out below the W's at this N, the
+    word is enlarged until it equals it (the text formation's `spacing`). (Sizing every word
+    by the W's closest pair instead would be far denser than the W: the W keeps that pair
+    only at its vertices, about 0.5 m elsewhere at N = 300, while a word of round letters
+    would have every neighbour at it, 0.27 m, closer than ORCA keeps two vehicles.)"""
     if task == "word_w":
         return task, {"goals": {"name": "text", "text": "W", "scale": w_scale(n)}}
     if task.startswith(WORD_TASK):
@@ -143,11 +146,15 @@ def task_overrides(task: str, n: int) -> tuple[str, dict]:
 
         from gpg_mujoco.suite.quadrotors import task_config
 
-        text = task[len(WORD_TASK):]
-        w_goals = _layout(task_config("word_w", n_robots=n, **task_overrides("word_w", n)[1]),
-                          0)[0]
-        spacing = float(pdist(w_goals).min())
-        return "word_w", {"goals": {"name": "text", "text": text, "spacing": spacing}}
+        def closest(goals: dict) -> float:
+            return float(pdist(_layout(task_config("word_w", n_robots=n, goals=goals),
+                                       0)[0]).min())
+
+        w_pair = closest(task_overrides("word_w", n)[1]["goals"])
+        goals = {"name": "text", "text": task[len(WORD_TASK):], "scale": w_scale(n)}
+        if closest(goals) < w_pair:
+            goals = {"name": "text", "text": goals["text"], "spacing": w_pair}
+        return "word_w", {"goals": goals}
     return task, {}
 
 
@@ -218,7 +225,11 @@ def final_state(world) -> dict:
                                            ug.max(0).round(2).tolist()],
                     "free_robot_mean_speed": float(speed[free].mean()) if free.any() else 0.0,
                     "free_robot_nearest_uncovered_goal_m": (
-                        float(np.median(d[~covered][:, free].min(0))) if free.any() else None)})
+                        float(np.median(d[~covered][:, free].min(0))) if free.any() else None),
+                    # how many uncovered goals are some free robot's nearest: fewer than the
+                    # free robots means they crowd the same goals
+                    "uncovered_goals_chased": (int(len(np.unique(
+                        d[~covered][:, free].argmin(0)))) if free.any() else 0)})
     return out
 
 
@@ -236,8 +247,24 @@ def save_records(path: Path, records: list[dict]) -> None:
     os.replace(tmp, path)
 
 
+def goal_spec(cfg) -> dict:
+    g = cfg.world.goals
+    return {"name": g.name, "scale": g.scale, "params": dict(g.params)}
+
+
 def record_key(r: dict) -> tuple:
-    return (r["task"], r["n_robots"], r["method"], r["horizon_rule"], r["seed"])
+    return (r["task"], r["n_robots"], r["method"], r["horizon_rule"], r["seed"],
+            json.dumps(r["goal_spec"], sort_keys=True))
+
+
+def task_label(r: dict) -> str:
+    """The task, and for words how the word was sized."""
+    if not r["task"].startswith(WORD_TASK):
+        return r["task"]
+    g = r["goal_spec"]
+    size = (f"spacing {g['params']['spacing']:.3g} m" if "spacing" in g["params"] else
+            f"scale {g['scale']:g} m")
+    return f"{r['task']} ({size})"
 
 
 def transfer(policy_path: str | None, n: int, seeds: int, safety: str | None = None,
@@ -255,6 +282,11 @@ def transfer(policy_path: str | None, n: int, seeds: int, safety: str | None = N
     records = load_records(records_path)
     done = {record_key(r): r for r in records}
     rule = f"steps={steps}" if steps is not None else f"crossings={crossings:g}"
+    try:    # the code the episodes ran (others change the repository meanwhile)
+        head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True,
+                              text=True, cwd=Path(__file__).resolve().parent).stdout.strip()
+    except OSError:
+        head = ""
     results = {}
     policy = sensing = None
     if policy_path:
@@ -288,7 +320,7 @@ def transfer(policy_path: str | None, n: int, seeds: int, safety: str | None = N
         watch = _Watch(controller)
         runs = []
         for seed in range(first_seed, first_seed + seeds):
-            key = (task, n, method, rule, seed)
+            key = (task, n, method, rule, seed, json.dumps(goal_spec(cfg), sort_keys=True))
             if key in done:
                 runs.append(done[key])
                 print(f"  {task} seed {seed}: done before (coverage "
@@ -312,14 +344,16 @@ def transfer(policy_path: str | None, n: int, seeds: int, safety: str | None = N
             from scipy.spatial.distance import pdist
 
             run.update({"task": task, "method": method, "safety": safety or "none",
+                        "git_head": head,
                         "horizon_rule": rule, "episode_steps": horizon,
                         "farthest_start_goal_m": float(dist.max()),
                         "closest_goal_pair_m": float(pdist(goals).min()),
-                        "goal_spec": {"name": cfg.world.goals.name,
-                                      "scale": cfg.world.goals.scale,
-                                      "params": dict(cfg.world.goals.params)},
+                        "goal_spec": goal_spec(cfg),
                         "interventions": int(getattr(controller, "interventions", 0)) - before,
                         "wall_s": wall, "cpu_s": cpu, "final_state": final_state(world),
+                        "final_positions": np.round(world.positions[0], 3).tolist(),
+                        "final_velocities": np.round(world.velocities[0], 3).tolist(),
+                        "goals": np.round(goals, 3).tolist(),
                         "coverage_trace": watch.trace})
             runs.append(run)
             if records_path is not None:
@@ -360,7 +394,7 @@ def report(records: list[dict], target: int = 20) -> str:
     """Markdown: one table row per (task, N, method, horizon rule) of the episode records."""
     groups: dict[tuple, list[dict]] = {}
     for r in records:
-        groups.setdefault((r["task"], r["n_robots"], r["safety"], r["horizon_rule"]),
+        groups.setdefault((task_label(r), r["n_robots"], r["safety"], r["horizon_rule"]),
                           []).append(r)
     head = ("| task | N | safety | seeds done | coverage mean / min | coverage 1.00 (Wilson 95 %)"
             " | crashed vehicles (total) | episodes with 0 crashes | time to full coverage, s:"

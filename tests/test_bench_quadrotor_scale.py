@@ -59,6 +59,14 @@ def test_word_is_no_denser_than_the_w(n: int) -> None:
     assert word >= w * (1 - 1e-9) and w >= 0.25
 
 
+def test_word_is_drawn_at_the_w_scale() -> None:
+    assert bench.task_overrides("word:GPG", 300) == (
+        "word_w", {"goals": {"name": "text", "text": "GPG", "scale": bench.w_scale(300)}})
+    cfg = config("word:GPG", 300)
+    rec = {"task": "word:GPG", "goal_spec": bench.goal_spec(cfg)}
+    assert bench.task_label(rec) == "word:GPG (scale 45 m)"
+
+
 @pytest.mark.parametrize("argv, name", [
     (["--seeds", "0"], "--seeds"), (["--swarm", "1"], "--swarm"), (["--steps", "x"], "--steps"),
     (["--crossings", "0"], "--crossings"), (["--crossings", "nan"], "--crossings"),
