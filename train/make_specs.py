@@ -18,7 +18,10 @@ SETTINGS = ("single_integrator", "point_mass", "obstacles")
 # Settings that missed the strict-success target with the default knobs (first round):
 # a wider safety margin in the expert, longer DAgger, a stronger GPG fine-tune.
 RETUNED = {
-    ("obstacles", 5): {"dagger": 150, "margin": 0.3, "pg": 40, "pg_lr": 1e-4},
+    # With local sensing the expert's push (see obstacles_10 below) lifts strict success on
+    # the validation split (200 episodes, coverage / strict) from 0.99/0.80 to 0.99/0.92.
+    ("obstacles", 5): {"dagger": 150, "margin": 0.3, "pg": 40, "pg_lr": 1e-4,
+                       "push": ", robot_push = 0.5"},
     # The 64-wide network underfits the 10-robot assignment (imitation loss 0.07-0.08 after
     # 100 iterations); 256 wide reaches 0.02-0.03 and lifts strict success 0.64 -> 0.72.
     # FAST (below) then brings it to 128 wide.
@@ -82,7 +85,8 @@ TEN_ROBOTS = {(setting, 10) for setting in SETTINGS}
 # coverage / strict, local (full where measured on the same episodes): 5 robots single
 # integrator 1.00/0.90, point mass 1.00/0.89, obstacles 0.99/0.80; 10 robots 0.99/0.91
 # (1.00/0.84), 1.00/0.98 (0.985/0.895), 0.97/0.79 (0.955/0.77). Test split:
-# docs/results/local_sensing.md (obstacles_5 misses its strict target, 0.80 for 0.85).
+# docs/results/local_sensing.md (obstacles_5 missed its strict target, 0.80 for 0.85, until it
+# took the expert's push: RETUNED).
 LOCAL = 3
 # DAgger loss weighted towards near-contact states: robot-steps within 0.2 m (surface gap) of
 # another robot or an obstacle weigh 10x (imitation.near_weight / near_gap). Those states, where
