@@ -82,3 +82,17 @@ def test_importing_the_package_never_imports_benchmarl():
     code = ("import sys, gpg_mujoco.evaluation, gpg_mujoco.envs.torchrl_env; "
             "sys.exit('benchmarl' in sys.modules)")
     assert subprocess.run([sys.executable, "-c", code]).returncode == 0
+
+
+def test_a_per_robot_reward_is_an_env_option_that_evaluation_ignores():
+    task = bt.disks_task("single_integrator_5", robot_reward="free_approach", reward="shaped",
+                         episode_steps=5)
+    assert task.config["robot_reward"] == "free_approach"
+    env = task.get_env_fun(num_envs=2, continuous_actions=True, seed=0, device="cpu")()
+    assert env.robot_reward == "free_approach" and env.config.episode_steps == 5
+    assert task.evaluation_config() == bt.disks_task("single_integrator_5").evaluation_config()
+    assert "robot_reward" not in bt.disks_task("single_integrator_5").config   # default: team
+    with pytest.raises(ValueError, match="shaped"):
+        bt.disks_task("single_integrator_5", robot_reward="free_progress")
+    with pytest.raises(ValueError, match="init_std"):
+        bt.cpu_experiment(task, init_std=0.0)

@@ -58,3 +58,73 @@ def test_episodes_are_the_ones_run_alone():
 def test_bad_num_envs_is_refused():
     with pytest.raises(ValueError, match="num_envs"):
         DisksTorchRLEnv("single_integrator_3", num_envs=0)
+
+
+def _step_both(robot_reward, steps=3, **overrides):
+    """The env with `robot_reward` and the same episode run alone in a DiskWorld, stepped
+    with the same random actions: yields (env reward (N,), world before, world result)."""
+    config = task_config("disks", "single_integrator_5", reward="shaped", sense_free_goals=True,
+                         **overrides)
+    env = DisksTorchRLEnv(config=config, robot_reward=robot_reward)
+    env.set_seed(3)
+    alone = DiskWorld(config, batch_size=1, seed=3)
+    alone.reset()
+    td = env.reset()
+    gen = torch.Generator().manual_seed(1)
+    for _ in range(steps):
+        a = torch.rand((1, 5, 2), generator=gen) * 2 - 1
+        td.set(("robots", "action"), a)
+        before = alone.positions.copy()
+        res = alone.step(a.numpy().astype(np.float64))
+        out, td = env.step_and_maybe_reset(td)
+        yield out["next", "robots", "reward"][0, :, 0].numpy(), before, res, alone
+
+
+def test_team_reward_is_the_default_and_every_robot_gets_it():
+    for reward, _, res, _ in _step_both("team"):
+        np.testing.assert_allclose(reward, np.full(5, res.reward[0]), rtol=1e-6)
+
+
+@pytest.mark.parametrize("robot_reward", ["difference", "free_progress"])
+def test_per_robot_rewards_are_each_robots_share_minus_its_own_collisions(robot_reward):
+    from gpg_mujoco.sim import reward as rw
+    for reward, _, res, w in _step_both(robot_reward, collision_penalty=2.0):
+        share = (rw.difference_reward(w.goals, w.positions) if robot_reward == "difference"
+                 else rw.free_goal_progress(w.goals, w.positions, w.config.goal_radius, 2.5))
+        want = share - 2.0 * res.info["collisions_per_robot"]
+        np.testing.assert_allclose(reward, want[0], rtol=1e-5, atol=1e-6)
+
+
+def test_free_approach_credits_each_robot_with_how_much_closer_it_came():
+    from gpg_mujoco.sim import reward as rw
+    for reward, before, _res, w in _step_both("free_approach", collision_penalty=0.0):
+        d = np.sqrt(rw.goal_robot_sq(w.goals, before))[0]               # (G, N) as it acted
+        taken = rw.taken_by_others(d.min(0)[None], d.argmin(0)[None], 5, w.config.goal_radius)
+        free = np.where(taken[0], np.inf, d)
+        target = free.argmin(0)
+        after = np.linalg.norm(w.goals[0, target] - w.positions[0], axis=-1)
+        np.testing.assert_allclose(reward, free.min(0) - after, rtol=1e-5, atol=1e-6)
+    # Holding still earns nothing; heading straight for the goal earns the distance covered.
+    env = DisksTorchRLEnv("single_integrator_5", robot_reward="free_approach", reward="shaped")
+    env.set_seed(0)
+    td = env.reset()
+    td.set(("robots", "action"), torch.zeros((1, 5, 2)))
+    out, td = env.step_and_maybe_reset(td)
+    np.testing.assert_allclose(out["next", "robots", "reward"].numpy(), 0.0, atol=1e-6)
+    target, dist = env._free_target()
+    heading = env.world.goals[0, target[0]] - env.world.positions[0]
+    td.set(("robots", "action"), torch.from_numpy(
+        heading / np.linalg.norm(heading, axis=-1, keepdims=True)).float()[None])
+    out, _ = env.step_and_maybe_reset(td)
+    r = out["next", "robots", "reward"][0, :, 0].numpy()
+    assert (r > 0).all() and (r <= env.config.max_speed * env.config.control_timestep).all()
+
+
+def test_bad_robot_rewards_are_refused():
+    with pytest.raises(ValueError, match="robot_reward must be one of"):
+        DisksTorchRLEnv("single_integrator_5", robot_reward="mine", reward="shaped")
+    with pytest.raises(ValueError, match="shaped"):
+        DisksTorchRLEnv("single_integrator_5", robot_reward="free_progress")  # eq. (2) reward
+    with pytest.raises(ValueError, match="progress_cap"):
+        DisksTorchRLEnv("single_integrator_5", robot_reward="free_approach", reward="shaped",
+                        progress_cap=0.0)

@@ -32,7 +32,7 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 from tqdm import tqdm
 
 from gpg_mujoco.envs.common import env_config
-from gpg_mujoco.envs.torchrl_env import GROUP, DisksTorchRLEnv
+from gpg_mujoco.envs.torchrl_env import GROUP, DisksTorchRLEnv, check_robot_reward
 from gpg_mujoco.resources import policies_dir
 from gpg_mujoco.sim.config import WorldConfig
 from gpg_mujoco.tasks import SENSING_FIELDS, task_config
@@ -79,9 +79,14 @@ def shipped_sensing(name: str) -> dict[str, Any]:
     return {k: v for k, v in (meta.get("task_overrides") or {}).items() if k in SENSING_FIELDS}
 
 
+# Keys of a DisksTask's config that are options of the TorchRL environment, not WorldConfig
+# fields: MuJoCo's threads per environment, and each robot's reward (`DisksTorchRLEnv`).
+ENV_OPTIONS = ("threads", "robot_reward", "progress_cap")
+
+
 class DisksTask(TaskClass):
     """One disks task as BenchMARL sees it: `name` is the task, `config` its WorldConfig
-    overrides (plus "threads", MuJoCo's threads per environment). Build it with `disks_task`."""
+    overrides plus the environment's options (ENV_OPTIONS). Build it with `disks_task`."""
 
     def world_config(self) -> WorldConfig:
         """The training world: the task with every override in `config`."""
@@ -95,18 +100,21 @@ class DisksTask(TaskClass):
         return task_config(ENV_NAME, self.name, **sensing)
 
     def _overrides(self) -> dict[str, Any]:
-        return {k: v for k, v in self.config.items() if k != "threads"}
+        return {k: v for k, v in self.config.items() if k not in ENV_OPTIONS}
+
+    def _env_options(self) -> dict[str, Any]:
+        return {k: v for k, v in self.config.items() if k in ENV_OPTIONS and k != "threads"}
 
     def get_env_fun(self, num_envs: int, continuous_actions: bool, seed: int | None,
                     device: Any) -> Callable[[], EnvBase]:
         if not continuous_actions:
             raise ValueError("the disks tasks have continuous actions only")
-        name, overrides = self.name, self._overrides()
+        name, overrides, options = self.name, self._overrides(), self._env_options()
         threads = int(self.config.get("threads", 1))
 
         def make() -> EnvBase:
             env = DisksTorchRLEnv(name, num_envs=num_envs, device=device, threads=threads,
-                                  **overrides)
+                                  **options, **overrides)
             if seed is not None:
                 env.set_seed(seed)
             return env
@@ -150,15 +158,25 @@ class DisksTask(TaskClass):
 
 
 def disks_task(name: str = "single_integrator_5", shipped: bool = True, threads: int = 1,
+               robot_reward: str = "team", progress_cap: float = 2.5,
                **overrides: Any) -> DisksTask:
     """The BenchMARL task of disks/`name`, sensing as its shipped policy does (`shipped`)
     unless `overrides` (any WorldConfig field, e.g. reward="shaped") say otherwise.
 
-    The config is checked here, so a bad task name or field fails before an Experiment is
-    built."""
+    `robot_reward` is each robot's training reward (`torchrl_env.ROBOT_REWARDS`): "team" (the
+    default: every robot gets the team's), or a per-robot share of the shaped reward,
+    "difference" or "free_progress" (its distance to its nearest free goal, capped at
+    `progress_cap` m), each minus the collision penalty of the robot's own onsets.
+    Evaluation is the same either way (`evaluation_config`).
+
+    The config is checked here (by building one environment), so a bad task name, field or
+    option fails before an Experiment is built."""
     config = {**(shipped_sensing(name) if shipped else {}), **overrides}
-    task = DisksTask(name=name, config={**config, "threads": threads})
-    task.world_config()
+    options = {"threads": threads}
+    if robot_reward != "team":
+        options |= {"robot_reward": robot_reward, "progress_cap": progress_cap}
+    task = DisksTask(name=name, config={**config, **options})
+    check_robot_reward(task.world_config(), robot_reward, progress_cap)
     return task
 
 
@@ -211,7 +229,9 @@ def cpu_experiment(task: DisksTask, algorithm: str = "mappo", seed: int = 0, env
                    minibatch: int = 1600, lr: float = 3e-4, gamma: float = 0.99,
                    hidden: tuple[int, ...] = (128, 128),
                    critic_hidden: tuple[int, ...] = (256, 256), max_frames: int = 10**9,
-                   normalize_advantage: bool = True, folder: str | None = None,
+                   normalize_advantage: bool = True, init_std: float | None = None,
+                   entropy_coef: float | None = None, lmbda: float | None = None,
+                   clip_epsilon: float | None = None, folder: str | None = None,
                    callbacks: list[Callback] | None = None) -> Experiment:
     """A BenchMARL Experiment on `task` for CPU: no loggers, no checkpoints and no BenchMARL
     evaluation (the suite's protocol judges the actor: `evaluate_actor`), one shared MLP
@@ -223,8 +243,20 @@ def cpu_experiment(task: DisksTask, algorithm: str = "mappo", seed: int = 0, env
     the likelihood of whatever was sampled: on single_integrator_5 (seed 0) the training
     return fell from -80 to -164 in 21 iterations without it, and rose to -68 in 25 with it.
 
+    `init_std` sets the actor's initial standard deviation (before the tanh; BenchMARL's
+    `biased_softplus_1.0` scale mapping starts at 1.0), and `entropy_coef`, `lmbda` (GAE's
+    lambda) and `clip_epsilon` replace BenchMARL's PPO defaults (0, 0.9, 0.2); None keeps them.
+
     `folder` receives BenchMARL's config.pkl (default: a new temporary folder)."""
     algo = ALGORITHMS[algorithm].get_from_yaml()
+    if init_std is not None:
+        if not init_std > 0:
+            raise ValueError(f"init_std must be > 0, got {init_std!r}")
+        algo.scale_mapping = f"biased_softplus_{float(init_std)}"
+    for key, value in (("entropy_coef", entropy_coef), ("lmbda", lmbda),
+                       ("clip_epsilon", clip_epsilon)):
+        if value is not None:
+            setattr(algo, key, float(value))
     cfg = ExperimentConfig.get_from_yaml()
     frames = frames_per_batch or envs * task.world_config().episode_steps
     cfg.sampling_device = cfg.train_device = cfg.buffer_device = "cpu"
