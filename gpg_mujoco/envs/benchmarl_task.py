@@ -165,8 +165,9 @@ def disks_task(name: str = "single_integrator_5", shipped: bool = True, threads:
 
     `robot_reward` is each robot's training reward (`torchrl_env.ROBOT_REWARDS`): "team" (the
     default: every robot gets the team's), or a per-robot share of the shaped reward,
-    "difference" or "free_progress" (its distance to its nearest free goal, capped at
-    `progress_cap` m), each minus the collision penalty of the robot's own onsets.
+    "difference", "free_progress" (its distance to its nearest free goal, capped at
+    `progress_cap` m) or "free_approach" (how much closer it came this step to that goal),
+    each minus the collision penalty of the robot's own onsets.
     Evaluation is the same either way (`evaluation_config`).
 
     The config is checked here (by building one environment), so a bad task name, field or
