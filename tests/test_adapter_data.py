@@ -96,3 +96,15 @@ def test_gymnasium_registry_still_builds():
     env = gym.make("gpg_mujoco/disks-obstacles_3-v0")
     _, info = env.reset(seed=1)
     assert info["obstacles"].shape == (env.unwrapped.config.n_obstacles, 2)
+
+
+def test_task_names_with_the_domain_are_the_same_task():
+    """"disks/obstacles_5", as the CLI and docs spell it, builds the same world as
+    "obstacles_5"; another domain is refused in one line naming the parameter."""
+    a, b = DisksGymEnv("disks/obstacles_5"), DisksGymEnv("obstacles_5")
+    assert a.world.config == b.world.config
+    oa, _ = a.reset(seed=3)
+    ob, _ = b.reset(seed=3)
+    assert np.array_equal(oa, ob)
+    with pytest.raises(ValueError, match="task: these environments wrap the disks domain"):
+        DisksParallelEnv("quadrotors/cube")

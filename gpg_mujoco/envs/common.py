@@ -13,7 +13,8 @@ from gpg_mujoco.tasks import task_config
 
 def env_config(task: str | None, config: WorldConfig | None, overrides: Mapping[str, Any],
                obstacles: np.ndarray | None = None) -> WorldConfig:
-    """The disks task `task` (default single_integrator_5), or `config`, with `overrides`.
+    """The disks task `task` (default single_integrator_5; "disks/NAME" as the CLI spells it
+    is the same), or `config`, with `overrides`.
 
     Hand-placed obstacles set n_obstacles unless it is given: the scene is compiled with one
     body per obstacle."""
@@ -21,7 +22,12 @@ def env_config(task: str | None, config: WorldConfig | None, overrides: Mapping[
     if obstacles is not None:
         over.setdefault("n_obstacles", len(obstacles))
     if config is None:
-        return task_config("disks", task or "single_integrator_5", **over)
+        name = task or "single_integrator_5"
+        domain, _, rest = name.rpartition("/")
+        if domain not in ("", "disks"):
+            raise ValueError(f"task: these environments wrap the disks domain, got {name!r} "
+                             f"(quadrotors: suite.load('quadrotors', ...))")
+        return task_config("disks", rest, **over)
     return config.replace(**over) if over else config
 
 
