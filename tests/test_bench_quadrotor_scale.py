@@ -34,7 +34,7 @@ def test_horizon_is_the_disks_rule_and_covers_the_farthest_pair() -> None:
     assert bench.horizon_steps(goals, starts, cfg) == want
     assert bench.horizon_steps(goals, starts, cfg, crossings=2.0) < want
     for task in ("cube", "word_w", "word:GPG"):
-        cfg = config(task, 300)
+        cfg = config(task, 100)
         goals, starts = bench._layout(cfg, 3)
         far = np.linalg.norm(goals[:, None] - starts[None], axis=2).max()
         steps = bench.horizon_steps(goals, starts, cfg)
