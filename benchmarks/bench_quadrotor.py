@@ -72,6 +72,7 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
+from gpg_mujoco.evaluation import wilson
 from gpg_mujoco.quadrotor import QuadrotorConfig, QuadrotorWorld
 from gpg_mujoco.quadrotor.analysis import (
     SWARM_SEPARATION,
@@ -378,16 +379,6 @@ def transfer(policy_path: str | None, n: int, seeds: int, safety: str | None = N
               f"{summary['crashed_robots_total']}, success {summary['success_rate']:.2f}",
               flush=True)
     return results
-
-
-def wilson(k: int, n: int, z: float = 1.96) -> tuple[float, float]:
-    """Wilson score interval of k successes in n trials (95 % by default)."""
-    if n == 0:
-        return 0.0, 1.0
-    p, z2 = k / n, z * z
-    centre = (p + z2 / (2 * n)) / (1 + z2 / n)
-    half = z * math.sqrt(p * (1 - p) / n + z2 / (4 * n * n)) / (1 + z2 / n)
-    return max(0.0, centre - half), min(1.0, centre + half)
 
 
 def report(records: list[dict], target: int = 20) -> str:
