@@ -71,6 +71,7 @@ from pathlib import Path
 
 import mujoco
 import numpy as np
+from scipy.spatial.distance import pdist
 
 from gpg_mujoco.evaluation import wilson
 from gpg_mujoco.quadrotor import QuadrotorConfig, QuadrotorWorld
@@ -143,8 +144,6 @@ def task_overrides(task: str, n: int) -> tuple[str, dict]:
     if task == "word_w":
         return task, {"goals": {"name": "text", "text": "W", "scale": w_scale(n)}}
     if task.startswith(WORD_TASK):
-        from scipy.spatial.distance import pdist
-
         from gpg_mujoco.suite.quadrotors import task_config
 
         def closest(goals: dict) -> float:
@@ -254,6 +253,7 @@ def goal_spec(cfg) -> dict:
 
 
 def record_key(r: dict) -> tuple:
+    """What makes two episodes the same: a rerun skips a record with this key."""
     return (r["task"], r["n_robots"], r["method"], r["horizon_rule"], r["seed"],
             json.dumps(r["goal_spec"], sort_keys=True))
 
@@ -321,7 +321,8 @@ def transfer(policy_path: str | None, n: int, seeds: int, safety: str | None = N
         watch = _Watch(controller)
         runs = []
         for seed in range(first_seed, first_seed + seeds):
-            key = (task, n, method, rule, seed, json.dumps(goal_spec(cfg), sort_keys=True))
+            key = record_key({"task": task, "n_robots": n, "method": method,
+                              "horizon_rule": rule, "seed": seed, "goal_spec": goal_spec(cfg)})
             if key in done:
                 runs.append(done[key])
                 print(f"  {task} seed {seed}: done before (coverage "
@@ -342,8 +343,6 @@ def transfer(policy_path: str | None, n: int, seeds: int, safety: str | None = N
                 raise RuntimeError(f"{task} seed {seed}: the layout drawn differs from the "
                                    "episode's")
             dist = np.linalg.norm(goals[:, None] - starts[None], axis=2)
-            from scipy.spatial.distance import pdist
-
             run.update({"task": task, "method": method, "safety": safety or "none",
                         "git_head": head,
                         "horizon_rule": rule, "episode_steps": horizon,

@@ -150,13 +150,9 @@ class DisksTorchRLEnv(EnvBase):
     def _free_target(self) -> tuple[np.ndarray, np.ndarray]:
         """Each robot's nearest goal that no other robot occupies (B, N) and its distance
         (B, N; inf where every goal is taken), as `reward.free_goal_progress` defines it."""
-        w = self.world
-        d = np.sqrt(rw.goal_robot_sq(w.goals, w.positions))                 # (B, G, N)
-        taken = rw.taken_by_others(d.min(axis=2), d.argmin(axis=2), self.config.n_robots,
-                                   self.config.goal_radius)
-        free = np.where(taken, np.inf, d)
-        target = free.argmin(axis=1)                                          # (B, N)
-        return target, free.min(axis=1)
+        free = rw.free_goal_distances(self.world.goals, self.world.positions,
+                                      self.config.goal_radius)                # (B, G, N)
+        return free.argmin(axis=1), free.min(axis=1)
 
     def _set_seed(self, seed: int | None) -> None:
         if seed is not None:

@@ -88,6 +88,17 @@ def _tilt_deg(world: QuadrotorWorld) -> float:
     return float(np.degrees(np.arccos(np.clip(b3z, -1.0, 1.0))))
 
 
+def random_commands(seed: int, periods: int) -> np.ndarray:
+    """(periods, 3) normalised commands, one per control period: uniform in the unit cube,
+    scaled into the unit ball; the sequence both tracking measures run."""
+    rng = np.random.default_rng(seed)
+    out = np.empty((periods, 3))
+    for k in range(periods):
+        u = rng.uniform(-1, 1, size=3)
+        out[k] = u / max(1.0, np.linalg.norm(u))
+    return out
+
+
 def tracking_error(preset: str = "crazyflie", actuation: str = "wrench",
                    control_hz: float = 10.0, physics_timestep: float = 0.002,
                    periods: int = 60, max_accel: float = 2.0, seed: int = 0,
@@ -99,13 +110,10 @@ def tracking_error(preset: str = "crazyflie", actuation: str = "wrench",
     # high enough that no run meets the floor.
     world = _single(preset, actuation, physics_timestep, substeps, max_accel, altitude=10.0,
                     **extra)
-    rng = np.random.default_rng(seed)
     dt = world.control_timestep
     errs, cmds = [], []
     v0 = world.velocities[0, 0]
-    for _ in range(periods):
-        u = rng.uniform(-1, 1, size=3)
-        u /= max(1.0, np.linalg.norm(u))
+    for u in random_commands(seed, periods):
         world.step(u[None, None])
         v1 = world.velocities[0, 0]
         achieved = (v1 - v0) / dt
@@ -129,14 +137,11 @@ def time_optimal_tilt_floor(max_angular_accel: float, control_hz: float = 10.0,
     axis moves time-optimally (bang-bang at +-max_angular_accel, rest-to-rest switching
     curve), no rotor lag, exact vertical. A floor for any controller that does not overshoot
     its tilt to make up the lag; the same random commands as `tracking_error(seed=seed)`."""
-    rng = np.random.default_rng(seed)
     period = 1.0 / control_hz
     a_max = float(max_angular_accel)
     th, w = np.zeros(2), np.zeros(2)
     errs, cmds = [], []
-    for _ in range(periods):
-        u = rng.uniform(-1, 1, size=3)
-        u /= max(1.0, np.linalg.norm(u))
+    for u in random_commands(seed, periods):
         a = u * max_accel
         target = np.arctan(a[:2] / GRAVITY)
         mean = np.zeros(2)
@@ -220,7 +225,7 @@ def evaluate(controller: Any, config: QuadrotorConfig, seeds: list[int] | tuple[
             v0 = world.velocities[0]
             r = world.step(controller(obs, world))
             obs = r.observation
-            flying = ~world.crashed.reshape(world.batch_size, world.n)[0]
+            flying = ~world.crashed_mask[0]
             achieved = (world.velocities[0] - v0) / world.control_timestep
             cmd = world.last_accel_command[0]
             sq_err += float(((achieved - cmd)[flying] ** 2).sum())

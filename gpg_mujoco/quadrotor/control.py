@@ -112,6 +112,16 @@ def attitude_error(rot: np.ndarray, rot_des: np.ndarray) -> np.ndarray:
     return e_r
 
 
+def gyroscopic(omega: np.ndarray, inertia: np.ndarray) -> np.ndarray:
+    """omega x (I omega) (N, 3): the torque both attitude loops add to cancel body coupling."""
+    i_w = inertia * omega
+    gyro = np.empty_like(omega)
+    gyro[:, 0] = omega[:, 1] * i_w[:, 2] - omega[:, 2] * i_w[:, 1]
+    gyro[:, 1] = omega[:, 2] * i_w[:, 0] - omega[:, 0] * i_w[:, 2]
+    gyro[:, 2] = omega[:, 0] * i_w[:, 1] - omega[:, 1] * i_w[:, 0]
+    return gyro
+
+
 def attitude_torque(rot: np.ndarray, rot_des: np.ndarray, omega: np.ndarray,
                     inertia: np.ndarray, k_r: float, k_w: float,
                     max_torque: float = np.inf) -> np.ndarray:
@@ -122,12 +132,7 @@ def attitude_torque(rot: np.ndarray, rot_des: np.ndarray, omega: np.ndarray,
     rotor-level vehicles leave the cap at infinity: their mixer saturates per rotor instead.
     """
     e_r = attitude_error(rot, rot_des)
-    i_w = inertia * omega
-    gyro = np.empty_like(omega)                           # omega x (I omega)
-    gyro[:, 0] = omega[:, 1] * i_w[:, 2] - omega[:, 2] * i_w[:, 1]
-    gyro[:, 1] = omega[:, 2] * i_w[:, 0] - omega[:, 0] * i_w[:, 2]
-    gyro[:, 2] = omega[:, 0] * i_w[:, 1] - omega[:, 1] * i_w[:, 0]
-    tau = inertia * (-k_r * e_r - k_w * omega) + gyro
+    tau = inertia * (-k_r * e_r - k_w * omega) + gyroscopic(omega, inertia)
     if not np.isfinite(max_torque):
         return tau
     norm = np.linalg.norm(tau, axis=1, keepdims=True)
@@ -180,12 +185,7 @@ def sqrt_attitude_torque(rot: np.ndarray, rot_des: np.ndarray, omega: np.ndarray
     share = np.abs(alpha[:, 0]) / a[:, 0] + np.abs(alpha[:, 1]) / a[:, 1]
     alpha[:, :2] /= np.maximum(share, 1.0)[:, None]
     alpha[:, 2] = np.clip(alpha[:, 2], -a[:, 2], a[:, 2])
-    i_w = inertia * omega
-    gyro = np.empty_like(omega)                           # omega x (I omega)
-    gyro[:, 0] = omega[:, 1] * i_w[:, 2] - omega[:, 2] * i_w[:, 1]
-    gyro[:, 1] = omega[:, 2] * i_w[:, 0] - omega[:, 0] * i_w[:, 2]
-    gyro[:, 2] = omega[:, 0] * i_w[:, 1] - omega[:, 1] * i_w[:, 0]
-    return inertia * alpha + gyro
+    return inertia * alpha + gyroscopic(omega, inertia)
 
 
 def mix(thrust: np.ndarray, torque: np.ndarray, preset: QuadrotorPreset) -> np.ndarray:

@@ -75,10 +75,17 @@ def free_goal_progress(goals: np.ndarray, positions: np.ndarray, goal_radius: fl
     """
     if not cap > 0:
         raise ValueError(f"cap must be > 0, got {cap!r}")
-    n = positions.shape[1]
+    return -np.minimum(free_goal_distances(goals, positions, goal_radius).min(axis=1),
+                       cap) / goals.shape[1]
+
+
+def free_goal_distances(goals: np.ndarray, positions: np.ndarray, goal_radius: float
+                        ) -> np.ndarray:
+    """(B, G, N): robot n's distance to goal g, inf where another robot occupies g (its
+    nearest robot, within `goal_radius`). Each robot's nearest free goal is its argmin over G."""
     d = np.sqrt(goal_robot_sq(goals, positions))              # (B, G, N)
-    taken = taken_by_others(d.min(axis=2), d.argmin(axis=2), n, goal_radius)  # (B, G, N)
-    return -np.minimum(np.where(taken, np.inf, d).min(axis=1), cap) / goals.shape[1]
+    taken = taken_by_others(d.min(axis=2), d.argmin(axis=2), positions.shape[1], goal_radius)
+    return np.where(taken, np.inf, d)
 
 
 def hold_reward(goals: np.ndarray, positions: np.ndarray, reward: str, goal_radius: float
