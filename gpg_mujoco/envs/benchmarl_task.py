@@ -103,18 +103,17 @@ class DisksTask(TaskClass):
         return {k: v for k, v in self.config.items() if k not in ENV_OPTIONS}
 
     def _env_options(self) -> dict[str, Any]:
-        return {k: v for k, v in self.config.items() if k in ENV_OPTIONS and k != "threads"}
+        return {k: v for k, v in self.config.items() if k in ENV_OPTIONS}
 
     def get_env_fun(self, num_envs: int, continuous_actions: bool, seed: int | None,
                     device: Any) -> Callable[[], EnvBase]:
         if not continuous_actions:
             raise ValueError("the disks tasks have continuous actions only")
         name, overrides, options = self.name, self._overrides(), self._env_options()
-        threads = int(self.config.get("threads", 1))
 
         def make() -> EnvBase:
-            env = DisksTorchRLEnv(name, num_envs=num_envs, device=device, threads=threads,
-                                  **options, **overrides)
+            env = DisksTorchRLEnv(name, num_envs=num_envs, device=device, **options,
+                                  **overrides)
             if seed is not None:
                 env.set_seed(seed)
             return env
