@@ -24,6 +24,7 @@ from gpg_mujoco.controllers.scripted import (
     hungarian_controller,
     local_greedy_controller,
     local_greedy_vo_expert,
+    local_matching_controller,
 )
 from gpg_mujoco.sim.config import WorldConfig
 
@@ -85,6 +86,10 @@ REGISTRY: dict[str, Method] = {
     "safe_greedy": _scripted(functools.partial(capt_replan_expert, shared=False, greedy=True)),
     "local_greedy": _scripted(local_greedy_controller),
     "local_greedy_vo": Method(build=_local_greedy_vo, labels=local_greedy_vo_expert, vo=True),
+    "local_matching": _scripted(local_matching_controller),
+    "local_matching_vo": Method(
+        build=lambda policy, det, vo: _vo_layer(
+            lambda obs, w: local_matching_controller(w), vo), vo=True),
 }
 METHODS: tuple[str, ...] = tuple(REGISTRY)
 VO_METHODS: tuple[str, ...] = tuple(m for m, spec in REGISTRY.items() if spec.vo)

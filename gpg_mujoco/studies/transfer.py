@@ -338,7 +338,8 @@ def write_outputs(rows: list[dict[str, Any]], out: Path) -> None:
     fig, axes = plt.subplots(1, len(formations), figsize=(3.2 * len(formations), 3.6),
                              sharey=True, squeeze=False)
     styles = {"gpg": "-o", "gpg_vo": "-D", "local_greedy": "-.x", "local_greedy_vo": "-.+",
-              "greedy": ":s", "capt": "--^", "hungarian": ":v"}
+              "local_matching": "-.*", "local_matching_vo": "-.d", "greedy": ":s",
+              "capt": "--^", "hungarian": ":v"}
     for ax, formation in zip(axes[0], formations, strict=True):
         for method, style in styles.items():
             pts = [(r["n_robots"], r["coverage"]) for r in rows
@@ -380,7 +381,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "...; 'test' the test seeds, for reported tables")
     p.add_argument("--methods", nargs="+", default=["gpg", "greedy", "capt"],
                    choices=[*POLICY_METHODS, "greedy", "capt", "hungarian", "local_greedy",
-                            "local_greedy_vo"])
+                            "local_greedy_vo", "local_matching", "local_matching_vo"])
     p.add_argument("--out", default="results/transfer",
                    help="results folder; <out>/cells.jsonl keeps finished episodes, so a "
                         "re-run with the same --out resumes")
@@ -393,8 +394,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="episode horizon: times the whole layout could be crossed at top "
                         "speed (+ 10 s)")
     p.add_argument("--vo", nargs="+", default=[], metavar="KEY=VALUE",
-                   help="VO safety layer options for gpg_vo / local_greedy_vo, values in "
-                        "TOML (e.g. lag_compensation=false horizon=0.5)")
+                   help="VO safety layer options for the methods behind it (gpg_vo, "
+                        "local_greedy_vo, local_matching_vo), values in TOML (e.g. "
+                        "lag_compensation=false horizon=0.5)")
     p.add_argument("--no-progress", action="store_true")
 
 

@@ -1,0 +1,111 @@
+"""`local_matching`: each robot takes its goal from a greedy matching of its own neighbourhood."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from gpg_mujoco.baselines.experts import greedy_assignment
+from gpg_mujoco.controllers import make_controller
+from gpg_mujoco.controllers.scripted import (
+    local_matching_controller,
+    local_matching_targets,
+    nearest_free_goals,
+)
+from gpg_mujoco.evaluation import rollout
+from gpg_mujoco.sim.config import WorldConfig
+from gpg_mujoco.sim.world import DiskWorld
+
+
+def jittered_grid(rows: int, cols: int, spacing: float, origin: tuple[float, float],
+                  rng: np.random.Generator) -> np.ndarray:
+    grid = np.stack(np.meshgrid(np.arange(cols), np.arange(rows)), -1).reshape(-1, 2)
+    return origin + spacing * (grid + rng.uniform(-0.2, 0.2, size=grid.shape))
+
+
+def world_at(pos: np.ndarray, goals: np.ndarray) -> DiskWorld:
+    cfg = WorldConfig(n_robots=len(pos), sense_goals=3, sense_robots=2, degree=2,
+                      sense_free_goals=True)
+    world = DiskWorld(cfg, batch_size=1, goals=goals, starts=pos)
+    world.reset()
+    return world
+
+
+def test_whole_swarm_in_view_gives_the_global_greedy_matching():
+    rng = np.random.default_rng(0)
+    pos = jittered_grid(3, 4, 0.6, (0.0, 0.0), rng)
+    goals = jittered_grid(3, 4, 0.9, (1.0, 3.0), rng)
+    world = world_at(pos, goals)
+    target = local_matching_targets(world, sense_goals=12, sense_robots=11)
+    phi = greedy_assignment(world.positions[0], goals)
+    np.testing.assert_allclose(target[0], goals[phi])
+
+
+def test_a_crowd_spreads_over_the_goals_instead_of_rushing_the_nearest():
+    # six robots side by side below a row of six goals: the nearest-free-goal rule sends
+    # several at the same goal, the local matching gives each its own
+    pos = np.stack([np.arange(6) * 0.3, np.zeros(6)], axis=1)
+    goals = np.stack([1.0 + np.arange(6) * 0.6, np.full(6, 3.0)], axis=1)
+    world = world_at(pos, goals)
+    nearest, _ = nearest_free_goals(world)
+    assert len({tuple(g) for g in nearest[0].round(6)}) < 6
+    target = local_matching_targets(world, sense_goals=6, sense_robots=5)
+    assert len({tuple(g) for g in target[0].round(6)}) == 6
+
+
+def test_a_robot_on_a_goal_keeps_it_and_others_do_not_take_it():
+    pos = np.array([[0.0, 0.0], [0.5, 0.0], [1.0, 0.0]])
+    goals = np.array([[0.0, 0.0], [0.0, 2.0], [3.0, 3.0]])
+    world = world_at(pos, goals)
+    target = local_matching_targets(world, sense_goals=3, sense_robots=2)[0]
+    np.testing.assert_allclose(target[0], goals[0])
+    assert {tuple(t) for t in target[1:]} == {tuple(goals[1]), tuple(goals[2])}
+
+
+def test_decentralised_robots_beyond_the_neighbourhood_do_not_matter():
+    rng = np.random.default_rng(1)
+    pos = jittered_grid(2, 4, 0.6, (0.0, 0.0), rng)
+    goals = jittered_grid(2, 4, 0.6, (0.0, 2.5), rng)
+    far_pos, far_goals = pos.copy(), goals.copy()
+    far_pos[-1] = [60.0, 60.0]   # robot 7 and goal 7 move far away
+    far_goals[-1] = [-60.0, 60.0]
+    kw = {"sense_goals": 3, "sense_robots": 3}
+    near = local_matching_targets(world_at(pos, goals), **kw)[0]
+    moved = local_matching_targets(world_at(far_pos, far_goals), **kw)[0]
+    checked = 0
+    for i in range(7):  # a robot whose neighbourhood held neither robot 7 nor goal 7
+        d_r = np.linalg.norm(pos - pos[i], axis=1)
+        d_g = np.linalg.norm(goals - pos[i], axis=1)
+        sees_robot = d_r[7] <= np.sort(d_r)[3]
+        sees_goal = d_g[7] <= np.sort(d_g)[2]
+        if sees_robot or sees_goal:
+            continue
+        # robot i's matching uses only the distances among what robot i senses
+        np.testing.assert_allclose(near[i], moved[i])
+        checked += 1
+    assert checked >= 2
+
+
+@pytest.mark.parametrize("kwargs, name", [({"unmatched": "nearest"}, "unmatched"),
+                                          ({"sense_goals": 0}, "sense_goals"),
+                                          ({"sense_robots": 1.5}, "sense_robots")])
+def test_bad_options_name_the_parameter(kwargs, name):
+    world = world_at(np.array([[0.0, 0.0], [0.0, 1.0], [0.0, 2.0]]), np.ones((3, 2)) *
+                     np.arange(3)[:, None] + [1.0, 0.0])
+    with pytest.raises(ValueError, match=name):
+        local_matching_controller(world, **kwargs)
+
+
+def test_covers_a_block_start_faster_than_the_nearest_free_goal_rule():
+    from gpg_mujoco.studies.transfer import base_config, episode_steps, layout
+
+    base = base_config("curve", 40, None)
+    goals, starts = layout("curve", 40, 0, base)
+    cfg = base.replace(episode_steps=episode_steps(goals, starts, base, 4.0))
+    times = {}
+    for method in ("local_greedy", "local_matching"):
+        rec = rollout(make_controller(method), cfg, episodes=1, seed=0, batch_size=1,
+                      goals=goals, starts=starts)[0]
+        assert rec["coverage"] == 1.0
+        times[method] = rec["time_to_95"]
+    assert times["local_matching"] < 0.9 * times["local_greedy"], times
