@@ -88,11 +88,12 @@ from gpg_mujoco.quadrotor.model import PRESETS
 from gpg_mujoco.quadrotor.orca3d import SWARM_ORCA, ORCA3DFilter
 
 
-def speed(n: int, actuation: str, takeoff_s: float, control_steps: int) -> dict:
+def speed(n: int, actuation: str, takeoff_s: float, control_steps: int,
+          **extra) -> dict:
     cfg = QuadrotorConfig.from_dict({
         "n_robots": n, "actuation": actuation, "takeoff_timeout": takeoff_s,
         "starts": {"name": "grid", "spacing": 1.0},
-        "goals": {"name": "random", "center": [0.0, 0.0, 3.0]}})
+        "goals": {"name": "random", "center": [0.0, 0.0, 3.0]}, **extra})
     t0 = time.perf_counter()
     world = QuadrotorWorld(cfg)
     build = time.perf_counter() - t0
@@ -271,7 +272,7 @@ def task_label(r: dict) -> str:
 def transfer(policy_path: str | None, n: int, seeds: int, safety: str | None = None,
              steps: int | None = None, tasks: tuple[str, ...] = ("cube", "word_w"),
              records_path: str | Path | None = None, first_seed: int = 0,
-             crossings: float = HORIZON_CROSSINGS) -> dict:
+             crossings: float = HORIZON_CROSSINGS, terminal_velocity: bool = False) -> dict:
     """Swarm episodes on the cube, the W and words; the policy senses what it was trained with.
 
     `steps` fixes the horizon; None scales it per episode to the layout (horizon_steps).
@@ -300,6 +301,8 @@ def transfer(policy_path: str | None, n: int, seeds: int, safety: str | None = N
     for task in tasks:
         base, goal_overrides = task_overrides(task, n)
         overrides: dict = {"n_robots": n, **goal_overrides, **(sensing or {})}
+        if terminal_velocity:
+            overrides["terminal_velocity"] = True
         cfg = task_config(base, **overrides)
         if policy is not None:
             from gpg_mujoco.controllers import policy_controller
@@ -318,6 +321,8 @@ def transfer(policy_path: str | None, n: int, seeds: int, safety: str | None = N
         elif safety == "orca":
             controller = ORCA3DFilter(controller, **SWARM_ORCA)
             method += "+orca3d"
+        if terminal_velocity:
+            method += "+terminal_velocity"
         watch = _Watch(controller)
         runs = []
         for seed in range(first_seed, first_seed + seeds):
@@ -496,6 +501,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                     default=HORIZON_CROSSINGS,
                     help="horizon without --steps: layout crossings at max_speed (> 0), "
                          "+ 10 s")
+    ap.add_argument("--terminal-velocity", action="store_true",
+                    help="--transfer with the inner loop's terminal_velocity planner on")
     ap.add_argument("--tasks", nargs="+", type=_quadrotor_task, default=["cube", "word_w"],
                     help="quadrotor tasks, or word:TEXT")
     ap.add_argument("--words", nargs="+", type=_word, default=[],
@@ -530,7 +537,8 @@ def main(argv: list[str] | None = None) -> None:
                                       safety=args.safety, steps=args.steps,
                                       tasks=tuple(args.tasks),
                                       records_path=args.records or None,
-                                      first_seed=args.first_seed, crossings=args.crossings)
+                                      first_seed=args.first_seed, crossings=args.crossings,
+                                      terminal_velocity=args.terminal_velocity)
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(result, indent=2))
@@ -544,6 +552,7 @@ TRACKING_VARIANTS = (
     ("no velocity feedback", "wrench", {"velocity_feedback": False}),
     ("no rotor-lag compensation", "wrench", {"rotor_lag_compensation": False}),
     ("+ acceleration lead 20 ms", "wrench", {"acceleration_lead": 0.02}),
+    ("terminal-velocity planner", "wrench", {"terminal_velocity": True}),
     ("ideal rotors (rotor_tau 0)", "wrench", {"rotor_tau": 0.0}),
     ("slow rotors (rotor_tau 0.145 s)", "wrench", {"rotor_tau": 0.145}),
     ("lumped thrust + orientation servo", "orientation", {}),

@@ -44,6 +44,10 @@ class QuadrotorConfig:
     rotor_tau: float | None = None     # s, rotor lag; None: the preset's
     acceleration_lead: float = 0.0     # s: lead a command change by this response delay (off)
     velocity_feedback: bool = True     # inner loop closes on velocity along the command's ramp
+    terminal_velocity: bool = False    # plan each period for its end velocity v_0 + a T
+    #                                    (replaces velocity_feedback; see world._terminal_accel)
+    terminal_return: float | None = None  # s: the plan returns to the command this long before
+    #                                    the period's end; None: the preset's
     rotor_lag_compensation: bool = True  # rotors commanded through their lag (slew-limited)
     aero_drag: bool = True             # the preset's published drag model
     ground_effect: bool = False        # gym-pybullet-drones' ground effect, per rotor
@@ -93,7 +97,14 @@ class QuadrotorConfig:
                  and 0 <= self.acceleration_lead < w.control_timestep / 2,
                  f"acceleration_lead must be in [0, control_timestep / 2 = "
                  f"{w.control_timestep / 2}) s, got {self.acceleration_lead!r}")
-        for name in ("velocity_feedback", "rotor_lag_compensation",
+        if self.terminal_return is None:
+            object.__setattr__(self, "terminal_return", PRESETS[self.preset].terminal_return)
+        _require(isinstance(self.terminal_return, int | float)
+                 and not isinstance(self.terminal_return, bool)
+                 and 0 <= self.terminal_return < w.control_timestep,
+                 f"terminal_return must be in [0, control_timestep = {w.control_timestep}) s, "
+                 f"got {self.terminal_return!r}")
+        for name in ("velocity_feedback", "terminal_velocity", "rotor_lag_compensation",
                      "aero_drag", "ground_effect", "downwash"):
             _require(isinstance(getattr(self, name), bool),
                      f"{name} must be true or false, got {getattr(self, name)!r}")

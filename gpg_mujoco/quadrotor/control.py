@@ -231,3 +231,82 @@ def rotor_wrench(rotor_thrust: np.ndarray, preset: QuadrotorPreset) -> tuple[np.
     torque = np.stack([f @ pos[:, 1], -(f @ pos[:, 0]),
                        preset.torque_ratio * (f @ ROTOR_SPIN)], axis=-1)
     return f.sum(axis=-1), torque
+
+
+def response_model(omega: float, zeta: float, pole: float = math.inf
+                   ) -> tuple[np.ndarray, np.ndarray]:
+    """Continuous (A, B) of a unit-gain closed loop h = G(s) u: with a finite `pole`,
+    G = omega^2 pole / ((s^2 + 2 zeta omega s + omega^2)(s + pole)), state (h, h', h'');
+    with pole = inf, G = omega^2 / (s^2 + 2 zeta omega s + omega^2), state (h, h'); with
+    omega = inf, a first-order lag G = zeta / (s + zeta), state (h,) (zeta is then 1 / tau)."""
+    if math.isinf(omega):
+        return np.array([[-zeta]]), np.array([zeta])
+    if math.isinf(pole):
+        return (np.array([[0.0, 1.0], [-omega ** 2, -2 * zeta * omega]]),
+                np.array([0.0, omega ** 2]))
+    c2 = 2 * zeta * omega + pole
+    c1 = omega ** 2 + 2 * zeta * omega * pole
+    c0 = omega ** 2 * pole
+    return (np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [-c0, -c1, -c2]]),
+            np.array([0.0, 0.0, c0]))
+
+
+@dataclass(frozen=True)
+class TerminalTables:
+    """Period-end predictions of a linear response model, one row per number of physics steps
+    left in the control period (index 1..steps; row 0 unused). With the model's state s (n,)
+    now, the input u held for the first `steps left - tail` steps (all of them when no more
+    than `tail` are left) and the reference c after it:
+    velocity gained = vel_state @ s + vel_u u + vel_c c, period-end h = end_state @ s +
+    end_u u + end_c c."""
+
+    vel_state: np.ndarray   # (steps + 1, n)
+    vel_u: np.ndarray       # (steps + 1,)
+    vel_c: np.ndarray
+    end_state: np.ndarray   # (steps + 1, n)
+    end_u: np.ndarray
+    end_c: np.ndarray
+
+
+def terminal_tables(a: np.ndarray, b: np.ndarray, dt: float, steps: int, tail: int
+                    ) -> TerminalTables:
+    """`TerminalTables` of the model s' = a s + b u, h = s[0], v' = h, discretised exactly
+    (zero-order hold over each physics step of dt)."""
+    from scipy.linalg import expm
+
+    n = len(b)
+    m = np.zeros((n + 2, n + 2))            # augmented (v, s, u)
+    m[0, 1] = 1.0
+    m[1:n + 1, 1:n + 1] = a
+    m[1:n + 1, n + 1] = b
+    e = expm(m * dt)
+    ad, bd = e[:n + 1, :n + 1], e[:n + 1, n + 1]
+    powers = [np.eye(n + 1)]
+    for _ in range(steps):
+        powers.append(ad @ powers[-1])
+    g = np.array([p @ bd for p in powers[:steps]])       # g[i] = Ad^i Bd, (steps, n + 1)
+    vs, vu, vc = np.zeros((steps + 1, n)), np.zeros(steps + 1), np.zeros(steps + 1)
+    es, eu, ec = np.zeros((steps + 1, n)), np.zeros(steps + 1), np.zeros(steps + 1)
+    for left in range(1, steps + 1):
+        held = left - tail if left > tail else left
+        q = g[left - held:left].sum(axis=0)             # the input's steps come first
+        r = g[:left - held].sum(axis=0)
+        vs[left], es[left] = powers[left][0, 1:], powers[left][1, 1:]
+        vu[left], eu[left] = q[0], q[1]
+        vc[left], ec[left] = r[0], r[1]
+    return TerminalTables(vs, vu, vc, es, eu, ec)
+
+
+def terminal_input(tables: TerminalTables, left: np.ndarray, state: np.ndarray,
+                   need: np.ndarray, ref: np.ndarray, effort: float, settle: float
+                   ) -> np.ndarray:
+    """The input u (...,) whose plan (`TerminalTables`) gains the velocity `need` (...,) by the
+    period's end from the model state `state` (..., n), `left` (...,) physics steps before it,
+    least squares with two soft terms: effort (u - ref)^2 and settle (end h - ref)^2, ref the
+    command's own value (weights in s^2). Near the end the input loses its grip on the
+    period's velocity and the soft terms take over: u -> ref."""
+    t = tables
+    vu, eu = t.vel_u[left], t.end_u[left]
+    miss = need - (t.vel_state[left] * state).sum(axis=-1) - t.vel_c[left] * ref
+    off = ref - (t.end_state[left] * state).sum(axis=-1) - t.end_c[left] * ref
+    return (vu * miss + effort * ref + settle * eu * off) / (vu * vu + effort + settle * eu * eu)

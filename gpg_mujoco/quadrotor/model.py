@@ -75,6 +75,18 @@ class QuadrotorPreset:
     authority: float                     # share of the torque authority the braking plans on
     lookahead: float                     # s, the braking acts on the error this far ahead
     k_velocity: float                    # s^-1, inner velocity loop on the command's ramp
+    # The terminal-velocity planner (QuadrotorConfig.terminal_velocity, world._terminal_accel):
+    # response models of the closed loops from desired to actual thrust acceleration (lateral:
+    # fitted to measured 1-4 m/s^2 steps and reversals of the attitude loop), the plan's
+    # return time, soft weights and deviation cap (tuned on analysis.tracking_error, seeds 0-3).
+    tilt_response: tuple[float, float, float] = (60.0, 0.5, 60.0)  # omega, zeta, pole (1/s)
+    thrust_response: float = 0.004       # s, time constant of the vertical (collective) loop
+    terminal_return: float = 0.03        # s before the period's end the plan returns
+    terminal_effort: tuple[float, float] = (0.04, 0.01)  # s, weight^(1/2) of (u - command)^2,
+    #                                      lateral and vertical
+    terminal_settle: tuple[float, float] = (0.01, 0.01)  # s, the same of (period-end h -
+    #                                      command)^2
+    terminal_reach: float = 0.6          # m/s^2, largest lateral |u - command| the plan asks
     k_attitude: float = 544.0            # s^-2, the lumped "orientation" servo's kp / I_xx
     gnd_eff_coeff: float = 11.36859      # gym-pybullet-drones' CF2X ground-effect coefficient
     dw_coeff: tuple[float, float, float] = (2267.18, 0.16, -0.11)  # its CF2X downwash fit
@@ -183,6 +195,7 @@ AIRSIM = QuadrotorPreset(
     max_rpm=_AIRSIM_RPM, rotor_tau=0.005, max_tilt_deg=math.degrees(math.pi / 5.5),
     drag_model="quadratic", drag_coeff=_airsim_quadratic_drag(),
     k_angle=60.0, k_yaw=3.0, k_rate=120.0, authority=0.9, lookahead=0.004, k_velocity=0.0,
+    tilt_response=(50.0, 0.6, 40.0),
     rotor_z=0.025)
 
 PRESETS: dict[str, QuadrotorPreset] = {p.name: p for p in (CRAZYFLIE, AIRSIM)}

@@ -53,8 +53,11 @@ from gpg_mujoco.quadrotor.control import (
     acceleration_to_commands,
     mix,
     quat_to_mat,
+    response_model,
     rotor_wrench,
     sqrt_attitude_torque,
+    terminal_input,
+    terminal_tables,
 )
 from gpg_mujoco.quadrotor.model import (
     GRAVITY,
@@ -143,6 +146,12 @@ class QuadrotorWorld:
         self._accel_per_margin = np.array(              # rad/s^2 per newton of rotor margin
             [4 * p.arm_length / np.sqrt(2.0), 4 * p.arm_length / np.sqrt(2.0),
              4 * p.torque_ratio]) / self._inertia
+        if config.terminal_velocity:
+            steps, tail = wc.control_substeps, int(round(config.terminal_return / dt))
+            self._tilt_tables = terminal_tables(*response_model(*p.tilt_response), dt, steps,
+                                                tail)
+            self._z_tables = terminal_tables(*response_model(
+                np.inf, 1.0 / max(p.thrust_response, 1e-6)), dt, steps, tail)
         if config.actuation == "rotors":       # every actuator is a rotor, in body order
             self._d_ctrl = [d.ctrl.reshape(n, 4) for d in self._datas]
             self._d_act = [d.act.reshape(n, 4) if p.rotor_tau > 0 else d.ctrl.reshape(n, 4)
@@ -177,6 +186,7 @@ class QuadrotorWorld:
         self._accel_start = np.zeros((bn, 3))        # the vehicle's acceleration at the step
         self._since = np.zeros(bn)                   # s since the command
         self._v_ref = np.zeros((bn, 3))              # the velocity the lead should give
+        self._v_end = np.zeros((bn, 3))              # the point-mass velocity at the step's end
         self._thrust_cmd = np.zeros(bn)
         self._rot_des = np.broadcast_to(np.eye(3), (bn, 3, 3)).copy()
         self._quat_des = np.tile([1.0, 0.0, 0.0, 0.0], (bn, 1))
@@ -391,6 +401,7 @@ class QuadrotorWorld:
                 self._accel_cmd[:, :2] - self._accel_start[:, :2])
         self._since[:] = 0.0
         self._v_ref = self._qvel[:, :3].copy()
+        self._v_end = self._v_ref + self._accel_cmd * self.world_config.control_timestep
         if self.config.actuation == "orientation":
             p = self.preset
             cmd = acceleration_to_commands(self._accel_cmd, p.mass, p.max_thrust,
@@ -416,7 +427,10 @@ class QuadrotorWorld:
         p, cfg = self.preset, self.config
         vel, omega = self._qvel[:, :3], self._qvel[:, 3:]
         accel = self._accel_ff - drag / p.mass
-        if cfg.velocity_feedback:
+        ang_accel = self._ang_accel_now(omega)
+        if cfg.terminal_velocity:
+            accel = self._terminal_accel(rot, omega, ang_accel, accel, drag)
+        elif cfg.velocity_feedback:
             accel = accel + p.k_velocity * (self._v_ref - vel)
         cmd = acceleration_to_commands(accel, p.mass, p.max_thrust, cfg.max_tilt)
         rot_des = quat_to_mat(cmd.quat)
@@ -430,7 +444,7 @@ class QuadrotorWorld:
                             self._hover_margin)[:, None]
         tau = sqrt_attitude_torque(rot, rot_des, omega, self._inertia, p.k_angle, p.k_yaw,
                                    p.k_rate, p.authority * margin * self._accel_per_margin,
-                                   lookahead=p.lookahead, accel_now=self._ang_accel_now(omega))
+                                   lookahead=p.lookahead, accel_now=ang_accel)
         f = mix(thrust, tau, p)
         if cfg.rotor_lag_compensation and self._rotor_alpha < 1.0:
             # one speed-up factor per vehicle, the largest (up to the lag's inverse) that keeps
@@ -443,6 +457,50 @@ class QuadrotorWorld:
             f = rotor + np.clip(k, 1.0, 1.0 / self._rotor_alpha) * step
         f[self.crashed | ~moving] = 0.0
         return f
+
+    def _terminal_accel(self, rot: np.ndarray, omega: np.ndarray, ang_accel: np.ndarray,
+                        ref: np.ndarray, drag: np.ndarray) -> np.ndarray:
+        """`terminal_velocity`: the desired thrust acceleration (BN, 3, gravity excluded) whose
+        plan ends the control period at the point-mass velocity v_0 + a T.
+
+        The thrust acceleration h = (F / m) b3 - g e3 (F the rotors' present thrust, b3 the
+        rotor axis) follows the desired one through the closed attitude loop (x, y: the
+        preset's third-order `tilt_response`, state h, h', h'' from the tilt, the body rate
+        and the angular acceleration the rotors give now) or the collective (z: a first-order
+        lag `thrust_response`). The plan holds an input u until `terminal_return` s before the
+        period's end and the command's own h (`ref`) after it, so the attitude is back at the
+        command's when the next period starts; u is the least-squares solution for the
+        period-end velocity with soft terms on u and the period-end h (`terminal_input`),
+        re-planned every physics step from the measured state. Drag is taken as constant
+        over the rest of the period."""
+        p, dt = self.preset, self.world_config.physics_timestep
+        steps = self.world_config.control_substeps
+        left = np.clip(steps - np.rint(self._since / dt).astype(np.int64), 1, steps)
+        f_m = (self.rotor_thrust.sum(axis=1) / p.mass)[:, None]
+        b3 = rot[:, :, 2]
+        wx, wy, wz = omega[:, 0:1], omega[:, 1:2], omega[:, 2:3]
+        ax, ay = ang_accel[:, 0:1], ang_accel[:, 1:2]
+        # d b3 / dt = R (w x e3), d^2 b3 / dt^2 = R (a x e3 + w x (w x e3))
+        d1 = rot[:, :2, 0] * wy - rot[:, :2, 1] * wx
+        d2 = (rot[:, :2, 0] * (ay + wz * wx) + rot[:, :2, 1] * (wz * wy - ax)
+              - rot[:, :2, 2] * (wx * wx + wy * wy))
+        state = np.stack([f_m * b3[:, :2], f_m * d1, f_m * d2], axis=-1)     # (BN, 2, 3)
+        need = self._v_end - self._qvel[:, :3] - drag / p.mass * (left * dt)[:, None]
+        (eff, eff_z), (settle, settle_z) = (np.square(p.terminal_effort),
+                                            np.square(p.terminal_settle))
+        out = np.empty_like(ref)
+        out[:, :2] = terminal_input(self._tilt_tables, left[:, None], state, need[:, :2],
+                                    ref[:, :2], eff, settle)
+        # the linear model is optimistic about large tilt changes (the attitude loop
+        # saturates): a capped deviation keeps the plan from winding up on them
+        dev = out[:, :2] - ref[:, :2]
+        size = np.sqrt((dev * dev).sum(axis=1, keepdims=True))
+        out[:, :2] = ref[:, :2] + dev * np.minimum(1.0, p.terminal_reach
+                                                   / np.maximum(size, 1e-12))
+        hz = f_m[:, 0] * b3[:, 2] - GRAVITY
+        out[:, 2] = terminal_input(self._z_tables, left, hz[:, None], need[:, 2], ref[:, 2],
+                                   eff_z, settle_z)
+        return out
 
     def _ang_accel_now(self, omega: np.ndarray) -> np.ndarray:
         """Body angular acceleration (BN, 3) the rotors' present thrusts give."""
