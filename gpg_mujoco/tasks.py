@@ -55,7 +55,7 @@ def task_config(domain: str, task: str, *, config_type: Any = WorldConfig,
 
 
 SENSING_FIELDS = ("sense_robots", "sense_goals", "sense_obstacles", "degree", "sense_range",
-                  "sense_clip", "sense_free_goals", "sense_robot_velocities")
+                  "sense_clip", "sense_free_goals", "sense_robot_velocities", "goal_claims")
 
 
 def any_task_config(task: str, **overrides: Any) -> Any:

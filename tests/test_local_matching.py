@@ -109,3 +109,69 @@ def test_covers_a_block_start_faster_than_the_nearest_free_goal_rule():
         assert rec["coverage"] == 1.0
         times[method] = rec["time_to_95"]
     assert times["local_matching"] < 0.9 * times["local_greedy"], times
+
+
+def claims_config(n: int, **kw) -> WorldConfig:
+    return WorldConfig(n_robots=n, sense_goals=4, sense_robots=3, degree=3,
+                       sense_free_goals=True, goal_claims=8, **kw)
+
+
+def block_layout(n: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    rng = np.random.default_rng(seed)
+    side = int(np.ceil(np.sqrt(n)))
+    pos = jittered_grid(side, side, 0.4, (0.0, 0.0), rng)[:n]
+    goals = np.stack([np.linspace(-4, 8, n), 5 + 0.5 * np.sin(np.arange(n))], axis=1)
+    pos[: n // 4] = goals[: n // 4] + 0.02   # a quarter already on their goals
+    return pos, goals
+
+
+@pytest.mark.parametrize("tree", [False, True])
+def test_goal_claims_put_the_claimed_goal_first(monkeypatch, tree):
+    from gpg_mujoco.sim import observation
+    from gpg_mujoco.sim.claims import claims
+    from gpg_mujoco.sim.observation import neighbourhoods
+
+    if tree:
+        monkeypatch.setattr(observation, "DENSE_MAX", 4)
+    n = 30
+    pos, goals = block_layout(n, 0)
+    cfg = claims_config(n)
+    nb = neighbourhoods(cfg, pos[None], goals[None], np.zeros((1, 0, 2)))
+    plain = neighbourhoods(cfg.replace(goal_claims=0), pos[None], goals[None],
+                           np.zeros((1, 0, 2)))
+    mine = claims(pos, goals, cfg.goal_radius, 8, 8)
+    np.testing.assert_array_equal(nb.goal_idx[0, :, 0], mine)
+    np.testing.assert_allclose(nb.goal_dist[0, :, 0],
+                               np.linalg.norm(goals[mine] - pos, axis=1))
+    moved = 0
+    for i in range(n):
+        row, base = nb.goal_idx[0, i].tolist(), plain.goal_idx[0, i].tolist()
+        assert len(set(row)) == len(row)                  # no goal twice
+        rest = [g for g in base if g != mine[i]]
+        assert row[1:] == rest[:len(row) - 1]             # the others by distance
+        moved += row[0] != base[0]
+    assert moved >= 5   # the claims do reorder a crowd's goals
+
+
+def test_goal_claims_match_the_local_matching_rule():
+    n = 30
+    pos, goals = block_layout(n, 1)
+    cfg = claims_config(n)
+    world = DiskWorld(cfg, batch_size=1, goals=goals, starts=pos)
+    obs = world.reset()
+    target = local_matching_targets(world, sense_goals=8, sense_robots=8)[0]
+    rel = target - world.positions[0]
+    clip = np.minimum(1.0, cfg.sense_clip / np.linalg.norm(rel, axis=1)) if cfg.sense_clip \
+        else np.ones(n)
+    np.testing.assert_allclose(obs["goals"][0, :, 0], rel * clip[:, None], atol=1e-12)
+
+
+@pytest.mark.parametrize("kw, name", [({"goal_claims": -1}, "goal_claims"),
+                                      ({"goal_claims": 2.5}, "goal_claims"),
+                                      ({"goal_claims": 4, "sense_free_goals": False},
+                                       "sense_free_goals")])
+def test_goal_claims_bad_values_name_the_parameter(kw, name):
+    from gpg_mujoco.sim.config import ConfigError
+
+    with pytest.raises(ConfigError, match=name):
+        WorldConfig(n_robots=5, sense_goals=2, **{"sense_free_goals": True, **kw})

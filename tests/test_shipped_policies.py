@@ -17,11 +17,19 @@ ROOT = Path(__file__).resolve().parents[1]
 SHIPPED = sorted(p.parent for p in (ROOT / "assets" / "policies").glob("*/policy.pt"))
 EXPERIMENTS = sorted(p.parent for p in (ROOT / "experiments").glob("*/policies/*/policy.pt"))
 # What a user needs: the paper's nine settings, Table 1's policy, the default transfer
-# policy, the GPG+VO one and the 3-D one. Everything else lives under experiments/.
+# policy, the GPG+VO one, the one with goal claims and the 3-D one. Everything else lives
+# under experiments/.
 USER_POLICIES = {f"{s}_{n}" for s in ("single_integrator", "point_mass", "obstacles")
                  for n in (3, 5, 10)} | {"table1_line_to_circle", "transfer_free_goals",
                                          "transfer_free_goals_crowd_push",
+                                         "transfer_free_goals_claims",
                                          "transfer_free_goals_3d"}
+
+
+def trained_as(folder: Path) -> str:
+    """The shipped policy whose recipe trained these weights: the folder's own, or, for a
+    policy shipped under other sensing (train/ship_sensing.py), its source's."""
+    return json.loads((folder / "metadata.json").read_text()).get("weights_of", folder.name)
 
 
 def test_the_shipped_policies_are_the_ones_users_need():
@@ -29,7 +37,19 @@ def test_the_shipped_policies_are_the_ones_users_need():
     assert EXPERIMENTS and not {p.name for p in EXPERIMENTS} & USER_POLICIES
     for folder in SHIPPED:    # provenance and the reproduce command ship with each
         meta = json.loads((folder / "metadata.json").read_text())
-        assert meta["reproduce_train"].startswith(f"gpg-mujoco train train/{folder.name}.toml")
+        source = trained_as(folder)
+        if source == folder.name:
+            assert meta["reproduce_train"].startswith(
+                f"gpg-mujoco train train/{folder.name}.toml")
+        else:   # the source's weights, unchanged, under other sensing
+            assert (folder.parent / source).is_dir()
+            assert meta["reproduce_train"].startswith(
+                f"python train/ship_sensing.py {source} --name {folder.name}")
+            mine = torch.load(folder / "policy.pt", map_location="cpu", weights_only=False)
+            theirs = torch.load(folder.parent / source / "policy.pt", map_location="cpu",
+                                weights_only=False)
+            assert all(torch.equal(mine["state_dict"][k], v)
+                       for k, v in theirs["state_dict"].items())
         assert not (folder / "recipe.toml").exists()  # one copy of a recipe: train/
 
 
@@ -52,5 +72,5 @@ def test_shipped_policy_loads_on_its_sensing_and_acts(folder):
 def test_shipped_policy_was_trained_by_its_committed_spec(folder):
     saved = torch.load(folder / "policy.pt", map_location="cpu",
                        weights_only=False)["metadata"]["spec"]
-    spec = [s.to_dict() for s in load_spec(ROOT / "train" / f"{folder.name}.toml")]
+    spec = [s.to_dict() for s in load_spec(ROOT / "train" / f"{trained_as(folder)}.toml")]
     assert spec_diff(saved, spec) == []

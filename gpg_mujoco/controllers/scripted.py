@@ -12,7 +12,8 @@ import numpy as np
 
 from gpg_mujoco.baselines.capt import CAPTController, assign, plan_capt
 from gpg_mujoco.baselines.experts import goal_seeking_action, greedy_assignment
-from gpg_mujoco.sim.observation import PointIndex, free_goal_knn, kdtree, pairwise_sq
+from gpg_mujoco.sim.claims import UNMATCHED, claims
+from gpg_mujoco.sim.observation import PointIndex, free_goal_knn, kdtree
 from gpg_mujoco.sim.world import DiskWorld, saturate
 
 
@@ -139,84 +140,20 @@ def local_greedy_controller(world: DiskWorld, tau: float = 0.15, robot_margin: f
 
 def local_matching_targets(world: DiskWorld, sense_goals: int = 32, sense_robots: int = 32,
                            unmatched: str = "far") -> np.ndarray:
-    """Each robot's goal under a greedy matching of its own neighbourhood (B, N, d).
-
-    A robot on a goal keeps it. Every other robot takes its `sense_goals` nearest free goals
-    and its `sense_robots` nearest robots not on a goal, and matches them greedily by
-    distance (the closest robot-goal pair first, as `greedy_assignment` does for the whole
-    swarm); it heads for the goal it is given there. Left without one (its neighbourhood has
-    more robots than free goals) it heads for the sensed free goal farthest from the
-    neighbourhood's robots ("far": on along the formation, past the queue) or for its nearest
-    ("near"). Why: the nearest-free-goal rule sends a whole crowd at the same few goals, so it
-    fills a formation one goal at a time from where the crowd meets it; a local matching
-    spreads the crowd over the free goals it can see, which is most of what a global
-    assignment buys (docs/results/local_matching.md).
-    """
-    if unmatched not in ("far", "near"):
-        raise ValueError(f"unmatched must be 'far' or 'near', got {unmatched!r}")
+    """Each robot's goal under a greedy matching of its own neighbourhood (B, N, d): its
+    `sense_goals` nearest free goals and `sense_robots` nearest robots not on a goal
+    (`claims.claims`; a robot on a goal keeps it). A robot with no free goal left stays put."""
+    if unmatched not in UNMATCHED:
+        raise ValueError(f"unmatched must be one of {UNMATCHED}, got {unmatched!r}")
     for name, k in (("sense_goals", sense_goals), ("sense_robots", sense_robots)):
-        if not (isinstance(k, int | np.integer) and k >= 1):
+        if not (isinstance(k, int | np.integer) and not isinstance(k, bool) and k >= 1):
             raise ValueError(f"{name} must be an integer >= 1, got {k!r}")
-    cfg = world.config
     out = world.positions.copy()
     for b in range(world.batch_size):
-        pos, goals = world.positions[b], world.goals[b]
-        occupant, nearest = PointIndex(pos).query(goals, 1, bound=cfg.goal_radius)
-        taken = nearest[:, 0] <= cfg.goal_radius
-        seated = np.zeros(len(pos), dtype=bool)
-        seated[occupant[taken, 0]] = True
-        out[b, occupant[taken, 0]] = goals[taken]
-        free, movers = np.flatnonzero(~taken), np.flatnonzero(~seated)
-        if not len(free) or not len(movers):
-            continue
-        out[b, movers] = _match_locally(pos[movers], goals[free],
-                                        min(sense_goals, len(free)),
-                                        min(sense_robots + 1, len(movers)), unmatched)
+        mine = claims(world.positions[b], world.goals[b], world.config.goal_radius,
+                      sense_goals, sense_robots, unmatched)
+        out[b, mine >= 0] = world.goals[b, mine[mine >= 0]]
     return out
-
-
-def _match_locally(robots: np.ndarray, goals: np.ndarray, k: int, kr: int, unmatched: str
-                   ) -> np.ndarray:
-    """Target of each of `robots` (M, d) under the greedy matching of its neighbourhood: its
-    kr nearest robots (itself first) and its k nearest `goals`, batched over the M
-    neighbourhoods as rounds of mutual nearest pairs (each such pair is what the sorted-pairs
-    greedy claims next)."""
-    m = len(robots)
-    gi, _ = PointIndex(goals).query(robots, k)
-    ri, _ = PointIndex(robots).query(robots, kr)
-    # a robot is its own nearest, but ties at zero distance may put another first
-    own = np.flatnonzero(ri[:, 0] != np.arange(m))
-    for r in own:
-        row = ri[r][ri[r] != r]
-        ri[r] = np.concatenate([[r], row])[:kr]
-    gp = goals[gi]                                          # (M, k, d)
-    rp = robots[ri]                                         # (M, kr, d)
-    dist = np.sqrt(pairwise_sq(rp, gp))                     # (M, kr, k)
-    mine = np.full(m, -1)
-    live = np.arange(m)              # neighbourhoods whose own robot is still unmatched
-    d = dist                         # theirs, claimed robots and goals set to inf
-    for _ in range(min(k, kr)):
-        rb = np.argmin(d, axis=2)                           # each robot's nearest open goal
-        gb = np.argmin(d, axis=1)                           # each goal's nearest open robot
-        best = np.take_along_axis(d, rb[:, :, None], 2)[:, :, 0]
-        mutual = (np.take_along_axis(gb, rb, axis=1) == np.arange(kr)) & np.isfinite(best)
-        got = mutual[:, 0]
-        mine[live[got]] = rb[got, 0]
-        keep = ~got & np.isfinite(best[:, 0])   # own robot unmatched, a goal still open
-        if not keep.any():
-            break
-        live, d, mutual, rb = live[keep], d[keep], mutual[keep], rb[keep]
-        hood, robot = np.nonzero(mutual)
-        d[hood, robot, :] = np.inf
-        d[hood, :, rb[hood, robot]] = np.inf
-    left = mine < 0
-    if left.any():
-        if unmatched == "far":
-            centre = rp[left].mean(axis=1, keepdims=True)
-            mine[left] = np.argmax(((gp[left] - centre) ** 2).sum(-1), axis=1)
-        else:
-            mine[left] = 0
-    return gp[np.arange(m), mine]
 
 
 def local_matching_controller(world: DiskWorld, sense_goals: int = 32, sense_robots: int = 32,
@@ -226,7 +163,8 @@ def local_matching_controller(world: DiskWorld, sense_goals: int = 32, sense_rob
                               obstacle_push: float = 0.0) -> np.ndarray:
     """Decentralised reference: full speed to the goal of a greedy matching of the robot's
     own neighbourhood (`local_matching_targets`), with `local_greedy_controller`'s safety
-    rules. Memoryless, so also a DAgger expert."""
+    rules. Memoryless, so also a DAgger expert: the goal it heads for is the first goal slot
+    of a policy that senses `goal_claims = sense_goals = sense_robots`."""
     cfg = world.config
     target = local_matching_targets(world, sense_goals, sense_robots, unmatched)
     v = _goal_seeking(target - world.positions, cfg.max_speed, tau)

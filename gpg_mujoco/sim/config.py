@@ -126,6 +126,11 @@ class WorldConfig:
     # obstacle needs (who is closing in, how fast), which positions alone give only by
     # differencing over time. Appended after the other blocks, so older layouts are unchanged.
     sense_robot_velocities: bool = False
+    # With sense_free_goals: k > 0 puts in the first goal slot the goal the robot claims in a
+    # greedy matching of its k nearest free goals and k nearest robots not on a goal
+    # (`claims.py`), the others by distance. A crowd then spreads over the goals it sees
+    # instead of rushing the nearest few. 0: every slot by distance.
+    goal_claims: int = 0
     degree: int = 2                    # communication graph: nearest robots besides self
     goals: FormationSpec = field(default_factory=FormationSpec)
     starts: FormationSpec = field(default_factory=FormationSpec)
@@ -222,6 +227,11 @@ class WorldConfig:
         _require(self.push_headway == 0 or self.dynamics == "single_integrator",
                  f"push_headway reads the action as a velocity: it needs dynamics "
                  f"'single_integrator', got {self.dynamics!r}")
+        _require(is_integer(self.goal_claims) and 0 <= self.goal_claims <= 256,
+                 f"goal_claims must be an integer in [0, 256] (0: off), got "
+                 f"{self.goal_claims!r}")
+        _require(self.goal_claims == 0 or self.sense_free_goals,
+                 "goal_claims ranks the free goals: set sense_free_goals = true")
         _require(self.push_headway == 0 or self.sense_robot_velocities,
                  "push_headway needs the neighbours' velocities: set "
                  "sense_robot_velocities = true")

@@ -373,7 +373,32 @@ def neighbourhoods(config: WorldConfig, positions: np.ndarray, goals: np.ndarray
         o_idx, o_dist = _select(ro, config.sense_obstacles)
     else:
         o_idx, o_dist = _select(np.zeros((b, n, 0)), 0)
+    if config.goal_claims and config.sense_goals:
+        for e in range(b):
+            claim_first(g_idx[e], g_dist[e], positions[e], goals[e], config)
     return Neighbourhoods(r_idx, r_dist, g_idx, g_dist, o_idx, o_dist, nearest)
+
+
+def claim_first(idx: np.ndarray, dist: np.ndarray, positions: np.ndarray, goals: np.ndarray,
+                config: WorldConfig) -> None:
+    """`goal_claims`: put each robot's claimed goal (`claims.claims`) in its first goal slot,
+    in place on one episode's (N, M) slots; the others keep their order by distance (the
+    last drops out when the claim was not among them)."""
+    from gpg_mujoco.sim.claims import claims
+
+    mine = claims(positions, goals, config.goal_radius, config.goal_claims,
+                  config.goal_claims)
+    rows = np.flatnonzero((mine >= 0) & (idx[:, 0] != mine))
+    if not len(rows):
+        return
+    c = mine[rows]
+    old_i, old_d = idx[rows], dist[rows]
+    cand_i = np.concatenate([c[:, None], old_i], axis=1)               # (R, M + 1)
+    cand_d = np.concatenate([row_norm(goals[c] - positions[rows])[:, None], old_d], axis=1)
+    dup = np.concatenate([np.zeros((len(rows), 1), dtype=bool), old_i == c[:, None]], 1)
+    order = np.argsort(dup, axis=1, kind="stable")[:, :idx.shape[1]]  # the duplicate last
+    idx[rows] = np.take_along_axis(cand_i, order, axis=1)
+    dist[rows] = np.take_along_axis(cand_d, order, axis=1)
 
 
 def sensed_surfaces(observation: dict[str, np.ndarray], config: WorldConfig
