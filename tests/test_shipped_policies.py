@@ -23,6 +23,7 @@ USER_POLICIES = {f"{s}_{n}" for s in ("single_integrator", "point_mass", "obstac
                  for n in (3, 5, 10)} | {"table1_line_to_circle", "transfer_free_goals",
                                          "transfer_free_goals_crowd_push",
                                          "transfer_free_goals_claims",
+                                         "transfer_free_goals_3d_claims",
                                          "transfer_free_goals_3d"}
 
 
