@@ -15,6 +15,8 @@ from pathlib import Path
 
 import numpy as np
 
+from gpg_mujoco.studies.transfer import POLICY_METHODS
+
 DENSE = {"dense_curve", "dense_polygon"}
 
 
@@ -25,11 +27,11 @@ def load(folders: list[str], labels: dict[str, str]) -> list[dict]:
             row = json.loads(line)
             rec, cell = row["record"], row["cell"]
             method = cell["method"]
-            if cell.get("policy"):
+            if cell.get("policy") and method in POLICY_METHODS:
                 name = Path(cell["policy"]).parent.name
                 method = labels.get(f"{method}:{name}", f"{method} ({name})")
-            out.append({"formation": cell["formation"], "n": cell["n_robots"],
-                        "seed": cell["seed"], "method": method, **rec})
+            out.append({**rec, "formation": cell["formation"], "n": cell["n_robots"],
+                        "seed": cell["seed"], "method": method})
     return out
 
 
