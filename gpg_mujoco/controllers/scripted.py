@@ -12,7 +12,7 @@ import numpy as np
 
 from gpg_mujoco.baselines.capt import CAPTController, assign, plan_capt
 from gpg_mujoco.baselines.experts import goal_seeking_action, greedy_assignment
-from gpg_mujoco.sim.claims import UNMATCHED, claims
+from gpg_mujoco.sim.claims import claims
 from gpg_mujoco.sim.observation import PointIndex, free_goal_knn, kdtree
 from gpg_mujoco.sim.world import DiskWorld, saturate
 
@@ -143,11 +143,6 @@ def local_matching_targets(world: DiskWorld, sense_goals: int = 32, sense_robots
     """Each robot's goal under a greedy matching of its own neighbourhood (B, N, d): its
     `sense_goals` nearest free goals and `sense_robots` nearest robots not on a goal
     (`claims.claims`; a robot on a goal keeps it). A robot with no free goal left stays put."""
-    if unmatched not in UNMATCHED:
-        raise ValueError(f"unmatched must be one of {UNMATCHED}, got {unmatched!r}")
-    for name, k in (("sense_goals", sense_goals), ("sense_robots", sense_robots)):
-        if not (isinstance(k, int | np.integer) and not isinstance(k, bool) and k >= 1):
-            raise ValueError(f"{name} must be an integer >= 1, got {k!r}")
     out = world.positions.copy()
     for b in range(world.batch_size):
         mine = claims(world.positions[b], world.goals[b], world.config.goal_radius,

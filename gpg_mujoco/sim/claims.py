@@ -18,24 +18,35 @@ UNMATCHED = ("far", "near")
 
 
 def claims(positions: np.ndarray, goals: np.ndarray, goal_radius: float, sense_goals: int,
-           sense_robots: int, unmatched: str = "far") -> np.ndarray:
+           sense_robots: int, unmatched: str = "far",
+           occupancy: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
     """Index (N,) of the goal each robot of one episode claims; -1 where no goal is free.
 
     A robot within goal_radius of a goal keeps it. Every other robot matches itself and its
     `sense_robots` nearest robots not on a goal with its `sense_goals` nearest free goals.
     Left without a goal (more robots than free goals around it), it takes the sensed free goal
     farthest from those robots' centre ("far": on along the formation, past the crowd) or its
-    nearest ("near").
+    nearest ("near"). `occupancy`: each goal's nearest-robot distance and index (G,), (G,),
+    where the caller has them already (the observation's neighbourhoods do); else found here.
     """
+    if unmatched not in UNMATCHED:
+        raise ValueError(f"unmatched must be one of {UNMATCHED}, got {unmatched!r}")
+    for name, k in (("sense_goals", sense_goals), ("sense_robots", sense_robots)):
+        if not (isinstance(k, int | np.integer) and not isinstance(k, bool) and k >= 1):
+            raise ValueError(f"{name} must be an integer >= 1, got {k!r}")
     n = len(positions)
     out = np.full(n, -1, dtype=np.int64)
     if not n or not len(goals):
         return out
-    occupant, nearest = PointIndex(positions).query(goals, 1, bound=goal_radius)
-    taken = nearest[:, 0] <= goal_radius
+    if occupancy is None:
+        occupant, nearest = PointIndex(positions).query(goals, 1, bound=goal_radius)
+        nearest, occupant = nearest[:, 0], occupant[:, 0]
+    else:
+        nearest, occupant = occupancy
+    taken = nearest <= goal_radius
     seated = np.zeros(n, dtype=bool)
-    seated[occupant[taken, 0]] = True
-    out[occupant[taken, 0]] = np.flatnonzero(taken)
+    seated[occupant[taken]] = True
+    out[occupant[taken]] = np.flatnonzero(taken)
     free, movers = np.flatnonzero(~taken), np.flatnonzero(~seated)
     if len(free) and len(movers):
         out[movers] = free[match_locally(positions[movers], goals[free],
@@ -52,8 +63,6 @@ def match_locally(robots: np.ndarray, goals: np.ndarray, k: int, kr: int, unmatc
     Batched over the M neighbourhoods as rounds of mutual nearest pairs: each such pair is
     what the sorted-pairs greedy claims next, so a round claims them all at once.
     """
-    if unmatched not in UNMATCHED:
-        raise ValueError(f"unmatched must be one of {UNMATCHED}, got {unmatched!r}")
     m = len(robots)
     gi, _ = PointIndex(goals).query(robots, k)
     ri, _ = PointIndex(robots).query(robots, kr)

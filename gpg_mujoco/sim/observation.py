@@ -348,6 +348,10 @@ def neighbourhoods(config: WorldConfig, positions: np.ndarray, goals: np.ndarray
             taken = taken_by_others(nearest, occupant, n, config.goal_radius)  # (B,G,N)
             rg = np.where(taken.transpose(0, 2, 1), np.inf, rg)
         g_idx, g_dist = _select(rg, config.sense_goals)
+        if config.goal_claims and config.sense_goals:
+            for e in range(b):
+                claim_first(g_idx[e], g_dist[e], positions[e], goals[e], config,
+                            (nearest[e], occupant[e]))
     else:
         r_idx = np.empty((b, n, k_rob), dtype=np.int64)
         r_dist = np.empty((b, n, k_rob))
@@ -364,6 +368,9 @@ def neighbourhoods(config: WorldConfig, positions: np.ndarray, goals: np.ndarray
                 g_idx[e], g_dist[e] = free_goal_knn(goals[e], nearest[e], occupant,
                                                     positions[e], config.sense_goals,
                                                     config.goal_radius, pool, parts)
+                if config.goal_claims and config.sense_goals:
+                    claim_first(g_idx[e], g_dist[e], positions[e], goals[e], config,
+                                (nearest[e], occupant))
             else:
                 goal_tree = PointIndex(goals[e]) if goal_trees is None else goal_trees[e]
                 g_idx[e], g_dist[e] = goal_tree.query(positions[e], config.sense_goals)
@@ -373,21 +380,19 @@ def neighbourhoods(config: WorldConfig, positions: np.ndarray, goals: np.ndarray
         o_idx, o_dist = _select(ro, config.sense_obstacles)
     else:
         o_idx, o_dist = _select(np.zeros((b, n, 0)), 0)
-    if config.goal_claims and config.sense_goals:
-        for e in range(b):
-            claim_first(g_idx[e], g_dist[e], positions[e], goals[e], config)
     return Neighbourhoods(r_idx, r_dist, g_idx, g_dist, o_idx, o_dist, nearest)
 
 
 def claim_first(idx: np.ndarray, dist: np.ndarray, positions: np.ndarray, goals: np.ndarray,
-                config: WorldConfig) -> None:
+                config: WorldConfig, occupancy: tuple[np.ndarray, np.ndarray]) -> None:
     """`goal_claims`: put each robot's claimed goal (`claims.claims`) in its first goal slot,
     in place on one episode's (N, M) slots; the others keep their order by distance (the
-    last drops out when the claim was not among them)."""
+    last drops out when the claim was not among them). `occupancy`: each goal's nearest-robot
+    distance and index, as the neighbourhood search found them."""
     from gpg_mujoco.sim.claims import claims
 
     mine = claims(positions, goals, config.goal_radius, config.goal_claims,
-                  config.goal_claims)
+                  config.goal_claims, occupancy=occupancy)
     rows = np.flatnonzero((mine >= 0) & (idx[:, 0] != mine))
     if not len(rows):
         return
