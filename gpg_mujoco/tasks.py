@@ -55,7 +55,8 @@ def task_config(domain: str, task: str, *, config_type: Any = WorldConfig,
 
 
 SENSING_FIELDS = ("sense_robots", "sense_goals", "sense_obstacles", "degree", "sense_range",
-                  "sense_clip", "sense_free_goals", "sense_robot_velocities", "goal_claims")
+                  "sense_clip", "sense_free_goals", "sense_robot_velocities", "goal_claims",
+                  "claim_cost", "claim_hand_off")
 
 
 def any_task_config(task: str, **overrides: Any) -> Any:

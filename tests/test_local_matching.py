@@ -175,3 +175,115 @@ def test_goal_claims_bad_values_name_the_parameter(kw, name):
 
     with pytest.raises(ConfigError, match=name):
         WorldConfig(n_robots=5, sense_goals=2, **{"sense_free_goals": True, **kw})
+
+
+def test_squared_cost_sends_the_front_of_a_file_deepest():
+    # two robots in file behind each other, two goals ahead on the same line: closest pair
+    # first seats the front robot on the near goal, in the back robot's way; CAPT's cost
+    # sends the front robot on to the far goal, so neither path crosses a seated robot
+    from gpg_mujoco.sim.claims import claims
+
+    pos = np.array([[0.0, 0.0], [0.0, 1.0]])
+    goals = np.array([[0.0, 2.0], [0.0, 3.0]])
+    greedy = claims(pos, goals, 0.15, 2, 1, cost="greedy")
+    squared = claims(pos, goals, 0.15, 2, 1, cost="squared")
+    assert greedy.tolist() == [1, 0]
+    assert squared.tolist() == [0, 1]
+
+
+def test_squared_cost_with_the_whole_swarm_in_view_is_the_optimal_assignment():
+    from scipy.optimize import linear_sum_assignment
+
+    from gpg_mujoco.sim.claims import claims
+
+    rng = np.random.default_rng(3)
+    pos = jittered_grid(3, 4, 0.6, (0.0, 0.0), rng)
+    goals = jittered_grid(3, 4, 0.9, (1.0, 3.0), rng)
+    mine = claims(pos, goals, 0.15, 12, 11, cost="squared")
+    rows, cols = linear_sum_assignment(((pos[:, None] - goals[None]) ** 2).sum(-1))
+    np.testing.assert_array_equal(mine[rows], cols)
+
+
+def ringed_goal() -> tuple[np.ndarray, np.ndarray]:
+    """Seven goals of a hexagonal cluster (0.3 m apart), six ring robots seated on them and
+    one robot outside, beyond ring goal 1; the centre goal 0 is free."""
+    angles = np.arange(6) * np.pi / 3
+    goals = np.vstack([[0.0, 0.0], 0.3 * np.stack([np.cos(angles), np.sin(angles)], 1)])
+    pos = np.vstack([goals[1:], [[0.75, 0.02]]])
+    return pos, goals
+
+
+def test_hand_off_moves_the_seated_robot_in_the_way_into_a_ringed_goal():
+    from gpg_mujoco.sim.claims import claims
+
+    pos, goals = ringed_goal()
+    kw = {"sense_goals": 7, "sense_robots": 6, "cost": "squared"}
+    plain = claims(pos, goals, 0.15, **kw)
+    assert plain[6] == 0 and plain[:6].tolist() == [1, 2, 3, 4, 5, 6]
+    handed = claims(pos, goals, 0.15, hand_off=0.5, clearance=0.2, **kw)
+    # the ring robot on goal 1, first on the outside robot's line to the centre, moves in
+    assert handed[0] == 0 and handed[1:6].tolist() == [2, 3, 4, 5, 6]
+    # out of reach: no hand-off
+    far = claims(pos, goals, 0.15, hand_off=0.25, clearance=0.2, **kw)
+    np.testing.assert_array_equal(far, plain)
+
+
+def test_hand_off_fills_a_ringed_goal_without_pushing_through_the_ring():
+    # the scripted rule on the ringed cluster: without hand-off the outside robot can only
+    # shove its way through the ring to the centre; with it the ring robot steps in and the
+    # outsider takes the goal it left, touching no one
+    pos, goals = ringed_goal()
+    cfg = WorldConfig(n_robots=7, sense_goals=3, sense_robots=2, degree=2,
+                      sense_free_goals=True, min_goal_separation=0.29, episode_steps=200)
+    runs = {}
+    for name, ctrl in (("plain", lambda obs, w: local_matching_controller(w, cost="squared")),
+                       ("hand_off", make_controller("local_assignment"))):
+        runs[name] = rollout(ctrl, cfg, episodes=1, seed=0, batch_size=1, goals=goals,
+                             starts=pos)[0]
+    assert runs["hand_off"]["strict_success"] and runs["hand_off"]["collisions"] == 0
+    assert runs["plain"]["collisions"] > 0
+    assert runs["hand_off"]["time_to_95"] < 0.5 * runs["plain"]["time_to_95"]
+
+
+@pytest.mark.parametrize("kw, name", [({"claim_cost": "hungarian"}, "claim_cost"),
+                                      ({"claim_hand_off": -0.1}, "claim_hand_off"),
+                                      ({"claim_hand_off": float("nan")}, "claim_hand_off"),
+                                      ({"goal_claims": 0, "claim_cost": "squared"},
+                                       "goal_claims")])
+def test_claim_options_bad_values_name_the_parameter(kw, name):
+    from gpg_mujoco.sim.config import ConfigError
+
+    with pytest.raises(ConfigError, match=name):
+        WorldConfig(n_robots=5, sense_goals=2, sense_free_goals=True,
+                    **{"goal_claims": 4, **kw})
+
+
+@pytest.mark.parametrize("kwargs, name", [({"cost": "optimal"}, "cost"),
+                                          ({"hand_off": -1.0}, "hand_off"),
+                                          ({"hand_off": 0.5, "clearance": 0.0}, "clearance")])
+def test_claims_bad_arguments_name_the_parameter(kwargs, name):
+    from gpg_mujoco.sim.claims import claims
+
+    pos, goals = ringed_goal()
+    with pytest.raises(ValueError, match=name):
+        claims(pos, goals, 0.15, 4, 4, **kwargs)
+
+
+def test_squared_claims_with_hand_off_reach_the_observation():
+    # the sensing option runs the same rule as the scripted method
+    from gpg_mujoco.controllers.scripted import ASSIGNMENT_CLAIMS
+
+    n = 30
+    pos, goals = block_layout(n, 2)
+    cfg = claims_config(n, claim_cost=ASSIGNMENT_CLAIMS["cost"],
+                        claim_hand_off=ASSIGNMENT_CLAIMS["hand_off"])
+    world = DiskWorld(cfg, batch_size=1, goals=goals, starts=pos)
+    obs = world.reset()
+    target = local_matching_targets(world, sense_goals=8, sense_robots=8,
+                                    **ASSIGNMENT_CLAIMS)[0]
+    rel = target - world.positions[0]
+    clip = np.minimum(1.0, cfg.sense_clip / np.linalg.norm(rel, axis=1)) if cfg.sense_clip \
+        else np.ones(n)
+    np.testing.assert_allclose(obs["goals"][0, :, 0], rel * clip[:, None], atol=1e-12)
+    plain = DiskWorld(claims_config(n), batch_size=1, goals=goals, starts=pos).reset()
+    assert not np.allclose(obs["goals"][0, :, 0], plain["goals"][0, :, 0])

@@ -1,12 +1,13 @@
 """Ship a policy's weights unchanged under other sensing: no training, new task overrides.
 
     python train/ship_sensing.py transfer_free_goals_crowd_push --name NAME \
-        --set goal_claims=32 [--note TEXT] [--reproduce-eval CMD ...]
+        --set goal_claims=32 [--note TEXT] [--reproduce-eval CMD ...] [--out DIR]
 
 A sensing option that keeps the observation layout (e.g. `goal_claims`, which only chooses
 which free goal fills the first slot) can be tried on a trained policy as it is. Writes
-assets/policies/NAME/{policy.pt, metadata.json}: the source's checkpoint with the overrides
-added to its metadata, so every command that loads NAME senses as it was measured.
+assets/policies/NAME/{policy.pt, metadata.json} (or DIR/NAME: an ablation, not shipped): the
+source's checkpoint with the overrides added to its metadata, so every command that loads NAME
+senses as it was measured.
 """
 
 from __future__ import annotations
@@ -33,6 +34,8 @@ def main() -> None:
                     help="sensing overrides, values in TOML")
     ap.add_argument("--note", default="")
     ap.add_argument("--reproduce-eval", nargs="*", default=[])
+    ap.add_argument("--out", default="assets/policies",
+                    help="folder for NAME/ (default: the shipped policies)")
     args = ap.parse_args()
     src = shipped_policy(args.source)
     ckpt = torch.load(src, map_location="cpu", weights_only=False)
@@ -49,7 +52,7 @@ def main() -> None:
         sys.exit(f"--set {args.set} changes the observation layout: the weights would not fit")
     meta["name"] = args.name
     ckpt["metadata"] = meta
-    ship = Path("assets/policies") / args.name
+    ship = Path(args.out) / args.name
     ship.mkdir(parents=True, exist_ok=True)
     torch.save(ckpt, ship / "policy.pt")
     src_meta = json.loads((src.parent / "metadata.json").read_text())
@@ -65,11 +68,12 @@ def main() -> None:
         "code_version": code_version(),
         "note": args.note,
         "reproduce_train": f"python train/ship_sensing.py {args.source} --name {args.name} "
-                           f"--set {' '.join(args.set)}",
+                           f"--set {' '.join(args.set)}"
+                           + ("" if args.out == "assets/policies" else f" --out {args.out}"),
         "reproduce_eval": args.reproduce_eval,
     }
     (ship / "metadata.json").write_text(json.dumps(out, indent=1))
-    print(f"shipped {ship}")
+    print(f"wrote {ship}")
 
 
 if __name__ == "__main__":

@@ -22,6 +22,7 @@ from gpg_mujoco.controllers.scripted import (
     capt_replan_expert,
     greedy_controller,
     hungarian_controller,
+    local_assignment_controller,
     local_greedy_controller,
     local_greedy_vo_expert,
     local_matching_controller,
@@ -90,6 +91,7 @@ REGISTRY: dict[str, Method] = {
     "local_matching_vo": Method(
         build=lambda policy, det, vo: _vo_layer(
             lambda obs, w: local_matching_controller(w), vo), vo=True),
+    "local_assignment": _scripted(local_assignment_controller),
 }
 METHODS: tuple[str, ...] = tuple(REGISTRY)
 VO_METHODS: tuple[str, ...] = tuple(m for m, spec in REGISTRY.items() if spec.vo)

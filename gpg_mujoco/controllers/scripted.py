@@ -139,14 +139,18 @@ def local_greedy_controller(world: DiskWorld, tau: float = 0.15, robot_margin: f
 
 
 def local_matching_targets(world: DiskWorld, sense_goals: int = 32, sense_robots: int = 32,
-                           unmatched: str = "far") -> np.ndarray:
-    """Each robot's goal under a greedy matching of its own neighbourhood (B, N, d): its
-    `sense_goals` nearest free goals and `sense_robots` nearest robots not on a goal
-    (`claims.claims`; a robot on a goal keeps it). A robot with no free goal left stays put."""
+                           unmatched: str = "far", cost: str = "greedy",
+                           hand_off: float = 0.0) -> np.ndarray:
+    """Each robot's goal under an assignment of its own neighbourhood (B, N, d): its
+    `sense_goals` nearest free goals and `sense_robots` nearest robots not on a goal, at
+    `cost`, with `hand_off` (`claims.claims`; a robot on a goal keeps it unless handed on).
+    A robot with no free goal left stays put."""
     out = world.positions.copy()
+    cfg = world.config
     for b in range(world.batch_size):
-        mine = claims(world.positions[b], world.goals[b], world.config.goal_radius,
-                      sense_goals, sense_robots, unmatched)
+        mine = claims(world.positions[b], world.goals[b], cfg.goal_radius, sense_goals,
+                      sense_robots, unmatched, cost=cost, hand_off=hand_off,
+                      clearance=2 * cfg.robot_radius)
         out[b, mine >= 0] = world.goals[b, mine[mine >= 0]]
     return out
 
@@ -155,18 +159,29 @@ def local_matching_controller(world: DiskWorld, sense_goals: int = 32, sense_rob
                               unmatched: str = "far", tau: float = 0.15,
                               robot_margin: float = 0.12, obstacle_margin: float = 0.3,
                               safety: bool = True, robot_push: float = 0.0,
-                              obstacle_push: float = 0.0) -> np.ndarray:
-    """Decentralised reference: full speed to the goal of a greedy matching of the robot's
-    own neighbourhood (`local_matching_targets`), with `local_greedy_controller`'s safety
+                              obstacle_push: float = 0.0, cost: str = "greedy",
+                              hand_off: float = 0.0) -> np.ndarray:
+    """Decentralised reference: full speed to the goal of an assignment of the robot's own
+    neighbourhood (`local_matching_targets`), with `local_greedy_controller`'s safety
     rules. Memoryless, so also a DAgger expert: the goal it heads for is the first goal slot
-    of a policy that senses `goal_claims = sense_goals = sense_robots`."""
+    of a policy that senses `goal_claims = sense_goals = sense_robots` with the same
+    `claim_cost` and `claim_hand_off`."""
     cfg = world.config
-    target = local_matching_targets(world, sense_goals, sense_robots, unmatched)
+    target = local_matching_targets(world, sense_goals, sense_robots, unmatched, cost, hand_off)
     v = _goal_seeking(target - world.positions, cfg.max_speed, tau)
     if safety:
         v = avoid_obstacles(world, v, margin=obstacle_margin, push=obstacle_push)
         v = separate_robots(world, v, margin=robot_margin, push=robot_push)
     return velocity_command(world, v)
+
+
+# `local_assignment`: the claims of the shipped assignment policy (squared cost, hand-off).
+ASSIGNMENT_CLAIMS = {"cost": "squared", "hand_off": 0.5}
+
+
+def local_assignment_controller(world: DiskWorld, **kwargs: Any) -> np.ndarray:
+    """`local_matching_controller` at CAPT's cost with hand-offs (`ASSIGNMENT_CLAIMS`)."""
+    return local_matching_controller(world, **{**ASSIGNMENT_CLAIMS, **kwargs})
 
 
 def local_greedy_vo_expert(world: DiskWorld, horizon: float = 1.0, radius_margin: float = 0.1,

@@ -1,39 +1,62 @@
-"""Goal claims: which free goal a robot takes, from a greedy matching of its own neighbourhood.
+"""Goal claims: which goal a robot takes, from an assignment of its own neighbourhood.
 
 The nearest-free-goal rule sends a crowd at the same few goals, so a formation fills one goal
-at a time from where the crowd meets it. A robot that matches its k nearest robots (those not
-on a goal) to its k nearest free goals greedily by distance, the closest pair first as
-`baselines.experts.greedy_assignment` does for a whole swarm, and takes the goal that matching
-gives it, spreads the crowd over the goals it can see. Every input is the robot's own view, so
-the rule is decentralised at any N. Measured in docs/results/local_matching.md.
+at a time from where the crowd meets it. A robot that assigns its k nearest robots (those not
+on a goal) to its k nearest free goals, and takes the goal that assignment gives it, spreads
+the crowd over the goals it can see. Every input is the robot's own view, so the rule is
+decentralised at any N. Measured in docs/results/local_matching.md.
+
+Two costs (`config.CLAIM_COSTS`):
+- "greedy": the closest pair first, as `baselines.experts.greedy_assignment` does for a whole
+  swarm. Along a line of goals the front of a crowd takes the near goals, so the robots behind
+  it run into robots already seated: dense layouts jam.
+- "squared": the assignment of least summed squared distance, CAPT's cost. It sends the front
+  of a crowd deepest, so a robot's straight line seldom crosses a goal filled before it.
+
+And one repair, `hand_off`: a goal ringed by seated robots (the middle of a tight cluster) can
+no longer be reached. The seated robot that stands first on a mover's straight line to its
+claim, when it is within `hand_off` metres of that claim, moves into it and leaves its own
+goal, which lies on the mover's side, free.
 """
 
 from __future__ import annotations
 
 import numpy as np
+from scipy.optimize import linear_sum_assignment
 
+from gpg_mujoco.sim.config import CLAIM_COSTS
 from gpg_mujoco.sim.observation import PointIndex, pairwise_sq
 
 UNMATCHED = ("far", "near")
+BLOCKERS = 16  # seated robots nearest a mover that `hand_off` checks its straight line against
 
 
 def claims(positions: np.ndarray, goals: np.ndarray, goal_radius: float, sense_goals: int,
            sense_robots: int, unmatched: str = "far",
-           occupancy: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
+           occupancy: tuple[np.ndarray, np.ndarray] | None = None, cost: str = "greedy",
+           hand_off: float = 0.0, clearance: float = 0.0) -> np.ndarray:
     """Index (N,) of the goal each robot of one episode claims; -1 where no goal is free.
 
-    A robot within goal_radius of a goal keeps it. Every other robot matches itself and its
-    `sense_robots` nearest robots not on a goal with its `sense_goals` nearest free goals.
-    Left without a goal (more robots than free goals around it), it takes the sensed free goal
-    farthest from those robots' centre ("far": on along the formation, past the crowd) or its
-    nearest ("near"). `occupancy`: each goal's nearest-robot distance and index (G,), (G,),
-    where the caller has them already (the observation's neighbourhoods do); else found here.
+    A robot within goal_radius of a goal keeps it (unless `hand_off` moves it on). Every other
+    robot assigns itself and its `sense_robots` nearest robots not on a goal to its
+    `sense_goals` nearest free goals, at `cost`. Left without a goal (more robots than free
+    goals around it), it takes the sensed free goal farthest from those robots' centre
+    ("far": on along the formation, past the crowd) or its nearest ("near"). `occupancy`: each
+    goal's nearest-robot distance and index (G,), (G,), where the caller has them already (the
+    observation's neighbourhoods do); else found here. `hand_off` > 0 needs `clearance`, the
+    centre distance at which two robots touch (2 robot radii).
     """
     if unmatched not in UNMATCHED:
         raise ValueError(f"unmatched must be one of {UNMATCHED}, got {unmatched!r}")
+    if cost not in CLAIM_COSTS:
+        raise ValueError(f"cost must be one of {CLAIM_COSTS}, got {cost!r}")
     for name, k in (("sense_goals", sense_goals), ("sense_robots", sense_robots)):
         if not (isinstance(k, int | np.integer) and not isinstance(k, bool) and k >= 1):
             raise ValueError(f"{name} must be an integer >= 1, got {k!r}")
+    if not (np.isfinite(hand_off) and hand_off >= 0):
+        raise ValueError(f"hand_off must be a distance >= 0 (0: off), got {hand_off!r}")
+    if hand_off and not (np.isfinite(clearance) and clearance > 0):
+        raise ValueError(f"hand_off needs clearance > 0 (2 robot radii), got {clearance!r}")
     n = len(positions)
     out = np.full(n, -1, dtype=np.int64)
     if not n or not len(goals):
@@ -51,25 +74,39 @@ def claims(positions: np.ndarray, goals: np.ndarray, goal_radius: float, sense_g
     if len(free) and len(movers):
         out[movers] = free[match_locally(positions[movers], goals[free],
                                          min(sense_goals, len(free)),
-                                         min(sense_robots + 1, len(movers)), unmatched)]
+                                         min(sense_robots + 1, len(movers)), unmatched, cost)]
+        if hand_off:
+            hand_over(positions, goals, out, seated, hand_off, clearance)
     return out
 
 
-def match_locally(robots: np.ndarray, goals: np.ndarray, k: int, kr: int, unmatched: str
-                  ) -> np.ndarray:
-    """Index into `goals` of each robot's goal (M,) under the greedy matching of its
-    neighbourhood: its kr nearest `robots` (itself first) and its k nearest `goals`.
-
-    Batched over the M neighbourhoods as rounds of mutual nearest pairs: each such pair is
-    what the sorted-pairs greedy claims next, so a round claims them all at once.
-    """
+def match_locally(robots: np.ndarray, goals: np.ndarray, k: int, kr: int, unmatched: str,
+                  cost: str = "greedy") -> np.ndarray:
+    """Index into `goals` of each robot's goal (M,) under the assignment of its neighbourhood
+    at `cost`: its kr nearest `robots` (itself first) and its k nearest `goals`."""
     m = len(robots)
     gi, _ = PointIndex(goals).query(robots, k)
     ri, _ = PointIndex(robots).query(robots, kr)
     for r in np.flatnonzero(ri[:, 0] != np.arange(m)):  # a tie at zero distance put another
         ri[r] = np.concatenate([[r], ri[r][ri[r] != r]])[:kr]    # robot first: itself first
     gp, rp = goals[gi], robots[ri]                                # (M, k, d), (M, kr, d)
-    d = np.sqrt(pairwise_sq(rp, gp))                              # (M, kr, k)
+    d2 = pairwise_sq(rp, gp)                                      # (M, kr, k)
+    mine = _greedy(np.sqrt(d2)) if cost == "greedy" else _least_squares(d2)
+    left = mine < 0
+    if left.any():
+        if unmatched == "far":
+            centre = rp[left].mean(axis=1, keepdims=True)
+            mine[left] = np.argmax(((gp[left] - centre) ** 2).sum(-1), axis=1)
+        else:
+            mine[left] = 0
+    return gi[np.arange(m), mine]
+
+
+def _greedy(d: np.ndarray) -> np.ndarray:
+    """Own robot's goal slot (M,) under each neighbourhood's closest-pair-first matching of
+    d (M, kr, k), -1 where it is left over. Batched as rounds of mutual nearest pairs: each
+    such pair is what the sorted-pairs greedy claims next, so a round claims them all."""
+    m, kr, k = d.shape
     mine = np.full(m, -1)
     live = np.arange(m)            # neighbourhoods whose own robot is still unmatched
     for _ in range(min(k, kr)):    # matched robots and claimed goals are set to inf in d
@@ -86,11 +123,46 @@ def match_locally(robots: np.ndarray, goals: np.ndarray, k: int, kr: int, unmatc
         hood, robot = np.nonzero(mutual)
         d[hood, robot, :] = np.inf
         d[hood, :, rb[hood, robot]] = np.inf
-    left = mine < 0
-    if left.any():
-        if unmatched == "far":
-            centre = rp[left].mean(axis=1, keepdims=True)
-            mine[left] = np.argmax(((gp[left] - centre) ** 2).sum(-1), axis=1)
-        else:
-            mine[left] = 0
-    return gi[np.arange(m), mine]
+    return mine
+
+
+def _least_squares(d2: np.ndarray) -> np.ndarray:
+    """Own robot's goal slot (M,) under each neighbourhood's assignment of least summed
+    squared distance d2 (M, kr, k), -1 where it is left over (kr > k)."""
+    mine = np.full(len(d2), -1)
+    for i, c in enumerate(d2):
+        rows, cols = linear_sum_assignment(c)
+        if len(rows) and rows[0] == 0:  # rows come sorted: the own robot is row 0
+            mine[i] = cols[0]
+    return mine
+
+
+def hand_over(positions: np.ndarray, goals: np.ndarray, out: np.ndarray, seated: np.ndarray,
+              reach: float, clearance: float) -> None:
+    """In place on `out`: for each mover whose straight line to its claim passes within
+    `clearance` of a seated robot nearer than the claim, the first such robot claims that
+    goal when it is within `reach` of it. One hand-off per seated robot and per goal."""
+    movers, sat = np.flatnonzero(~seated & (out >= 0)), np.flatnonzero(seated)
+    if not len(movers) or not len(sat):
+        return
+    q = min(BLOCKERS, len(sat))
+    oi, _ = PointIndex(positions[sat]).query(positions[movers], q)
+    start = positions[movers]
+    to = goals[out[movers]] - start
+    length = np.linalg.norm(to, axis=1)
+    u = to / np.maximum(length, 1e-12)[:, None]
+    rel = positions[sat[oi]] - start[:, None]                    # (R, q, d)
+    along = np.einsum("rqd,rd->rq", rel, u)
+    off2 = (rel ** 2).sum(-1) - along ** 2
+    on_line = (along > 0) & (along < length[:, None]) & (off2 < clearance ** 2)
+    along = np.where(on_line, along, np.inf)
+    first = np.argmin(along, axis=1)
+    rows = np.flatnonzero(np.isfinite(along[np.arange(len(movers)), first]))
+    blocker = sat[oi[rows, first[rows]]]
+    goal = out[movers[rows]]
+    near = np.linalg.norm(positions[blocker] - goals[goal], axis=1) < reach
+    blocker, goal = blocker[near], goal[near]
+    _, once = np.unique(blocker, return_index=True)              # first mover per blocker
+    blocker, goal = blocker[np.sort(once)], goal[np.sort(once)]
+    _, once = np.unique(goal, return_index=True)                 # then one blocker per goal
+    out[blocker[np.sort(once)]] = goal[np.sort(once)]

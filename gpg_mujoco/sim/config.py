@@ -17,6 +17,9 @@ from pathlib import Path
 from typing import Any
 
 DYNAMICS = ("point_mass", "single_integrator")
+# How a goal claim assigns a neighbourhood (sim/claims.py): closest pair first, or the least
+# summed squared distance (CAPT's cost).
+CLAIM_COSTS = ("greedy", "squared")
 MAX_ACTUATOR_FORCE = 1e9  # N; MuJoCo zeroes a control above mjMAXVAL = 1e10 with a warning
 
 
@@ -126,11 +129,13 @@ class WorldConfig:
     # obstacle needs (who is closing in, how fast), which positions alone give only by
     # differencing over time. Appended after the other blocks, so older layouts are unchanged.
     sense_robot_velocities: bool = False
-    # With sense_free_goals: k > 0 puts in the first goal slot the goal the robot claims in a
-    # greedy matching of its k nearest free goals and k nearest robots not on a goal
+    # With sense_free_goals: k > 0 puts in the first goal slot the goal the robot claims in an
+    # assignment of its k nearest free goals and k nearest robots not on a goal
     # (`claims.py`), the others by distance. A crowd then spreads over the goals it sees
     # instead of rushing the nearest few. 0: every slot by distance.
     goal_claims: int = 0
+    claim_cost: str = "greedy"         # the assignment: "greedy" or "squared" (CAPT's cost)
+    claim_hand_off: float = 0.0        # metres; > 0: a seated robot in a mover's way moves on
     degree: int = 2                    # communication graph: nearest robots besides self
     goals: FormationSpec = field(default_factory=FormationSpec)
     starts: FormationSpec = field(default_factory=FormationSpec)
@@ -232,6 +237,14 @@ class WorldConfig:
                  f"{self.goal_claims!r}")
         _require(self.goal_claims == 0 or self.sense_free_goals,
                  "goal_claims ranks the free goals: set sense_free_goals = true")
+        _require(self.claim_cost in CLAIM_COSTS,
+                 f"claim_cost must be one of {CLAIM_COSTS}, got {self.claim_cost!r}")
+        _require(is_finite_number(self.claim_hand_off) and 0 <= self.claim_hand_off <= 5,
+                 f"claim_hand_off must be a distance in [0, 5] m (0: off), got "
+                 f"{self.claim_hand_off!r}")
+        _require(self.goal_claims > 0 or (self.claim_cost == "greedy"
+                                          and self.claim_hand_off == 0),
+                 "claim_cost and claim_hand_off shape goal claims: set goal_claims > 0")
         _require(self.push_headway == 0 or self.sense_robot_velocities,
                  "push_headway needs the neighbours' velocities: set "
                  "sense_robot_velocities = true")

@@ -338,8 +338,8 @@ def write_outputs(rows: list[dict[str, Any]], out: Path) -> None:
     fig, axes = plt.subplots(1, len(formations), figsize=(3.2 * len(formations), 3.6),
                              sharey=True, squeeze=False)
     styles = {"gpg": "-o", "gpg_vo": "-D", "local_greedy": "-.x", "local_greedy_vo": "-.+",
-              "local_matching": "-.*", "local_matching_vo": "-.d", "greedy": ":s",
-              "capt": "--^", "hungarian": ":v"}
+              "local_matching": "-.*", "local_matching_vo": "-.d", "local_assignment": "-.<",
+              "greedy": ":s", "capt": "--^", "hungarian": ":v"}
     for ax, formation in zip(axes[0], formations, strict=True):
         for method, style in styles.items():
             pts = [(r["n_robots"], r["coverage"]) for r in rows
@@ -381,7 +381,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "...; 'test' the test seeds, for reported tables")
     p.add_argument("--methods", nargs="+", default=["gpg", "greedy", "capt"],
                    choices=[*POLICY_METHODS, "greedy", "capt", "hungarian", "local_greedy",
-                            "local_greedy_vo", "local_matching", "local_matching_vo"])
+                            "local_greedy_vo", "local_matching", "local_matching_vo",
+                            "local_assignment"])
     p.add_argument("--out", default="results/transfer",
                    help="results folder; <out>/cells.jsonl keeps finished episodes, so a "
                         "re-run with the same --out resumes")
