@@ -270,20 +270,22 @@ def test_claims_bad_arguments_name_the_parameter(kwargs, name):
 
 
 def test_squared_claims_with_hand_off_reach_the_observation():
-    # the sensing option runs the same rule as the scripted method
+    # the sensing option runs the same rule as the scripted method: on the ringed cluster the
+    # ring robot in the outsider's way is shown the ringed goal first, not its own seat
     from gpg_mujoco.controllers.scripted import ASSIGNMENT_CLAIMS
 
-    n = 30
-    pos, goals = block_layout(n, 2)
-    cfg = claims_config(n, claim_cost=ASSIGNMENT_CLAIMS["cost"],
-                        claim_hand_off=ASSIGNMENT_CLAIMS["hand_off"])
+    pos, goals = ringed_goal()
+    kw = {"n_robots": 7, "sense_goals": 3, "sense_robots": 2, "degree": 2,
+          "sense_free_goals": True, "min_goal_separation": 0.29, "goal_claims": 7}
+    cfg = WorldConfig(**kw, claim_cost=ASSIGNMENT_CLAIMS["cost"],
+                      claim_hand_off=ASSIGNMENT_CLAIMS["hand_off"])
     world = DiskWorld(cfg, batch_size=1, goals=goals, starts=pos)
     obs = world.reset()
-    target = local_matching_targets(world, sense_goals=8, sense_robots=8,
+    target = local_matching_targets(world, sense_goals=7, sense_robots=7,
                                     **ASSIGNMENT_CLAIMS)[0]
-    rel = target - world.positions[0]
-    clip = np.minimum(1.0, cfg.sense_clip / np.linalg.norm(rel, axis=1)) if cfg.sense_clip \
-        else np.ones(n)
-    np.testing.assert_allclose(obs["goals"][0, :, 0], rel * clip[:, None], atol=1e-12)
-    plain = DiskWorld(claims_config(n), batch_size=1, goals=goals, starts=pos).reset()
-    assert not np.allclose(obs["goals"][0, :, 0], plain["goals"][0, :, 0])
+    np.testing.assert_allclose(obs["goals"][0, :, 0], target - world.positions[0], atol=1e-12)
+    np.testing.assert_allclose(target[0], goals[0])          # ring robot 0 moves in
+    plain = DiskWorld(WorldConfig(**kw, claim_cost="squared"), batch_size=1, goals=goals,
+                      starts=pos).reset()
+    np.testing.assert_allclose(plain["goals"][0, 0, 0], goals[1] - world.positions[0, 0],
+                               atol=1e-12)                   # without: its own seat

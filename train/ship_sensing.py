@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import shlex
 import sys
 import tomllib
 from pathlib import Path
@@ -68,7 +69,7 @@ def main() -> None:
         "code_version": code_version(),
         "note": args.note,
         "reproduce_train": f"python train/ship_sensing.py {args.source} --name {args.name} "
-                           f"--set {' '.join(args.set)}"
+                           f"--set {' '.join(shlex.quote(pair) for pair in args.set)}"
                            + ("" if args.out == "assets/policies" else f" --out {args.out}"),
         "reproduce_eval": args.reproduce_eval,
     }

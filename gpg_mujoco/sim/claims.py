@@ -24,11 +24,14 @@ from __future__ import annotations
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
-from gpg_mujoco.sim.config import CLAIM_COSTS
+from gpg_mujoco.sim.config import CLAIM_COSTS, is_finite_number
 from gpg_mujoco.sim.observation import PointIndex, pairwise_sq
 
 UNMATCHED = ("far", "near")
-BLOCKERS = 16  # seated robots nearest a mover that `hand_off` checks its straight line against
+# Seated robots nearest a mover that `hand_off` checks its straight line against: enough for
+# the ring of a tight cluster or the stretch of a wall in front of it (a goal ringed farther
+# out is reached once the mover has come closer), and one small KD query per mover.
+BLOCKERS = 16
 
 
 def claims(positions: np.ndarray, goals: np.ndarray, goal_radius: float, sense_goals: int,
@@ -53,9 +56,9 @@ def claims(positions: np.ndarray, goals: np.ndarray, goal_radius: float, sense_g
     for name, k in (("sense_goals", sense_goals), ("sense_robots", sense_robots)):
         if not (isinstance(k, int | np.integer) and not isinstance(k, bool) and k >= 1):
             raise ValueError(f"{name} must be an integer >= 1, got {k!r}")
-    if not (np.isfinite(hand_off) and hand_off >= 0):
+    if not (is_finite_number(hand_off) and hand_off >= 0):
         raise ValueError(f"hand_off must be a distance >= 0 (0: off), got {hand_off!r}")
-    if hand_off and not (np.isfinite(clearance) and clearance > 0):
+    if hand_off and not (is_finite_number(clearance) and clearance > 0):
         raise ValueError(f"hand_off needs clearance > 0 (2 robot radii), got {clearance!r}")
     n = len(positions)
     out = np.full(n, -1, dtype=np.int64)
@@ -141,7 +144,11 @@ def hand_over(positions: np.ndarray, goals: np.ndarray, out: np.ndarray, seated:
               reach: float, clearance: float) -> None:
     """In place on `out`: for each mover whose straight line to its claim passes within
     `clearance` of a seated robot nearer than the claim, the first such robot claims that
-    goal when it is within `reach` of it. One hand-off per seated robot and per goal."""
+    goal when it is within `reach` of it. One hand-off per seated robot and per goal.
+
+    The repair for ringed goals (module docstring): the robot already beside the goal fills
+    it, and the seat it leaves is the mover's nearest free goal at its next claim. The mover
+    keeps its claim this step, so it follows the seated robot in rather than turning away."""
     movers, sat = np.flatnonzero(~seated & (out >= 0)), np.flatnonzero(seated)
     if not len(movers) or not len(sat):
         return

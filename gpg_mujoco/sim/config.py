@@ -244,7 +244,9 @@ class WorldConfig:
                  f"{self.claim_hand_off!r}")
         _require(self.goal_claims > 0 or (self.claim_cost == "greedy"
                                           and self.claim_hand_off == 0),
-                 "claim_cost and claim_hand_off shape goal claims: set goal_claims > 0")
+                 f"claim_cost={self.claim_cost!r} and claim_hand_off={self.claim_hand_off!r} "
+                 f"shape goal claims, which are off: set goal_claims > 0, or leave them at "
+                 f"'greedy' and 0")
         _require(self.push_headway == 0 or self.sense_robot_velocities,
                  "push_headway needs the neighbours' velocities: set "
                  "sense_robot_velocities = true")
