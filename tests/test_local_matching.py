@@ -245,6 +245,35 @@ def test_hand_off_fills_a_ringed_goal_without_pushing_through_the_ring():
     assert runs["hand_off"]["time_to_95"] < 0.5 * runs["plain"]["time_to_95"]
 
 
+def test_hand_off_moves_one_seated_robot_per_goal():
+    # two outsiders on opposite sides of the ring both claim the ringed centre, each blocked
+    # by a different ring robot: only one ring robot moves in, the other keeps its seat
+    from gpg_mujoco.sim.claims import claims
+
+    pos, goals = ringed_goal()
+    pos = np.vstack([pos, [[-0.75, -0.02]]])          # a second outsider, beyond ring goal 4
+    mine = claims(pos, goals, 0.15, 7, 6, cost="squared", hand_off=0.5, clearance=0.2)
+    assert mine[6] == 0 and mine[7] == 0               # both outsiders claim the centre
+    ring = mine[:6]
+    assert (ring == 0).sum() == 1                       # one hand-off for the goal
+    moved = int(np.flatnonzero(ring == 0)[0])
+    assert moved in (0, 3)                              # the ring robot on goal 1 or on goal 4
+    keep = [i for i in range(6) if i != moved]
+    np.testing.assert_array_equal(ring[keep], np.array(keep) + 1)
+
+
+@pytest.mark.parametrize("unmatched, left_over", [("far", 1), ("near", 0)])
+def test_squared_cost_left_over_robot_takes_the_unmatched_rule(unmatched, left_over):
+    # three robots, two goals: the assignment leaves the middle robot over; it heads for the
+    # goal farthest from its neighbours' centre ("far") or its nearest ("near")
+    from gpg_mujoco.sim.claims import claims
+
+    pos = np.array([[0.0, 0.0], [1.0, 0.0], [2.0, 0.0]])
+    goals = np.array([[0.0, 1.0], [2.5, 1.0]])
+    mine = claims(pos, goals, 0.15, 2, 2, unmatched=unmatched, cost="squared")
+    assert mine.tolist() == [0, left_over, 1]
+
+
 @pytest.mark.parametrize("kw, name", [({"claim_cost": "hungarian"}, "claim_cost"),
                                       ({"claim_hand_off": -0.1}, "claim_hand_off"),
                                       ({"claim_hand_off": float("nan")}, "claim_hand_off"),
