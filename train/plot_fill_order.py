@@ -42,9 +42,10 @@ def main() -> None:
         method, _, policy_path = entry.partition(":")
         policy, meta = None, None
         if policy_path:
-            policy, meta = transfer._policy(transfer._resolve(policy_path))
-        label = label or (Path(transfer._resolve(policy_path)).parent.name if policy_path
-                          else method)
+            path = transfer._resolve(policy_path)
+            policy, meta = transfer._policy(path)
+            label = label or Path(path).parent.name
+        label = label or method
         base = transfer.base_config(args.formation, args.n, meta)
         goals, starts = transfer.layout(args.formation, args.n, args.seed, base)
         controller = make_controller(method, policy)
