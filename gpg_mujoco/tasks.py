@@ -56,7 +56,7 @@ def task_config(domain: str, task: str, *, config_type: Any = WorldConfig,
 
 SENSING_FIELDS = ("sense_robots", "sense_goals", "sense_obstacles", "degree", "sense_range",
                   "sense_clip", "sense_free_goals", "sense_robot_velocities", "goal_claims",
-                  "claim_cost", "claim_hand_off")
+                  "claim_cost", "claim_hand_off", "claim_rounds")
 
 
 def any_task_config(task: str, **overrides: Any) -> Any:

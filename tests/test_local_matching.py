@@ -278,7 +278,11 @@ def test_squared_cost_left_over_robot_takes_the_unmatched_rule(unmatched, left_o
                                       ({"claim_hand_off": -0.1}, "claim_hand_off"),
                                       ({"claim_hand_off": float("nan")}, "claim_hand_off"),
                                       ({"goal_claims": 0, "claim_cost": "squared"},
-                                       "goal_claims")])
+                                       "goal_claims"),
+                                      ({"claim_rounds": 0}, "claim_rounds"),
+                                      ({"claim_rounds": 9}, "claim_rounds"),
+                                      ({"claim_rounds": 1.5}, "claim_rounds"),
+                                      ({"goal_claims": 0, "claim_rounds": 2}, "goal_claims")])
 def test_claim_options_bad_values_name_the_parameter(kw, name):
     from gpg_mujoco.sim.config import ConfigError
 
@@ -289,7 +293,8 @@ def test_claim_options_bad_values_name_the_parameter(kw, name):
 
 @pytest.mark.parametrize("kwargs, name", [({"cost": "optimal"}, "cost"),
                                           ({"hand_off": -1.0}, "hand_off"),
-                                          ({"hand_off": 0.5, "clearance": 0.0}, "clearance")])
+                                          ({"hand_off": 0.5, "clearance": 0.0}, "clearance"),
+                                          ({"rounds": 0}, "rounds")])
 def test_claims_bad_arguments_name_the_parameter(kwargs, name):
     from gpg_mujoco.sim.claims import claims
 
@@ -307,7 +312,8 @@ def test_squared_claims_with_hand_off_reach_the_observation():
     kw = {"n_robots": 7, "sense_goals": 3, "sense_robots": 2, "degree": 2,
           "sense_free_goals": True, "min_goal_separation": 0.29, "goal_claims": 7}
     cfg = WorldConfig(**kw, claim_cost=ASSIGNMENT_CLAIMS["cost"],
-                      claim_hand_off=ASSIGNMENT_CLAIMS["hand_off"])
+                      claim_hand_off=ASSIGNMENT_CLAIMS["hand_off"],
+                      claim_rounds=ASSIGNMENT_CLAIMS["rounds"])
     world = DiskWorld(cfg, batch_size=1, goals=goals, starts=pos)
     obs = world.reset()
     target = local_matching_targets(world, sense_goals=7, sense_robots=7,
@@ -318,3 +324,58 @@ def test_squared_claims_with_hand_off_reach_the_observation():
                       starts=pos).reset()
     np.testing.assert_allclose(plain["goals"][0, 0, 0], goals[1] - world.positions[0, 0],
                                atol=1e-12)                   # without: its own seat
+
+
+def test_claim_rounds_pass_a_shared_claim_to_the_farther_robot():
+    # each robot senses one goal, the same one: alone, both claim it; after one exchange the
+    # farther robot gives it up for the next free goal, and the nearer keeps it
+    from gpg_mujoco.sim.claims import claims
+
+    pos = np.array([[0.0, 0.0], [0.3, 0.0]])
+    goals = np.array([[0.0, 1.0], [3.0, 1.0]])
+    assert claims(pos, goals, 0.15, 1, 1, cost="squared").tolist() == [0, 0]
+    assert claims(pos, goals, 0.15, 1, 1, cost="squared", rounds=2).tolist() == [0, 1]
+
+
+@pytest.mark.parametrize("sense_robots, gives_up", [(1, False), (2, True)])
+def test_claim_rounds_see_a_shared_claim_two_hops_away_not_three(sense_robots, gives_up):
+    # a chain with widening gaps: with 1 neighbour each, robot 0 is three hops from robot 3;
+    # with 2, robot 3's neighbour robot 1 has robot 0 as a neighbour. Robots 0 and 3 claim the
+    # far goal 0, robot 0 the nearer; robot 3 gives it up only when it can hear of robot 0
+    from gpg_mujoco.sim.claims import settle_conflicts
+
+    pos = np.array([[0.0, 0.0], [1.0, 0.0], [2.2, 0.0], [3.6, 0.0]])
+    goals = np.array([[1.7, 10.0], [1.0, -0.5], [2.2, -0.5], [3.6, -0.5]])
+    out = np.array([0, 1, 2, 0])
+    changed = settle_conflicts(pos, goals, out, np.arange(4), np.arange(4), 1,
+                               sense_robots + 1, "far", "squared")
+    assert changed == gives_up
+    assert out.tolist() == ([0, 1, 2, 3] if gives_up else [0, 1, 2, 0])
+
+
+def test_claim_rounds_spread_a_block_start_over_more_goals():
+    # the transfer study's block below a curve: one neighbourhood's assignment leaves most of
+    # the block claiming the same few goals; an exchange of claims spreads it further
+    from gpg_mujoco.sim.claims import claims
+    from gpg_mujoco.studies.transfer import base_config, layout
+
+    cfg = base_config("curve", 100, None)
+    goals, starts = layout("curve", 100, 0, cfg)
+    kw = {"cost": "squared", "hand_off": 0.5, "clearance": 2 * cfg.robot_radius}
+    once = claims(starts, goals, cfg.goal_radius, 32, 32, **kw)
+    twice = claims(starts, goals, cfg.goal_radius, 32, 32, rounds=2, **kw)
+    assert len(np.unique(twice)) > len(np.unique(once))
+    assert np.bincount(twice).max() < np.bincount(once).max()   # the most on one goal
+
+
+def test_local_assignment_runs_the_shipped_claims_policy_rule():
+    # the scripted rule and the shipped policy's sensing are one setting, stated twice
+    import json
+
+    from gpg_mujoco.controllers.scripted import ASSIGNMENT_CLAIMS
+    from gpg_mujoco.resources import shipped_policy
+
+    meta = json.loads((shipped_policy("transfer_free_goals_claims").parent
+                       / "metadata.json").read_text())["task_overrides"]
+    assert {"cost": meta["claim_cost"], "hand_off": meta["claim_hand_off"],
+            "rounds": meta.get("claim_rounds", 1)} == ASSIGNMENT_CLAIMS

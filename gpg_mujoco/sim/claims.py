@@ -13,6 +13,13 @@ Two costs (`config.CLAIM_COSTS`):
 - "squared": the assignment of least summed squared distance, CAPT's cost. It sends the front
   of a crowd deepest, so a robot's straight line seldom crosses a goal filled before it.
 
+Each neighbourhood solves its own assignment, so neighbours' solutions disagree: two robots
+that see different crowds claim the same goal, and the farther one learns it has lost only
+when the nearer one sits down. `rounds` > 1 passes the claims between neighbours: a robot
+whose claim a nearer neighbour shares gives it up, and the robots that gave theirs up solve
+their neighbourhoods again among themselves, without the goals their neighbours kept. Each
+round is one exchange of claims with the `sense_robots` nearest movers.
+
 And one repair, `hand_off`: a goal ringed by seated robots (the middle of a tight cluster) can
 no longer be reached. The seated robot that stands first on a mover's straight line to its
 claim, when it is within `hand_off` metres of that claim, moves into it and leaves its own
@@ -37,7 +44,7 @@ BLOCKERS = 16
 def claims(positions: np.ndarray, goals: np.ndarray, goal_radius: float, sense_goals: int,
            sense_robots: int, unmatched: str = "far",
            occupancy: tuple[np.ndarray, np.ndarray] | None = None, cost: str = "greedy",
-           hand_off: float = 0.0, clearance: float = 0.0) -> np.ndarray:
+           hand_off: float = 0.0, clearance: float = 0.0, rounds: int = 1) -> np.ndarray:
     """Index (N,) of the goal each robot of one episode claims; -1 where no goal is free.
 
     A robot within goal_radius of a goal keeps it (unless `hand_off` moves it on). Every other
@@ -47,13 +54,15 @@ def claims(positions: np.ndarray, goals: np.ndarray, goal_radius: float, sense_g
     ("far": on along the formation, past the crowd) or its nearest ("near"). `occupancy`: each
     goal's nearest-robot distance and index (G,), (G,), where the caller has them already (the
     observation's neighbourhoods do); else found here. `hand_off` > 0 needs `clearance`, the
-    centre distance at which two robots touch (2 robot radii).
+    centre distance at which two robots touch (2 robot radii). `rounds`: exchanges of claims
+    between neighbouring movers (module docstring; 1: none).
     """
     if unmatched not in UNMATCHED:
         raise ValueError(f"unmatched must be one of {UNMATCHED}, got {unmatched!r}")
     if cost not in CLAIM_COSTS:
         raise ValueError(f"cost must be one of {CLAIM_COSTS}, got {cost!r}")
-    for name, k in (("sense_goals", sense_goals), ("sense_robots", sense_robots)):
+    for name, k in (("sense_goals", sense_goals), ("sense_robots", sense_robots),
+                    ("rounds", rounds)):
         if not (isinstance(k, int | np.integer) and not isinstance(k, bool) and k >= 1):
             raise ValueError(f"{name} must be an integer >= 1, got {k!r}")
     if not (is_finite_number(hand_off) and hand_off >= 0):
@@ -75,9 +84,13 @@ def claims(positions: np.ndarray, goals: np.ndarray, goal_radius: float, sense_g
     out[occupant[taken]] = np.flatnonzero(taken)
     free, movers = np.flatnonzero(~taken), np.flatnonzero(~seated)
     if len(free) and len(movers):
+        kr = min(sense_robots + 1, len(movers))
         out[movers] = free[match_locally(positions[movers], goals[free],
-                                         min(sense_goals, len(free)),
-                                         min(sense_robots + 1, len(movers)), unmatched, cost)]
+                                         min(sense_goals, len(free)), kr, unmatched, cost)]
+        for _ in range(rounds - 1):
+            if not settle_conflicts(positions, goals, out, movers, free, sense_goals, kr,
+                                    unmatched, cost):
+                break
         if hand_off:
             hand_over(positions, goals, out, seated, hand_off, clearance)
     return out
@@ -87,11 +100,24 @@ def match_locally(robots: np.ndarray, goals: np.ndarray, k: int, kr: int, unmatc
                   cost: str = "greedy") -> np.ndarray:
     """Index into `goals` of each robot's goal (M,) under the assignment of its neighbourhood
     at `cost`: its kr nearest `robots` (itself first) and its k nearest `goals`."""
-    m = len(robots)
     gi, _ = PointIndex(goals).query(robots, k)
+    return gi[np.arange(len(robots)), assign(robots, goals, gi, _neighbours(robots, kr),
+                                             unmatched, cost)]
+
+
+def _neighbours(robots: np.ndarray, kr: int) -> np.ndarray:
+    """Each robot's kr nearest robots (M, kr), itself first."""
+    m = len(robots)
     ri, _ = PointIndex(robots).query(robots, kr)
     for r in np.flatnonzero(ri[:, 0] != np.arange(m)):  # a tie at zero distance put another
         ri[r] = np.concatenate([[r], ri[r][ri[r] != r]])[:kr]    # robot first: itself first
+    return ri
+
+
+def assign(robots: np.ndarray, goals: np.ndarray, gi: np.ndarray, ri: np.ndarray,
+           unmatched: str, cost: str) -> np.ndarray:
+    """Own robot's slot in gi (M,) under the assignment at `cost` of each neighbourhood: robots
+    ri (M, kr), itself first, against goals gi (M, k)."""
     gp, rp = goals[gi], robots[ri]                                # (M, k, d), (M, kr, d)
     d2 = pairwise_sq(rp, gp)                                      # (M, kr, k)
     mine = _greedy(np.sqrt(d2)) if cost == "greedy" else _least_squares(d2)
@@ -102,7 +128,49 @@ def match_locally(robots: np.ndarray, goals: np.ndarray, k: int, kr: int, unmatc
             mine[left] = np.argmax(((gp[left] - centre) ** 2).sum(-1), axis=1)
         else:
             mine[left] = 0
-    return gi[np.arange(m), mine]
+    return mine
+
+
+def settle_conflicts(positions: np.ndarray, goals: np.ndarray, out: np.ndarray,
+                     movers: np.ndarray, free: np.ndarray, k: int, kr: int, unmatched: str,
+                     cost: str) -> bool:
+    """One exchange of claims, in place on `out`, over two hops of the movers' neighbourhood
+    graph (each mover's kr nearest movers, and theirs): a mover whose claim a mover within
+    two hops shares, nearer to the goal, gives it up; those that gave theirs up assign
+    themselves (their kr nearest such robots) to those of their k + kr nearest free goals
+    that no mover within two hops kept (the nearest k of them, and as many for every such
+    neighbourhood). False when no claim was given up.
+
+    Two hops, because a crowd's neighbourhoods overlap little at one: on validation seeds
+    (docs/results/local_matching.md) one hop left the time to 95 % where it was, two took
+    most of what the whole swarm's claims would."""
+    mp, mine = positions[movers], out[movers]
+    ri = _neighbours(mp, kr)
+    ri = ri[ri].reshape(len(ri), -1)             # two hops: neighbours and theirs, self first
+    dist = np.linalg.norm(goals[mine] - mp, axis=1)
+    rank = np.lexsort((np.arange(len(movers)), dist))           # nearer first, then index
+    order = np.empty(len(movers), dtype=np.int64)
+    order[rank] = np.arange(len(movers))
+    lose = ((mine[ri] == mine[:, None]) & (order[ri] < order[:, None])).any(axis=1)
+    if not lose.any():
+        return False
+    losers = np.flatnonzero(lose)
+    q = min(k + kr, len(free))
+    ci, _ = PointIndex(goals[free]).query(mp[losers], q)        # (L, q), nearest first
+    ci = free[ci]
+    kept = np.where(lose[ri[losers]], -1, mine[ri[losers]])     # (L, kr^2) claims kept near
+    barred = _member(ci, kept, len(goals))
+    n_open = q - barred.sum(axis=1)
+    ok = n_open > 0                 # a loser whose every candidate a neighbour kept keeps its
+    if not ok.any():                # claim for this step
+        return True
+    losers, ci, barred = losers[ok], ci[ok], barred[ok]
+    open_ = np.argsort(barred, axis=1, kind="stable")[:, :min(k, int(n_open[ok].min()))]
+    gi = np.take_along_axis(ci, open_, axis=1)                   # first open goals in order
+    slot = assign(mp[losers], goals, gi, _neighbours(mp[losers], min(kr, len(losers))),
+                  unmatched, cost)
+    out[movers[losers]] = gi[np.arange(len(losers)), slot]
+    return True
 
 
 def _greedy(d: np.ndarray) -> np.ndarray:
@@ -138,6 +206,16 @@ def _least_squares(d2: np.ndarray) -> np.ndarray:
         if len(rows) and rows[0] == 0:  # rows come sorted: the own robot is row 0
             mine[i] = cols[0]
     return mine
+
+
+def _member(a: np.ndarray, b: np.ndarray, size: int) -> np.ndarray:
+    """a[i, j] in b[i] for every row (a, b of values in [-1, size)), without the (R, A, B)
+    table of a broadcast comparison: rows are offset apart and searched in one sorted array."""
+    off = np.arange(len(a))[:, None] * (size + 1)
+    flat = np.sort((b + 1 + off).ravel())
+    key = (a + 1 + off).ravel()
+    at = np.minimum(np.searchsorted(flat, key), len(flat) - 1)
+    return (flat[at] == key).reshape(a.shape)
 
 
 def hand_over(positions: np.ndarray, goals: np.ndarray, out: np.ndarray, seated: np.ndarray,

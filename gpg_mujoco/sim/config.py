@@ -136,6 +136,7 @@ class WorldConfig:
     goal_claims: int = 0
     claim_cost: str = "greedy"         # the assignment: "greedy" or "squared" (CAPT's cost)
     claim_hand_off: float = 0.0        # metres; > 0: a seated robot in a mover's way moves on
+    claim_rounds: int = 1              # exchanges of claims between neighbours (1: none)
     degree: int = 2                    # communication graph: nearest robots besides self
     goals: FormationSpec = field(default_factory=FormationSpec)
     starts: FormationSpec = field(default_factory=FormationSpec)
@@ -242,11 +243,15 @@ class WorldConfig:
         _require(is_finite_number(self.claim_hand_off) and 0 <= self.claim_hand_off <= 5,
                  f"claim_hand_off must be a distance in [0, 5] m (0: off), got "
                  f"{self.claim_hand_off!r}")
+        _require(is_integer(self.claim_rounds) and 1 <= self.claim_rounds <= 8,
+                 f"claim_rounds must be an integer in [1, 8] (1: no exchange), got "
+                 f"{self.claim_rounds!r}")
         _require(self.goal_claims > 0 or (self.claim_cost == "greedy"
-                                          and self.claim_hand_off == 0),
-                 f"claim_cost={self.claim_cost!r} and claim_hand_off={self.claim_hand_off!r} "
-                 f"shape goal claims, which are off: set goal_claims > 0, or leave them at "
-                 f"'greedy' and 0")
+                                          and self.claim_hand_off == 0
+                                          and self.claim_rounds == 1),
+                 f"claim_cost={self.claim_cost!r}, claim_hand_off={self.claim_hand_off!r} and "
+                 f"claim_rounds={self.claim_rounds!r} shape goal claims, which are off: set "
+                 f"goal_claims > 0, or leave them at 'greedy', 0 and 1")
         _require(self.push_headway == 0 or self.sense_robot_velocities,
                  "push_headway needs the neighbours' velocities: set "
                  "sense_robot_velocities = true")
