@@ -18,7 +18,8 @@ that see different crowds claim the same goal, and the farther one learns it has
 when the nearer one sits down. `rounds` > 1 passes the claims between neighbours: a robot
 whose claim a nearer neighbour shares gives it up, and the robots that gave theirs up solve
 their neighbourhoods again among themselves, without the goals their neighbours kept. Each
-round is one exchange of claims with the `sense_robots` nearest movers.
+round is one exchange of claims with the movers two hops away in the graph of each mover's
+`sense_robots` nearest movers.
 
 And one repair, `hand_off`: a goal ringed by seated robots (the middle of a tight cluster) can
 no longer be reached. The seated robot that stands first on a mover's straight line to its

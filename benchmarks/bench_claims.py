@@ -1,0 +1,87 @@
+"""Cost of the goal claims (`sim/claims.py`): one claims call for a whole swarm at the start.
+
+The claims run inside the observation at every control step, and they cost most when no
+robot is seated yet: every robot solves its neighbourhood. So each row times one call on the
+transfer study's first step (its start block below the goals, `studies.transfer.layout`,
+validation seed 0) under each claim rule, the rules side by side in one run (the machine is
+shared: compare within a row, not across runs). One thread; best of `--repeats`.
+
+    python benchmarks/bench_claims.py [--ns 100 1000 10000] [--formations random curve]
+        [--repeats 3] [--json results/bench_claims.json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import sys
+import time
+from pathlib import Path
+
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+import numpy as np  # noqa: E402
+
+from gpg_mujoco.evaluation import code_version  # noqa: E402
+from gpg_mujoco.sim.claims import claims  # noqa: E402
+from gpg_mujoco.studies.transfer import FORMATIONS, base_config, layout  # noqa: E402
+
+K = 32  # the shipped claims policy's goal_claims: its 32 nearest free goals and movers
+RULES = {  # name: (cost, hand_off in m, rounds)
+    "greedy": ("greedy", 0.0, 1),
+    "squared": ("squared", 0.0, 1),
+    "squared_hand": ("squared", 0.5, 1),
+    "squared_hand_rounds2": ("squared", 0.5, 2),  # the shipped transfer_free_goals_claims
+}
+
+
+def time_rules(formation: str, n: int, repeats: int) -> dict[str, float]:
+    """Seconds per claims call for each rule on the first step of one transfer episode."""
+    config = base_config(formation, n, None)
+    goals, starts = layout(formation, n, 0, config)
+    row = {}
+    for name, (cost, hand_off, rounds) in RULES.items():
+        best = np.inf
+        for _ in range(repeats):
+            t = time.perf_counter()
+            claims(starts, goals, config.goal_radius, K, K, cost=cost, hand_off=hand_off,
+                   clearance=2 * config.robot_radius, rounds=rounds)
+            best = min(best, time.perf_counter() - t)
+        row[name] = best
+    return row
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--ns", type=int, nargs="+", default=[100, 1000, 10000])
+    p.add_argument("--formations", nargs="+", default=["random", "curve"],
+                   choices=sorted(FORMATIONS))
+    p.add_argument("--repeats", type=int, default=3)
+    p.add_argument("--json", default="results/bench_claims.json")
+    args = p.parse_args(argv)
+    if args.repeats < 1:
+        p.error(f"--repeats must be >= 1, got {args.repeats}")
+    if min(args.ns) < 2:
+        p.error(f"--ns must be >= 2 robots, got {min(args.ns)}")
+    rows = []
+    print(f"{'formation':>14s} {'N':>6s} " + " ".join(f"{r:>21s}" for r in RULES) + "  (s)")
+    for formation in args.formations:
+        for n in args.ns:
+            row = time_rules(formation, n, 1 if n >= 10000 else args.repeats)
+            rows.append({"formation": formation, "n_robots": n, **row})
+            print(f"{formation:>14s} {n:6d} " + " ".join(f"{row[r]:21.3e}" for r in RULES),
+                  flush=True)
+    path = Path(args.json)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps({
+        "rows": rows, "goal_claims": K, "rules": {k: list(v) for k, v in RULES.items()},
+        "threads": 1, "machine": platform.machine(), "python": platform.python_version(),
+        "code_version": code_version()}, indent=1))
+    print(f"wrote {path}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
