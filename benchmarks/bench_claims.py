@@ -4,10 +4,14 @@ The claims run inside the observation at every control step, and they cost most 
 robot is seated yet: every robot solves its neighbourhood. So each row times one call on the
 transfer study's first step (its start block below the goals, `studies.transfer.layout`,
 validation seed 0) under each claim rule, the rules side by side in one run (the machine is
-shared: compare within a row, not across runs). One thread; best of `--repeats`.
+shared: compare within a row, not across runs). One thread; best of `--repeats`. It also
+counts the distinct goals claimed in that call: robots whose neighbourhoods disagree claim
+the same goal, which is what the exchanges of claims (`rounds`) remove.
 
     python benchmarks/bench_claims.py [--ns 100 1000 10000] [--formations random curve]
         [--repeats 3] [--json results/bench_claims.json]
+
+(N = 10,000 runs once: one call there takes seconds.)
 """
 
 from __future__ import annotations
@@ -34,11 +38,13 @@ RULES = {  # name: (cost, hand_off in m, rounds)
     "squared": ("squared", 0.0, 1),
     "squared_hand": ("squared", 0.5, 1),
     "squared_hand_rounds2": ("squared", 0.5, 2),  # the shipped transfer_free_goals_claims
+    "squared_hand_rounds3": ("squared", 0.5, 3),
 }
 
 
-def time_rules(formation: str, n: int, repeats: int) -> dict[str, float]:
-    """Seconds per claims call for each rule on the first step of one transfer episode."""
+def time_rules(formation: str, n: int, repeats: int) -> dict[str, dict[str, float]]:
+    """Per rule: seconds per claims call on the first step of one transfer episode, and the
+    number of distinct goals claimed."""
     config = base_config(formation, n, None)
     goals, starts = layout(formation, n, 0, config)
     row = {}
@@ -46,10 +52,10 @@ def time_rules(formation: str, n: int, repeats: int) -> dict[str, float]:
         best = np.inf
         for _ in range(repeats):
             t = time.perf_counter()
-            claims(starts, goals, config.goal_radius, K, K, cost=cost, hand_off=hand_off,
-                   clearance=2 * config.robot_radius, rounds=rounds)
+            mine = claims(starts, goals, config.goal_radius, K, K, cost=cost,
+                          hand_off=hand_off, clearance=2 * config.robot_radius, rounds=rounds)
             best = min(best, time.perf_counter() - t)
-        row[name] = best
+        row[name] = {"seconds": best, "distinct_goals": int(len(np.unique(mine[mine >= 0])))}
     return row
 
 
@@ -66,13 +72,15 @@ def main(argv: list[str] | None = None) -> int:
     if min(args.ns) < 2:
         p.error(f"--ns must be >= 2 robots, got {min(args.ns)}")
     rows = []
-    print(f"{'formation':>14s} {'N':>6s} " + " ".join(f"{r:>21s}" for r in RULES) + "  (s)")
+    print("seconds per call / distinct goals claimed")
+    print(f"{'formation':>14s} {'N':>6s} " + " ".join(f"{r:>21s}" for r in RULES))
     for formation in args.formations:
         for n in args.ns:
             row = time_rules(formation, n, 1 if n >= 10000 else args.repeats)
             rows.append({"formation": formation, "n_robots": n, **row})
-            print(f"{formation:>14s} {n:6d} " + " ".join(f"{row[r]:21.3e}" for r in RULES),
-                  flush=True)
+            print(f"{formation:>14s} {n:6d} " + " ".join(
+                f"{row[r]['seconds']:12.3e} / {row[r]['distinct_goals']:6d}" for r in RULES),
+                flush=True)
     path = Path(args.json)
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps({
