@@ -342,13 +342,13 @@ def test_claim_rounds_see_a_shared_claim_two_hops_away_not_three(sense_robots, g
     # a chain with widening gaps: with 1 neighbour each, robot 0 is three hops from robot 3;
     # with 2, robot 3's neighbour robot 1 has robot 0 as a neighbour. Robots 0 and 3 claim the
     # far goal 0, robot 0 the nearer; robot 3 gives it up only when it can hear of robot 0
-    from gpg_mujoco.sim.claims import settle_conflicts
+    from gpg_mujoco.sim.claims import _neighbours, settle_conflicts
 
     pos = np.array([[0.0, 0.0], [1.0, 0.0], [2.2, 0.0], [3.6, 0.0]])
     goals = np.array([[1.7, 10.0], [1.0, -0.5], [2.2, -0.5], [3.6, -0.5]])
     out = np.array([0, 1, 2, 0])
     changed = settle_conflicts(pos, goals, out, np.arange(4), np.arange(4), 1,
-                               sense_robots + 1, "far", "squared")
+                               _neighbours(pos, sense_robots + 1), "far", "squared")
     assert changed == gives_up
     assert out.tolist() == ([0, 1, 2, 3] if gives_up else [0, 1, 2, 0])
 

@@ -85,11 +85,11 @@ def claims(positions: np.ndarray, goals: np.ndarray, goal_radius: float, sense_g
     out[occupant[taken]] = np.flatnonzero(taken)
     free, movers = np.flatnonzero(~taken), np.flatnonzero(~seated)
     if len(free) and len(movers):
-        kr = min(sense_robots + 1, len(movers))
+        ri = _neighbours(positions[movers], min(sense_robots + 1, len(movers)))
         out[movers] = free[match_locally(positions[movers], goals[free],
-                                         min(sense_goals, len(free)), kr, unmatched, cost)]
+                                         min(sense_goals, len(free)), ri, unmatched, cost)]
         for _ in range(rounds - 1):
-            if not settle_conflicts(positions, goals, out, movers, free, sense_goals, kr,
+            if not settle_conflicts(positions, goals, out, movers, free, sense_goals, ri,
                                     unmatched, cost):
                 break
         if hand_off:
@@ -97,13 +97,13 @@ def claims(positions: np.ndarray, goals: np.ndarray, goal_radius: float, sense_g
     return out
 
 
-def match_locally(robots: np.ndarray, goals: np.ndarray, k: int, kr: int, unmatched: str,
-                  cost: str = "greedy") -> np.ndarray:
+def match_locally(robots: np.ndarray, goals: np.ndarray, k: int, ri: np.ndarray,
+                  unmatched: str, cost: str = "greedy") -> np.ndarray:
     """Index into `goals` of each robot's goal (M,) under the assignment of its neighbourhood
-    at `cost`: its kr nearest `robots` (itself first) and its k nearest `goals`."""
+    at `cost`: its nearest `robots` ri (M, kr), itself first (`_neighbours`), and its k
+    nearest `goals`."""
     gi, _ = PointIndex(goals).query(robots, k)
-    return gi[np.arange(len(robots)), assign(robots, goals, gi, _neighbours(robots, kr),
-                                             unmatched, cost)]
+    return gi[np.arange(len(robots)), assign(robots, goals, gi, ri, unmatched, cost)]
 
 
 def _neighbours(robots: np.ndarray, kr: int) -> np.ndarray:
@@ -133,20 +133,21 @@ def assign(robots: np.ndarray, goals: np.ndarray, gi: np.ndarray, ri: np.ndarray
 
 
 def settle_conflicts(positions: np.ndarray, goals: np.ndarray, out: np.ndarray,
-                     movers: np.ndarray, free: np.ndarray, k: int, kr: int, unmatched: str,
-                     cost: str) -> bool:
+                     movers: np.ndarray, free: np.ndarray, k: int, ri: np.ndarray,
+                     unmatched: str, cost: str) -> bool:
     """One exchange of claims, in place on `out`, over two hops of the movers' neighbourhood
-    graph (each mover's kr nearest movers, and theirs): a mover whose claim a mover within
-    two hops shares, nearer to the goal, gives it up; those that gave theirs up assign
-    themselves (their kr nearest such robots) to those of their k + kr nearest free goals
-    that no mover within two hops kept (the nearest k of them, and as many for every such
-    neighbourhood). False when no claim was given up.
+    graph ri (M, kr): each mover's kr nearest movers, itself first (`_neighbours`; the movers
+    stand still between exchanges, so one search serves every round), and theirs. A mover
+    whose claim a mover within two hops shares, nearer to the goal, gives it up; those that
+    gave theirs up assign themselves (their kr nearest such robots) to those of their k + kr
+    nearest free goals that no mover within two hops kept (the nearest k of them, and as many
+    for every such neighbourhood). False when no claim was given up.
 
     Two hops, because a crowd's neighbourhoods overlap little at one: on validation seeds
     (docs/results/local_matching.md) one hop left the time to 95 % where it was, two took
     most of what the whole swarm's claims would."""
     mp, mine = positions[movers], out[movers]
-    ri = _neighbours(mp, kr)
+    kr = ri.shape[1]
     ri = ri[ri].reshape(len(ri), -1)             # two hops: neighbours and theirs, self first
     dist = np.linalg.norm(goals[mine] - mp, axis=1)
     rank = np.lexsort((np.arange(len(movers)), dist))           # nearer first, then index
@@ -211,9 +212,10 @@ def _least_squares(d2: np.ndarray) -> np.ndarray:
 
 def _member(a: np.ndarray, b: np.ndarray, size: int) -> np.ndarray:
     """a[i, j] in b[i] for every row (a, b of values in [-1, size)), without the (R, A, B)
-    table of a broadcast comparison: rows are offset apart and searched in one sorted array."""
+    table of a broadcast comparison: rows are offset apart and searched in one sorted array
+    (each row sorted on its own: the offsets keep the rows in order)."""
     off = np.arange(len(a))[:, None] * (size + 1)
-    flat = np.sort((b + 1 + off).ravel())
+    flat = (np.sort(b, axis=1) + 1 + off).ravel()
     key = (a + 1 + off).ravel()
     at = np.minimum(np.searchsorted(flat, key), len(flat) - 1)
     return (flat[at] == key).reshape(a.shape)
