@@ -40,6 +40,9 @@ UNMATCHED = ("far", "near")
 # the ring of a tight cluster or the stretch of a wall in front of it (a goal ringed farther
 # out is reached once the mover has come closer), and one small KD query per mover.
 BLOCKERS = 16
+# Neighbourhoods whose cost tables `assign` builds at once: a chunk's tables stay in cache,
+# where the whole swarm's at N = 10,000 (80 MB) are written to fresh memory at every call.
+CHUNK = 256
 
 
 def claims(positions: np.ndarray, goals: np.ndarray, goal_radius: float, sense_goals: int,
@@ -119,16 +122,19 @@ def assign(robots: np.ndarray, goals: np.ndarray, gi: np.ndarray, ri: np.ndarray
            unmatched: str, cost: str) -> np.ndarray:
     """Own robot's slot in gi (M,) under the assignment at `cost` of each neighbourhood: robots
     ri (M, kr), itself first, against goals gi (M, k)."""
-    gp, rp = goals[gi], robots[ri]                                # (M, k, d), (M, kr, d)
-    d2 = pairwise_sq(rp, gp)                                      # (M, kr, k)
-    mine = _greedy(np.sqrt(d2)) if cost == "greedy" else _least_squares(d2)
-    left = mine < 0
-    if left.any():
-        if unmatched == "far":
-            centre = rp[left].mean(axis=1, keepdims=True)
-            mine[left] = np.argmax(((gp[left] - centre) ** 2).sum(-1), axis=1)
-        else:
-            mine[left] = 0
+    mine = np.empty(len(gi), dtype=np.int64)
+    for lo in range(0, len(gi), CHUNK):
+        gp, rp = goals[gi[lo:lo + CHUNK]], robots[ri[lo:lo + CHUNK]]  # (C, k, d), (C, kr, d)
+        d2 = pairwise_sq(rp, gp)                                      # (C, kr, k)
+        part = _greedy(np.sqrt(d2)) if cost == "greedy" else _least_squares(d2)
+        left = part < 0
+        if left.any():
+            if unmatched == "far":
+                centre = rp[left].mean(axis=1, keepdims=True)
+                part[left] = np.argmax(((gp[left] - centre) ** 2).sum(-1), axis=1)
+            else:
+                part[left] = 0
+        mine[lo:lo + CHUNK] = part
     return mine
 
 
@@ -148,20 +154,27 @@ def settle_conflicts(positions: np.ndarray, goals: np.ndarray, out: np.ndarray,
     most of what the whole swarm's claims would."""
     mp, mine = positions[movers], out[movers]
     kr = ri.shape[1]
-    ri = ri[ri].reshape(len(ri), -1)             # two hops: neighbours and theirs, self first
     dist = np.linalg.norm(goals[mine] - mp, axis=1)
     rank = np.lexsort((np.arange(len(movers)), dist))           # nearer first, then index
     order = np.empty(len(movers), dtype=np.int64)
     order[rank] = np.arange(len(movers))
-    lose = ((mine[ri] == mine[:, None]) & (order[ri] < order[:, None])).any(axis=1)
+    lose = np.empty(len(movers), dtype=bool)
+    for lo in range(0, len(movers), CHUNK):       # (C, kr^2) at a time: two hops, self first
+        own = slice(lo, lo + CHUNK)
+        hop = ri[ri[own]].reshape(len(ri[own]), -1)
+        lose[own] = ((mine[hop] == mine[own, None]) & (order[hop] < order[own, None])).any(1)
     if not lose.any():
         return False
     losers = np.flatnonzero(lose)
     q = min(k + kr, len(free))
     ci, _ = PointIndex(goals[free]).query(mp[losers], q)        # (L, q), nearest first
     ci = free[ci]
-    kept = np.where(lose[ri[losers]], -1, mine[ri[losers]])     # (L, kr^2) claims kept near
-    barred = _member(ci, kept, len(goals))
+    barred = np.empty(ci.shape, dtype=bool)
+    for lo in range(0, len(losers), CHUNK):
+        own = slice(lo, lo + CHUNK)
+        hop = ri[ri[losers[own]]].reshape(len(losers[own]), -1)
+        kept = np.where(lose[hop], -1, mine[hop])                # claims kept within two hops
+        barred[own] = _member(ci[own], kept, len(goals))
     n_open = q - barred.sum(axis=1)
     ok = n_open > 0                 # a loser whose every candidate a neighbour kept keeps its
     if not ok.any():                # claim for this step
