@@ -120,3 +120,21 @@ def test_a_bad_layout_is_one_line(goals, starts, message, tmp_path, capsys):
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and message in err, err
     assert ("--goals" in err or "--starts" in err) and not (tmp_path / "t").exists()
+
+
+@pytest.mark.parametrize("method", ["capt", "local_assignment"])
+def test_a_scripted_method_runs_without_the_claims_only_the_policy_reads(method):
+    # The claims policy's sensing, whose claims are most of a step's cost at large N: a method
+    # that does not read the observation gives the record it gives with them computed.
+    policy = transfer._resolve("transfer_free_goals_claims")
+    cell = {"formation": "curve", "n_robots": 12, "method": method, "seed": 3,
+            "policy": policy, "crossings": 1.0}
+    record = transfer.transfer_cell(cell)
+    base = transfer.base_config("curve", 12, transfer._policy(policy)[1])
+    assert base.goal_claims and base.claim_rounds == 2
+    goals, starts = transfer.layout("curve", 12, 3, base)
+    config = base.replace(episode_steps=transfer.episode_steps(goals, starts, base, 1.0))
+    full = rollout(make_controller(method), config, 1, 3, 1, goals=goals, starts=starts)[0]
+    for key in ("coverage", "time_to_goals", "time_to_95", "path_length", "steps",
+                "collisions"):
+        assert record[key] == full[key]

@@ -20,6 +20,7 @@ digest of the points, so an edited file is new cells, never a resumed old one.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import math
 import tomllib
@@ -80,6 +81,11 @@ GREEDY_MAX_N = 300
 # so the default works from any working directory and from a wheel.
 DEFAULT_POLICY = str(policies_dir() / DEFAULT_POLICY_NAME)
 POLICY_METHODS = ("gpg", "gpg_vo")  # methods driven by the policy (gpg_vo: + VO safety backup)
+# The observation's goal claims reach only the policy: the scripted rules find their own from
+# the world and CAPT plans from it, so their episodes run without them (the same records; at
+# N = 10,000 the claims are most of a step's cost).
+CLAIMS_OFF = {f.name: f.default for f in dataclasses.fields(WorldConfig)
+              if f.name in ("goal_claims", "claim_cost", "claim_hand_off", "claim_rounds")}
 
 
 def layout(formation: str, n: int, seed: int, config: WorldConfig, gap: float = 2.0
@@ -200,6 +206,8 @@ def transfer_cell(cell: dict[str, Any]) -> dict[str, Any]:
         cfg = base.replace(episode_steps=episode_steps(goals, starts, base, crossings))
         # Coverage after 2 crossings: the horizon of earlier versions of this study.
         short = episode_steps(goals, starts, base, min(2.0, crossings))
+    if method not in POLICY_METHODS:
+        cfg = cfg.replace(**CLAIMS_OFF)
     controller = make_controller(method, policy if method in POLICY_METHODS else None,
                                  vo=cell.get("vo"))
     every = max(1, round(TRACE_SECONDS / cfg.control_timestep))
