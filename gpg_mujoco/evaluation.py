@@ -198,6 +198,7 @@ def rollout(controller: Controller, config: WorldConfig, episodes: int = 100, se
         obst_coll = np.zeros(b, dtype=np.int64)
         touched = np.zeros((b, cfg.n_robots), dtype=bool)  # robots in >= 1 contact onset
         path = np.zeros(b)       # mean distance a robot travels (control-step displacements)
+        path_95 = np.zeros(b)    # the same until 95 % coverage: without the jitter on a goal
         pos = world.positions
         trace: list[np.ndarray] = []
         at: dict[int, np.ndarray] = {}
@@ -216,7 +217,9 @@ def rollout(controller: Controller, config: WorldConfig, episodes: int = 100, se
             info = res.info
             live = ~finished
             prev, pos = pos, world.positions
-            path += np.where(live, np.linalg.norm(pos - prev, axis=2).mean(axis=1), 0.0)
+            moved = np.linalg.norm(pos - prev, axis=2).mean(axis=1)
+            path += np.where(live, moved, 0.0)
+            path_95 += np.where(live & np.isnan(first_95), moved, 0.0)
             robot_coll += np.where(live, info["collisions"], 0)
             obst_coll += np.where(live, info["obstacle_collisions"], 0)
             touched |= live[:, None] & (info["collisions_per_robot"] > 0)
@@ -258,6 +261,9 @@ def rollout(controller: Controller, config: WorldConfig, episodes: int = 100, se
                 "time_to_goals": float(first_cover[e]),
                 "time_to_95": float(first_95[e]),
                 "path_length": float(path[e]),
+                # A planner slower than CAPT drives farther or waits: this against CAPT's says
+                # which (NaN where 95 % was never reached, as time_to_95).
+                "path_to_95": float(path_95[e]) if np.isfinite(first_95[e]) else math.nan,
                 "interventions": (int(interventions[e]) if interventions is not None
                                   and len(interventions) == b else 0),
                 "decision_time": wall / calls,
@@ -317,7 +323,7 @@ def summarize(records: list[dict[str, Any]]) -> dict[str, Any]:
         out[key] = {"mean": k / n, "ci95": list(wilson(k, n)), "n": n}
     for key in ("coverage", "collisions", "robot_collisions", "obstacle_collisions",
                 "collided_pairs", "time_to_goals", "time_to_95", "path_length",
-                "interventions", "decision_time", "decision_time_per_episode"):
+                "path_to_95", "interventions", "decision_time", "decision_time_per_episode"):
         # records written before a metric existed have no mean of it
         out[key] = mean_ci(np.array([r.get(key, math.nan) for r in records],
                                      dtype=np.float64))

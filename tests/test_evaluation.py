@@ -219,6 +219,26 @@ def test_coverage_trace_samples_coverage_over_time():
         rollout(fixed_assignment, cfg, episodes=1, trace_every=-1)
 
 
+def test_path_to_95_is_the_drive_to_the_goals_without_the_jitter_on_them():
+    cfg = small().replace(episode_steps=150)
+
+    def jitter_on_goal(obs, world):  # straight to goal i, then side to side on it
+        action = fixed_assignment(obs, world)
+        near = np.linalg.norm(world.goals - world.positions, axis=-1) < 0.5 * cfg.goal_radius
+        action[..., 0] += np.where(near, (-1.0) ** world.steps[:, None], 0.0)
+        return action
+
+    straight = rollout(fixed_assignment, cfg, episodes=2, seed=0, batch_size=2)
+    jitter = rollout(jitter_on_goal, cfg, episodes=2, seed=0, batch_size=2)
+    still = rollout(lambda obs, world: np.zeros_like(world.positions), cfg, episodes=1, seed=0)
+    for s, j in zip(straight, jitter, strict=True):
+        assert s["coverage"] == 1.0
+        assert 0 < s["path_to_95"] <= s["path_length"] < 1.1 * s["path_to_95"]  # it stops
+        assert j["path_to_95"] == pytest.approx(s["path_to_95"], rel=0.05)
+        assert j["path_length"] > 1.5 * j["path_to_95"]        # the jitter is all after 95 %
+    assert math.isnan(still[0]["path_to_95"]) and still[0]["coverage"] < 0.95
+
+
 def test_transfer_horizon_scales_with_crossings():
     from gpg_mujoco.studies import transfer
 

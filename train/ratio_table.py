@@ -1,6 +1,9 @@
 """Transfer records as the #30 table: per formation, N and method, coverage, time to 95 %
-coverage as a multiple of CAPT's on the same episode (mean and range over seeds), and contact
-onsets per robot. Reads one or more `gpg-mujoco transfer` output folders (their cells.jsonl).
+coverage as a multiple of CAPT's on the same episode (mean and range over seeds), the mean
+path per robot until 95 % coverage as a multiple of CAPT's (a planner slower than CAPT drives
+farther or waits: the two ratios tell which; '-' for records written before the evaluation
+kept `path_to_95`), and contact onsets per robot. Reads one or more
+`gpg-mujoco transfer` output folders (their cells.jsonl).
 
     python train/ratio_table.py results/transfer_matching_test [more folders] [--label m=name]
 """
@@ -38,13 +41,15 @@ def load(folders: list[str], labels: dict[str, str]) -> list[dict]:
 def table(rows: list[dict]) -> str:
     capt = {(r["formation"], r["n"], r["seed"]): r["time_to_95"] for r in rows
             if r["method"] == "capt"}
+    capt_path = {(r["formation"], r["n"], r["seed"]): r.get("path_to_95", math.nan)
+                 for r in rows if r["method"] == "capt"}
     groups: dict[tuple, list[dict]] = defaultdict(list)
     for r in rows:
         groups[(r["formation"], r["n"], r["method"])].append(r)
     lines = ["| formation | spacing | N | method | seeds | coverage mean (min) | "
-             "time to 95 % / CAPT, mean (range) | onsets / robot, mean (max) | "
-             "episodes with no onset |",
-             "|---|---|---|---|---|---|---|---|---|"]
+             "time to 95 % / CAPT, mean (range) | path to 95 % / CAPT | "
+             "onsets / robot, mean (max) | episodes with no onset |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
     for (f, n, m), rs in sorted(groups.items(), key=lambda kv: (kv[0][1], kv[0][0], kv[0][2])):
         if m == "capt":
             continue
@@ -52,6 +57,8 @@ def table(rows: list[dict]) -> str:
         ratios = [r["time_to_95"] / capt[(f, n, r["seed"])] for r in rs
                   if (f, n, r["seed"]) in capt and not math.isnan(r["time_to_95"])]
         missed = len(rs) - len(ratios)
+        paths = [r["path_to_95"] / capt_path[(f, n, r["seed"])] for r in rs
+                 if capt_path.get((f, n, r["seed"]), 0) > 0 and r.get("path_to_95", 0) > 0]
         onsets = [r["collisions"] / n for r in rs]
         ratio = "never" if not ratios else (
             f"{np.mean(ratios):.2f} ({min(ratios):.2f}-{max(ratios):.2f})"
@@ -59,6 +66,7 @@ def table(rows: list[dict]) -> str:
         clean = sum(r["collisions"] == 0 for r in rs)
         lines.append(f"| {f} | {'dense' if f in DENSE else 'default'} | {n} | {m} | {len(rs)} | "
                      f"{np.mean(cov):.3f} ({min(cov):.3f}) | {ratio} | "
+                     f"{f'{np.mean(paths):.2f}' if paths else '-'} | "
                      f"{np.mean(onsets):.3f} ({max(onsets):.3f}) | {clean}/{len(rs)} |")
     return "\n".join(lines)
 
