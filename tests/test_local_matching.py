@@ -379,3 +379,25 @@ def test_local_assignment_runs_the_shipped_claims_policy_rule():
                        / "metadata.json").read_text())["task_overrides"]
     assert {"cost": meta["claim_cost"], "hand_off": meta["claim_hand_off"],
             "rounds": meta.get("claim_rounds", 1)} == ASSIGNMENT_CLAIMS
+
+
+@pytest.mark.parametrize("cost", ["greedy", "squared"])
+def test_claims_are_the_same_in_any_number_of_threads(monkeypatch, cost):
+    # a block of 600 below a curve is three chunks of neighbourhoods: threads split them
+    from gpg_mujoco.sim import claims as module
+    from gpg_mujoco.studies.transfer import base_config, layout
+
+    cfg = base_config("curve", 600, None)
+    goals, starts = layout("curve", 600, 0, cfg)
+    monkeypatch.setattr(module, "CHUNK", 200)
+    kw = {"cost": cost, "hand_off": 0.5, "clearance": 2 * cfg.robot_radius, "rounds": 2}
+    runs = {}
+    for n in ("1", "3"):
+        monkeypatch.setenv("OMP_NUM_THREADS", n)
+        runs[n] = module.claims(starts, goals, cfg.goal_radius, 32, 32, **kw)
+    assert np.array_equal(runs["1"], runs["3"])
+    assert len(np.unique(runs["1"])) > 32     # more than one neighbourhood's worth of goals
+    for bad in ("0", "two"):
+        monkeypatch.setenv("OMP_NUM_THREADS", bad)
+        with pytest.raises(ValueError, match="OMP_NUM_THREADS must be an integer >= 1"):
+            module.claims(starts, goals, cfg.goal_radius, 32, 32, **kw)

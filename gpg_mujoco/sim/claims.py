@@ -29,6 +29,9 @@ goal, which lies on the mover's side, free.
 
 from __future__ import annotations
 
+import os
+from concurrent.futures import ThreadPoolExecutor
+
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
@@ -121,9 +124,10 @@ def _neighbours(robots: np.ndarray, kr: int) -> np.ndarray:
 def assign(robots: np.ndarray, goals: np.ndarray, gi: np.ndarray, ri: np.ndarray,
            unmatched: str, cost: str) -> np.ndarray:
     """Own robot's slot in gi (M,) under the assignment at `cost` of each neighbourhood: robots
-    ri (M, kr), itself first, against goals gi (M, k)."""
-    mine = np.empty(len(gi), dtype=np.int64)
-    for lo in range(0, len(gi), CHUNK):
+    ri (M, kr), itself first, against goals gi (M, k). Chunks of neighbourhoods run in
+    `threads()` threads (each neighbourhood is solved alone, so the result is the same)."""
+
+    def solve(lo: int) -> np.ndarray:
         gp, rp = goals[gi[lo:lo + CHUNK]], robots[ri[lo:lo + CHUNK]]  # (C, k, d), (C, kr, d)
         d2 = pairwise_sq(rp, gp)                                      # (C, kr, k)
         part = _greedy(np.sqrt(d2)) if cost == "greedy" else _least_squares(d2)
@@ -134,8 +138,26 @@ def assign(robots: np.ndarray, goals: np.ndarray, gi: np.ndarray, ri: np.ndarray
                 part[left] = np.argmax(((gp[left] - centre) ** 2).sum(-1), axis=1)
             else:
                 part[left] = 0
-        mine[lo:lo + CHUNK] = part
-    return mine
+        return part
+
+    chunks = range(0, len(gi), CHUNK)
+    n = min(threads(), len(chunks))
+    if n <= 1:
+        return np.concatenate([solve(lo) for lo in chunks]) if len(gi) else \
+            np.empty(0, dtype=np.int64)
+    with ThreadPoolExecutor(n) as pool:
+        return np.concatenate(list(pool.map(solve, chunks)))
+
+
+def threads() -> int:
+    """Threads for the neighbourhoods' assignments: OMP_NUM_THREADS, the usual knob for
+    numerical threads (1 when unset; Ray's workers set it to 1). SciPy's assignment releases
+    the GIL, so a single large swarm (N = 10,000, where the claims are most of a control
+    step) uses the cores a machine has; the claims do not depend on it."""
+    value = os.environ.get("OMP_NUM_THREADS", "1")
+    if not value.strip().isdigit() or int(value) < 1:
+        raise ValueError(f"OMP_NUM_THREADS must be an integer >= 1, got {value!r}")
+    return int(value)
 
 
 def settle_conflicts(positions: np.ndarray, goals: np.ndarray, out: np.ndarray,
