@@ -138,3 +138,16 @@ def test_a_scripted_method_runs_without_the_claims_only_the_policy_reads(method)
     for key in ("coverage", "time_to_goals", "time_to_95", "path_length", "steps",
                 "collisions"):
         assert record[key] == full[key]
+
+
+def test_capt_above_its_largest_n_is_left_out_aloud_and_alone_is_one_line(tmp_path, capsys):
+    out = tmp_path / "t"
+    assert cli.main(["transfer", "--formations", "grid", "--sizes", "6", "12", "--capt-max-n",
+                     "10", "--out", str(out), *ARGS]) == 0
+    rows = json.loads((out / "transfer.json").read_text())["rows"]
+    assert [(r["n_robots"], r["method"]) for r in rows] == [(6, "capt")]
+    assert "capt at N = 12 left out (above --capt-max-n 10)" in capsys.readouterr().err
+    assert cli.main(["transfer", "--formations", "grid", "--sizes", "12", "--capt-max-n", "10",
+                     "--out", str(tmp_path / "u"), *ARGS]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err[-1].endswith("nothing to run: capt at N = 12 is above --capt-max-n 10")

@@ -23,6 +23,7 @@ import argparse
 import dataclasses
 import json
 import math
+import sys
 import tomllib
 from pathlib import Path
 from typing import Any
@@ -246,6 +247,7 @@ def summarize_cell(formation: str, n: int, method: str, records: list[dict[str, 
 def run_study(policy_path: str | None, formations: list[str], sizes: list[int], seeds: int,
               methods: list[str], out: Path, progress: bool = True,
               backend: str = "inprocess", greedy_max_n: int = GREEDY_MAX_N,
+              capt_max_n: int = CAPT_MAX_N,
               crossings: float = CROSSINGS, vo: dict[str, Any] | None = None,
               first_seed: int = 0, own: OwnLayout | None = None) -> list[dict[str, Any]]:
     """One sweep cell per (formation, N, method, seed) episode, seeds first_seed, ... (the
@@ -281,9 +283,16 @@ def run_study(policy_path: str | None, formations: list[str], sizes: list[int], 
     at = [(f, n) for f in formations for n in sizes]
     if own is not None:
         at.append((own.name, own.n))
+    limits = {"capt": ("--capt-max-n", capt_max_n), "greedy": ("--greedy-max-n", greedy_max_n)}
     groups = [(f, n, m) for f, n in at for m in methods
-              if not (m == "capt" and n > CAPT_MAX_N)
-              and not (m == "greedy" and n > greedy_max_n)]
+              if not (m in limits and n > limits[m][1])]
+    skipped = sorted({(m, n) for f, n in at for m in methods if (f, n, m) not in groups})
+    if not groups:
+        raise ValueError("nothing to run: " + "; ".join(
+            f"{m} at N = {n} is above {limits[m][0]} {limits[m][1]}" for m, n in skipped))
+    for m, n in skipped:
+        print(f"transfer: {m} at N = {n} left out (above {limits[m][0]} {limits[m][1]})",
+              file=sys.stderr)
     if vo:
         if not set(methods) & set(VO_METHODS):
             raise ValueError(f"vo options {sorted(vo)} need a method among {VO_METHODS}")
@@ -399,6 +408,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "pip install .[ray])")
     p.add_argument("--greedy-max-n", type=int_at_least(0), default=GREEDY_MAX_N,
                    help="largest N the (O(N^2) per step) greedy heuristic is run at")
+    p.add_argument("--capt-max-n", type=int_at_least(0), default=CAPT_MAX_N,
+                   help="largest N CAPT is run at (one N x N assignment per episode)")
     p.add_argument("--crossings", type=number_above(0), default=CROSSINGS,
                    help="episode horizon: times the whole layout could be crossed at top "
                         "speed (+ 10 s)")
@@ -435,7 +446,7 @@ def run(args: argparse.Namespace) -> int:
     run_study(args.policy if uses_policy else None, formations, args.sizes, args.seeds,
               args.methods, Path(args.out), progress=not args.no_progress,
               backend="ray" if args.ray else "inprocess", greedy_max_n=args.greedy_max_n,
-              crossings=args.crossings, vo=parse_options(args.vo),
+              capt_max_n=args.capt_max_n, crossings=args.crossings, vo=parse_options(args.vo),
               first_seed=TRANSFER_FIRST_SEED[args.split], own=own)
     print(Path(args.out, "transfer.md").read_text())
     return 0
