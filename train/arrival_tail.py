@@ -7,10 +7,11 @@ Runs one `gpg-mujoco transfer` episode per formation and method (same layout, ho
 sensing; the first test seed unless `--seed`) and, per robot, takes the goal it ends on, its
 arrival (the first control step after which it stays within goal_radius of that goal), the
 straight line from its start to that goal and the path it drove until it arrived. For the
-last 5 % to arrive it prints the mean arrival, straight line, path and wait (arrival less the
-path driven at top speed), and the longest straight trip of the whole swarm: a planner whose
-robots end on goals far from their starts (a long trip) is slow even when no robot waits,
-and one whose robots wait is slow even when each trip is short. Writes DIR/tail.json and
+robots that arrive between 90 and 95 % of the swarm (those whose arrivals set the time to
+95 %) it prints the mean arrival, straight line, path and wait (arrival less the path driven
+at top speed), and the longest straight trip of the whole swarm: a planner whose robots end
+on goals far from their starts (a long trip) is slow even when no robot waits, and one whose
+robots wait is slow even when each trip is short. Writes DIR/tail.json and
 DIR/arrivals.png (arrival against straight trip, per robot, per formation; the line is the
 trip at top speed).
 """
@@ -34,7 +35,7 @@ from gpg_mujoco.protocol import TRANSFER_FIRST_SEED  # noqa: E402
 from gpg_mujoco.sim.world import DiskWorld  # noqa: E402
 from gpg_mujoco.studies import transfer  # noqa: E402
 
-TAIL = 0.05  # the share of robots that arrive last
+BAND = (0.90, 0.95)  # the robots whose arrivals set the time to 95 %, by arrival rank
 
 
 def arrivals(method: str, policy: torch.nn.Module, formation: str, n: int, seed: int,
@@ -76,11 +77,13 @@ def arrivals(method: str, policy: torch.nn.Module, formation: str, n: int, seed:
 
 def summary(run: dict) -> dict:
     arrive, straight, path = (np.array(run[k]) for k in ("arrival", "straight", "path"))
-    late = np.argsort(arrive, kind="stable")[-max(1, round(TAIL * len(arrive))):]
-    return {"time_to_95": run["time_to_95"], "tail_arrival": float(arrive[late].mean()),
-            "tail_straight": float(straight[late].mean()),
-            "tail_path": float(path[late].mean()),
-            "tail_wait": float((arrive[late] - path[late] / run["max_speed"]).mean()),
+    order = np.argsort(arrive, kind="stable")
+    lo, hi = (int(round(b * len(arrive))) for b in BAND)
+    late = order[lo:max(hi, lo + 1)]
+    return {"time_to_95": run["time_to_95"], "band_arrival": float(arrive[late].mean()),
+            "band_straight": float(straight[late].mean()),
+            "band_path": float(path[late].mean()),
+            "band_wait": float((arrive[late] - path[late] / run["max_speed"]).mean()),
             "longest_straight": float(straight.max())}
 
 
@@ -100,16 +103,17 @@ def main(argv: list[str] | None = None) -> int:
     policy, meta = transfer._policy(transfer._resolve(args.policy))
     runs = [arrivals(m, policy, f, args.n, args.seed, meta)
             for f in args.formations for m in args.methods]
-    print(f"last {TAIL:.0%} to arrive: mean arrival, straight trip, path, wait; the swarm's "
-          f"longest straight trip (N = {args.n}, seed {args.seed})")
+    print(f"robots arriving {BAND[0]:.0%}-{BAND[1]:.0%} of the way through the swarm: mean "
+          f"arrival, straight trip, path, wait; the swarm's longest straight trip "
+          f"(N = {args.n}, seed {args.seed})")
     print(f"{'formation':>14} {'method':>6} {'T95 s':>6} {'arrive s':>8} {'trip m':>7} "
           f"{'path m':>7} {'wait s':>7} {'longest m':>9}")
     for run in runs:
         s = summary(run)
         run["summary"] = s
         print(f"{run['formation']:>14} {run['method']:>6} {s['time_to_95']:6.1f} "
-              f"{s['tail_arrival']:8.1f} {s['tail_straight']:7.1f} {s['tail_path']:7.1f} "
-              f"{s['tail_wait']:7.1f} {s['longest_straight']:9.1f}")
+              f"{s['band_arrival']:8.1f} {s['band_straight']:7.1f} {s['band_path']:7.1f} "
+              f"{s['band_wait']:7.1f} {s['longest_straight']:9.1f}")
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "tail.json").write_text(json.dumps({"policy": args.policy, "runs": runs}))
     fig, axes = plt.subplots(1, len(args.formations), figsize=(4 * len(args.formations), 3.6),
