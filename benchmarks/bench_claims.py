@@ -4,12 +4,14 @@ The claims run inside the observation at every control step, and they cost most 
 robot is seated yet: every robot solves its neighbourhood. So each row times one call on the
 transfer study's first step (its start block below the goals, `studies.transfer.layout`,
 validation seed 0) under each claim rule, the rules side by side in one run (the machine is
-shared: compare within a row, not across runs). One thread; best of `--repeats`. It also
-counts the distinct goals claimed in that call: robots whose neighbourhoods disagree claim
-the same goal, which is what the exchanges of claims (`rounds`) remove.
+shared: compare within a row, not across runs). Best of `--repeats`. It also counts the
+distinct goals claimed in that call: robots whose neighbourhoods disagree claim the same goal,
+which is what the exchanges of claims (`rounds`) remove. `--threads 1 2`: each row once per
+thread count of the claims' assignments (`sim.claims.threads`, read from OMP_NUM_THREADS at
+every call), side by side; the claims are the same in every one.
 
     python benchmarks/bench_claims.py [--ns 100 1000 10000] [--formations random curve]
-        [--repeats 3] [--json results/bench_claims.json]
+        [--threads 1] [--repeats 3] [--json results/bench_claims.json]
 
 (N = 10,000 runs once: one call there takes seconds.)
 """
@@ -42,11 +44,13 @@ RULES = {  # name: (cost, hand_off in m, rounds)
 }
 
 
-def time_rules(formation: str, n: int, repeats: int) -> dict[str, dict[str, float]]:
-    """Per rule: seconds per claims call on the first step of one transfer episode, and the
-    number of distinct goals claimed."""
+def time_rules(formation: str, n: int, repeats: int, threads: int
+               ) -> dict[str, dict[str, float]]:
+    """Per rule: seconds per claims call on the first step of one transfer episode in
+    `threads` threads, and the number of distinct goals claimed."""
     config = base_config(formation, n, None)
     goals, starts = layout(formation, n, 0, config)
+    os.environ["OMP_NUM_THREADS"] = str(threads)   # what sim.claims.threads() reads
     row = {}
     for name, (cost, hand_off, rounds) in RULES.items():
         best = np.inf
@@ -65,27 +69,32 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--formations", nargs="+", default=["random", "curve"],
                    choices=sorted(FORMATIONS))
     p.add_argument("--repeats", type=int, default=3)
+    p.add_argument("--threads", type=int, nargs="+", default=[1])
     p.add_argument("--json", default="results/bench_claims.json")
     args = p.parse_args(argv)
     if args.repeats < 1:
         p.error(f"--repeats must be >= 1, got {args.repeats}")
     if min(args.ns) < 2:
         p.error(f"--ns must be >= 2 robots, got {min(args.ns)}")
+    if min(args.threads) < 1:
+        p.error(f"--threads must be >= 1, got {min(args.threads)}")
     rows = []
     print("seconds per call / distinct goals claimed")
-    print(f"{'formation':>14s} {'N':>6s} " + " ".join(f"{r:>21s}" for r in RULES))
+    print(f"{'formation':>14s} {'N':>6s} {'threads':>7s} "
+          + " ".join(f"{r:>21s}" for r in RULES))
     for formation in args.formations:
         for n in args.ns:
-            row = time_rules(formation, n, 1 if n >= 10000 else args.repeats)
-            rows.append({"formation": formation, "n_robots": n, **row})
-            print(f"{formation:>14s} {n:6d} " + " ".join(
-                f"{row[r]['seconds']:12.3e} / {row[r]['distinct_goals']:6d}" for r in RULES),
-                flush=True)
+            for threads in args.threads:
+                row = time_rules(formation, n, 1 if n >= 10000 else args.repeats, threads)
+                rows.append({"formation": formation, "n_robots": n, "threads": threads, **row})
+                print(f"{formation:>14s} {n:6d} {threads:7d} " + " ".join(
+                    f"{row[r]['seconds']:12.3e} / {row[r]['distinct_goals']:6d}"
+                    for r in RULES), flush=True)
     path = Path(args.json)
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps({
         "rows": rows, "goal_claims": K, "rules": {k: list(v) for k, v in RULES.items()},
-        "threads": 1, "machine": platform.machine(), "python": platform.python_version(),
+        "cpus": os.cpu_count(), "machine": platform.machine(), "python": platform.python_version(),
         "code_version": code_version()}, indent=1))
     print(f"wrote {path}")
     return 0
