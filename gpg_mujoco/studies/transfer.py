@@ -74,7 +74,9 @@ SIZES = (10, 30, 100, 300, 1000)
 # Your own layout's physics: the block formations' (all formation tasks share the dynamics;
 # sensing comes from the policy either way).
 OWN_TASK = "block_to_grid"
-CAPT_MAX_N = 1000   # the squared-distance assignment stays under a second up to here
+# The squared-distance assignment stays under a second up to here; at N = 10,000 it took
+# under a minute on random goals and did not finish in 15 min from the mixed clusters' block.
+CAPT_MAX_N = 1000
 # The greedy heuristic re-solves an O(N^2) matching every control step: ~0.45 s a step at
 # N = 1000, i.e. over an hour for one circle episode, so by default it stops at 300.
 GREEDY_MAX_N = 300
