@@ -44,7 +44,7 @@ bench: $(STAMP)
 	$(BIN)/python benchmarks/bench_step.py
 	$(BIN)/python benchmarks/bench_vo.py
 	$(BIN)/python benchmarks/bench_training.py
-	$(BIN)/python benchmarks/bench_claims.py --ns 100 1000
+	$(BIN)/python benchmarks/bench_claims.py --ns 100 1000 --threads 1 2
 
 clean:
 	rm -rf $(VENV) .pytest_cache .ruff_cache
