@@ -41,9 +41,7 @@ BAND = (0.90, 0.95)  # the robots whose arrivals set the time to 95 %, by arriva
 def arrivals(method: str, policy: torch.nn.Module, formation: str, n: int, seed: int,
              meta: dict) -> dict:
     """One episode of `method`: per robot arrival (s), straight trip and path to arrival (m)."""
-    base = transfer.base_config(formation, n, meta)
-    if method not in transfer.POLICY_METHODS:
-        base = base.replace(**transfer.CLAIMS_OFF)
+    base = transfer.config_for(method, transfer.base_config(formation, n, meta))
     goals, starts = transfer.layout(formation, n, seed, base)
     cfg = base.replace(episode_steps=transfer.episode_steps(goals, starts, base,
                                                              transfer.CROSSINGS))

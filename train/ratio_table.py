@@ -39,10 +39,7 @@ def load(folders: list[str], labels: dict[str, str]) -> list[dict]:
 
 
 def table(rows: list[dict]) -> str:
-    capt = {(r["formation"], r["n"], r["seed"]): r["time_to_95"] for r in rows
-            if r["method"] == "capt"}
-    capt_path = {(r["formation"], r["n"], r["seed"]): r.get("path_to_95", math.nan)
-                 for r in rows if r["method"] == "capt"}
+    capt = {(r["formation"], r["n"], r["seed"]): r for r in rows if r["method"] == "capt"}
     groups: dict[tuple, list[dict]] = defaultdict(list)
     for r in rows:
         groups[(r["formation"], r["n"], r["method"])].append(r)
@@ -54,11 +51,12 @@ def table(rows: list[dict]) -> str:
         if m == "capt":
             continue
         cov = [r["coverage"] for r in rs]
-        ratios = [r["time_to_95"] / capt[(f, n, r["seed"])] for r in rs
+        ratios = [r["time_to_95"] / capt[(f, n, r["seed"])]["time_to_95"] for r in rs
                   if (f, n, r["seed"]) in capt and not math.isnan(r["time_to_95"])]
         missed = len(rs) - len(ratios)
-        paths = [r["path_to_95"] / capt_path[(f, n, r["seed"])] for r in rs
-                 if capt_path.get((f, n, r["seed"]), 0) > 0 and r.get("path_to_95", 0) > 0]
+        paths = [r["path_to_95"] / capt[(f, n, r["seed"])]["path_to_95"] for r in rs
+                 if capt.get((f, n, r["seed"]), {}).get("path_to_95", 0) > 0
+                 and r.get("path_to_95", 0) > 0]
         onsets = [r["collisions"] / n for r in rs]
         ratio = "never" if not ratios else (
             f"{np.mean(ratios):.2f} ({min(ratios):.2f}-{max(ratios):.2f})"

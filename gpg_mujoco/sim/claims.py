@@ -143,10 +143,11 @@ def assign(robots: np.ndarray, goals: np.ndarray, gi: np.ndarray, ri: np.ndarray
     chunks = range(0, len(gi), CHUNK)
     n = min(threads(), len(chunks))
     if n <= 1:
-        return np.concatenate([solve(lo) for lo in chunks]) if len(gi) else \
-            np.empty(0, dtype=np.int64)
-    with ThreadPoolExecutor(n) as pool:
-        return np.concatenate(list(pool.map(solve, chunks)))
+        parts = [solve(lo) for lo in chunks]
+    else:
+        with ThreadPoolExecutor(n) as pool:
+            parts = list(pool.map(solve, chunks))
+    return np.concatenate([np.empty(0, dtype=np.int64), *parts])
 
 
 def threads() -> int:
@@ -181,9 +182,9 @@ def settle_conflicts(positions: np.ndarray, goals: np.ndarray, out: np.ndarray,
     order = np.empty(len(movers), dtype=np.int64)
     order[rank] = np.arange(len(movers))
     lose = np.empty(len(movers), dtype=bool)
-    for lo in range(0, len(movers), CHUNK):       # (C, kr^2) at a time: two hops, self first
+    for lo in range(0, len(movers), CHUNK):
         own = slice(lo, lo + CHUNK)
-        hop = ri[ri[own]].reshape(len(ri[own]), -1)
+        hop = _two_hops(ri, np.arange(len(movers))[own])
         lose[own] = ((mine[hop] == mine[own, None]) & (order[hop] < order[own, None])).any(1)
     if not lose.any():
         return False
@@ -194,7 +195,7 @@ def settle_conflicts(positions: np.ndarray, goals: np.ndarray, out: np.ndarray,
     barred = np.empty(ci.shape, dtype=bool)
     for lo in range(0, len(losers), CHUNK):
         own = slice(lo, lo + CHUNK)
-        hop = ri[ri[losers[own]]].reshape(len(losers[own]), -1)
+        hop = _two_hops(ri, losers[own])
         kept = np.where(lose[hop], -1, mine[hop])                # claims kept within two hops
         barred[own] = _member(ci[own], kept, len(goals))
     n_open = q - barred.sum(axis=1)
@@ -208,6 +209,12 @@ def settle_conflicts(positions: np.ndarray, goals: np.ndarray, out: np.ndarray,
                   unmatched, cost)
     out[movers[losers]] = gi[np.arange(len(losers)), slot]
     return True
+
+
+def _two_hops(ri: np.ndarray, rows: np.ndarray) -> np.ndarray:
+    """The movers within two hops of each of `rows` (R, kr^2): its neighbours ri and theirs,
+    itself first. Built a chunk of rows at a time by the callers (kr^2 = 1089 per row)."""
+    return ri[ri[rows]].reshape(len(rows), -1)
 
 
 def _greedy(d: np.ndarray) -> np.ndarray:

@@ -192,6 +192,12 @@ def own_config(own: OwnLayout, meta: dict[str, Any] | None, crossings: float
     return own.fit(task_config("disks", OWN_TASK, **overrides), crossings=crossings)
 
 
+def config_for(method: str, config: WorldConfig) -> WorldConfig:
+    """`config` as `method` runs it: with the policy's goal claims only where the policy reads
+    them (`CLAIMS_OFF`)."""
+    return config if method in POLICY_METHODS else config.replace(**CLAIMS_OFF)
+
+
 def transfer_cell(cell: dict[str, Any]) -> dict[str, Any]:
     """One episode: `cell` = formation, n_robots, method, seed (+ policy path)."""
     formation, n, method, seed = (cell["formation"], cell["n_robots"], cell["method"],
@@ -209,8 +215,7 @@ def transfer_cell(cell: dict[str, Any]) -> dict[str, Any]:
         cfg = base.replace(episode_steps=episode_steps(goals, starts, base, crossings))
         # Coverage after 2 crossings: the horizon of earlier versions of this study.
         short = episode_steps(goals, starts, base, min(2.0, crossings))
-    if method not in POLICY_METHODS:
-        cfg = cfg.replace(**CLAIMS_OFF)
+    cfg = config_for(method, cfg)
     controller = make_controller(method, policy if method in POLICY_METHODS else None,
                                  vo=cell.get("vo"))
     every = max(1, round(TRACE_SECONDS / cfg.control_timestep))
