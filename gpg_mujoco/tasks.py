@@ -11,7 +11,7 @@ from pathlib import Path
 from typing import Any
 
 from gpg_mujoco.resources import packaged_tasks_dir
-from gpg_mujoco.sim.config import ConfigError, WorldConfig, load_toml
+from gpg_mujoco.sim.config import CLAIM_FIELDS, ConfigError, WorldConfig, load_toml
 
 _NON_WORLD_KEYS = ("tags", "description")
 
@@ -55,8 +55,7 @@ def task_config(domain: str, task: str, *, config_type: Any = WorldConfig,
 
 
 SENSING_FIELDS = ("sense_robots", "sense_goals", "sense_obstacles", "degree", "sense_range",
-                  "sense_clip", "sense_free_goals", "sense_robot_velocities", "goal_claims",
-                  "claim_cost", "claim_hand_off", "claim_rounds")
+                  "sense_clip", "sense_free_goals", "sense_robot_velocities", *CLAIM_FIELDS)
 
 
 def any_task_config(task: str, **overrides: Any) -> Any:

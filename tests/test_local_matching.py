@@ -204,6 +204,44 @@ def test_squared_cost_with_the_whole_swarm_in_view_is_the_optimal_assignment():
     np.testing.assert_array_equal(mine[rows], cols)
 
 
+def test_a_robot_passing_through_a_goal_at_speed_does_not_keep_it():
+    # the front robot of a file crosses the near goal on its way: being on it seats it there
+    # and sends the back robot past it to the far goal; with seat_speed only a robot that has
+    # stopped keeps its goal, and the squared cost sends the front robot on, as CAPT would
+    from gpg_mujoco.sim.claims import claims
+
+    pos = np.array([[0.0, 0.0], [0.0, -1.0]])
+    goals = np.array([[0.0, 0.05], [0.0, 1.0]])
+    kw = {"cost": "squared"}
+    fast, slow = np.array([1.0, 1.0]), np.array([0.1, 1.0])
+    assert claims(pos, goals, 0.15, 2, 1, **kw).tolist() == [0, 1]
+    assert claims(pos, goals, 0.15, 2, 1, speeds=fast, seat_speed=0.5, **kw).tolist() == [1, 0]
+    assert claims(pos, goals, 0.15, 2, 1, speeds=slow, seat_speed=0.5, **kw).tolist() == [0, 1]
+
+
+def test_seat_speed_reaches_the_observation_from_the_robots_velocities():
+    # the same file in a world: the observation's first goal slot is the claim, which reads
+    # the robots' speeds there; the scripted rule with the same seat_speed agrees
+    pos = np.array([[0.0, 0.0], [0.0, -1.0]])
+    goals = np.array([[0.0, 0.05], [0.0, 1.0]])
+    kw = {"n_robots": 2, "sense_goals": 2, "sense_robots": 1, "degree": 1,
+          "sense_free_goals": True, "dynamics": "single_integrator", "goal_claims": 2,
+          "claim_cost": "squared", "claim_seat_speed": 0.5}
+    for speed, first in ((1.0, 1), (0.0, 0)):
+        world = DiskWorld(WorldConfig(**kw), batch_size=1, goals=goals, starts=pos)
+        world.reset()
+        world._qvel[0] = [[0.0, speed], [0.0, 1.0]]
+        world.reset_contacts()
+        obs = world.observation
+        np.testing.assert_allclose(obs["goals"][0, 0, 0], goals[first] - pos[0], atol=1e-12)
+        target = local_matching_targets(world, 2, 1, cost="squared", seat_speed=0.5)[0]
+        np.testing.assert_allclose(target[0], goals[first])
+    with pytest.raises(ValueError, match="velocities"):
+        from gpg_mujoco.sim.observation import neighbourhoods
+
+        neighbourhoods(WorldConfig(**kw), pos[None], goals[None], np.zeros((1, 0, 2)))
+
+
 def ringed_goal() -> tuple[np.ndarray, np.ndarray]:
     """Seven goals of a hexagonal cluster (0.3 m apart), six ring robots seated on them and
     one robot outside, beyond ring goal 1; the centre goal 0 is free."""
@@ -282,7 +320,11 @@ def test_squared_cost_left_over_robot_takes_the_unmatched_rule(unmatched, left_o
                                       ({"claim_rounds": 0}, "claim_rounds"),
                                       ({"claim_rounds": 9}, "claim_rounds"),
                                       ({"claim_rounds": 1.5}, "claim_rounds"),
-                                      ({"goal_claims": 0, "claim_rounds": 2}, "goal_claims")])
+                                      ({"goal_claims": 0, "claim_rounds": 2}, "goal_claims"),
+                                      ({"claim_seat_speed": -0.5}, "claim_seat_speed"),
+                                      ({"claim_seat_speed": float("inf")}, "claim_seat_speed"),
+                                      ({"goal_claims": 0, "claim_seat_speed": 0.5},
+                                       "goal_claims")])
 def test_claim_options_bad_values_name_the_parameter(kw, name):
     from gpg_mujoco.sim.config import ConfigError
 
@@ -294,7 +336,9 @@ def test_claim_options_bad_values_name_the_parameter(kw, name):
 @pytest.mark.parametrize("kwargs, name", [({"cost": "optimal"}, "cost"),
                                           ({"hand_off": -1.0}, "hand_off"),
                                           ({"hand_off": 0.5, "clearance": 0.0}, "clearance"),
-                                          ({"rounds": 0}, "rounds")])
+                                          ({"rounds": 0}, "rounds"),
+                                          ({"seat_speed": -1.0}, "seat_speed"),
+                                          ({"seat_speed": 0.5}, "speeds")])
 def test_claims_bad_arguments_name_the_parameter(kwargs, name):
     from gpg_mujoco.sim.claims import claims
 
@@ -378,7 +422,8 @@ def test_local_assignment_runs_the_shipped_claims_policy_rule():
     meta = json.loads((shipped_policy("transfer_free_goals_claims").parent
                        / "metadata.json").read_text())["task_overrides"]
     assert {"cost": meta["claim_cost"], "hand_off": meta["claim_hand_off"],
-            "rounds": meta.get("claim_rounds", 1)} == ASSIGNMENT_CLAIMS
+            "rounds": meta.get("claim_rounds", 1),
+            "seat_speed": meta.get("claim_seat_speed", 0.0)} == ASSIGNMENT_CLAIMS
 
 
 @pytest.mark.parametrize("cost", ["greedy", "squared"])

@@ -140,17 +140,21 @@ def local_greedy_controller(world: DiskWorld, tau: float = 0.15, robot_margin: f
 
 def local_matching_targets(world: DiskWorld, sense_goals: int = 32, sense_robots: int = 32,
                            unmatched: str = "far", cost: str = "greedy",
-                           hand_off: float = 0.0, rounds: int = 1) -> np.ndarray:
+                           hand_off: float = 0.0, rounds: int = 1,
+                           seat_speed: float = 0.0) -> np.ndarray:
     """Each robot's goal under an assignment of its own neighbourhood (B, N, d): its
     `sense_goals` nearest free goals and `sense_robots` nearest robots not on a goal, at
-    `cost`, with `hand_off` and `rounds` (`claims.claims`; a robot on a goal keeps it unless
-    handed on). A robot with no free goal left stays put."""
+    `cost`, with `hand_off`, `rounds` and `seat_speed` (`claims.claims`; a robot on a goal
+    keeps it unless handed on or, with `seat_speed`, passing through). A robot with no free
+    goal left stays put."""
     out = world.positions.copy()
     cfg = world.config
+    speeds = np.linalg.norm(world.velocities, axis=-1)
     for b in range(world.batch_size):
         mine = claims(world.positions[b], world.goals[b], cfg.goal_radius, sense_goals,
                       sense_robots, unmatched, cost=cost, hand_off=hand_off,
-                      clearance=2 * cfg.robot_radius, rounds=rounds)
+                      clearance=2 * cfg.robot_radius, rounds=rounds, speeds=speeds[b],
+                      seat_speed=seat_speed)
         out[b, mine >= 0] = world.goals[b, mine[mine >= 0]]
     return out
 
@@ -160,15 +164,16 @@ def local_matching_controller(world: DiskWorld, sense_goals: int = 32, sense_rob
                               robot_margin: float = 0.12, obstacle_margin: float = 0.3,
                               safety: bool = True, robot_push: float = 0.0,
                               obstacle_push: float = 0.0, cost: str = "greedy",
-                              hand_off: float = 0.0, rounds: int = 1) -> np.ndarray:
+                              hand_off: float = 0.0, rounds: int = 1,
+                              seat_speed: float = 0.0) -> np.ndarray:
     """Decentralised reference: full speed to the goal of an assignment of the robot's own
     neighbourhood (`local_matching_targets`), with `local_greedy_controller`'s safety
     rules. Memoryless, so also a DAgger expert: the goal it heads for is the first goal slot
     of a policy that senses `goal_claims = sense_goals = sense_robots` with the same
-    `claim_cost`, `claim_hand_off` and `claim_rounds`."""
+    `claim_cost`, `claim_hand_off`, `claim_rounds` and `claim_seat_speed`."""
     cfg = world.config
     target = local_matching_targets(world, sense_goals, sense_robots, unmatched, cost, hand_off,
-                                    rounds)
+                                    rounds, seat_speed)
     v = _goal_seeking(target - world.positions, cfg.max_speed, tau)
     if safety:
         v = avoid_obstacles(world, v, margin=obstacle_margin, push=obstacle_push)
@@ -178,7 +183,7 @@ def local_matching_controller(world: DiskWorld, sense_goals: int = 32, sense_rob
 
 # `local_assignment`: the claims of the shipped claims policy (squared cost, hand-off, one
 # exchange of claims between neighbours).
-ASSIGNMENT_CLAIMS = {"cost": "squared", "hand_off": 0.5, "rounds": 2}
+ASSIGNMENT_CLAIMS = {"cost": "squared", "hand_off": 0.5, "rounds": 2, "seat_speed": 0.0}
 
 
 def local_assignment_controller(world: DiskWorld, **kwargs: Any) -> np.ndarray:

@@ -765,5 +765,6 @@ class QuadrotorWorld:
         """Observation of the state `latency` control steps ago (the oldest buffered one)."""
         pos, vel = self._history[0]
         wc = self.world_config
-        nb = neighbourhoods(wc, pos, self.goals, self._no_obstacles, self._goal_trees)
+        nb = neighbourhoods(wc, pos, self.goals, self._no_obstacles, self._goal_trees,
+                            velocities=vel)
         return observe(wc, pos, vel, self.goals, self._no_obstacles, nb)

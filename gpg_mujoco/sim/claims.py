@@ -21,6 +21,13 @@ their neighbourhoods again among themselves, without the goals their neighbours 
 round is one exchange of claims with the movers two hops away in the graph of each mover's
 `sense_robots` nearest movers.
 
+A robot within goal_radius of a goal sits on it and keeps it. `seat_speed` > 0 asks more: a
+robot keeps its goal only while it is slower than that. Under CAPT's cost the front of a crowd
+is sent deepest, so its robots drive through goals on their way; where being on a goal is
+enough, each such robot is seated on the first goal it crosses, and the far goals are left to
+the back of the crowd (the grid's robots drove 1.3x CAPT's trips). A robot passing at speed is
+a mover like any other; one that has stopped on its goal keeps it.
+
 And one repair, `hand_off`: a goal ringed by seated robots (the middle of a tight cluster) can
 no longer be reached. The seated robot that stands first on a mover's straight line to its
 claim, when it is within `hand_off` metres of that claim, moves into it and leaves its own
@@ -51,10 +58,12 @@ CHUNK = 256
 def claims(positions: np.ndarray, goals: np.ndarray, goal_radius: float, sense_goals: int,
            sense_robots: int, unmatched: str = "far",
            occupancy: tuple[np.ndarray, np.ndarray] | None = None, cost: str = "greedy",
-           hand_off: float = 0.0, clearance: float = 0.0, rounds: int = 1) -> np.ndarray:
+           hand_off: float = 0.0, clearance: float = 0.0, rounds: int = 1,
+           speeds: np.ndarray | None = None, seat_speed: float = 0.0) -> np.ndarray:
     """Index (N,) of the goal each robot of one episode claims; -1 where no goal is free.
 
-    A robot within goal_radius of a goal keeps it (unless `hand_off` moves it on). Every other
+    A robot within goal_radius of a goal keeps it (unless `hand_off` moves it on), and with
+    `seat_speed` > 0 only while its speed (`speeds`, (N,) m/s) is below it. Every other
     robot assigns itself and its `sense_robots` nearest robots not on a goal to its
     `sense_goals` nearest free goals, at `cost`. Left without a goal (more robots than free
     goals around it), it takes the sensed free goal farthest from those robots' centre
@@ -76,7 +85,12 @@ def claims(positions: np.ndarray, goals: np.ndarray, goal_radius: float, sense_g
         raise ValueError(f"hand_off must be a distance >= 0 (0: off), got {hand_off!r}")
     if hand_off and not (is_finite_number(clearance) and clearance > 0):
         raise ValueError(f"hand_off needs clearance > 0 (2 robot radii), got {clearance!r}")
+    if not (is_finite_number(seat_speed) and seat_speed >= 0):
+        raise ValueError(f"seat_speed must be a speed >= 0 m/s (0: off), got {seat_speed!r}")
     n = len(positions)
+    if seat_speed and (speeds is None or np.shape(speeds) != (n,)):
+        raise ValueError(f"seat_speed needs speeds, one per robot ({n},), got "
+                         f"{None if speeds is None else np.shape(speeds)}")
     out = np.full(n, -1, dtype=np.int64)
     if not n or not len(goals):
         return out
@@ -86,6 +100,8 @@ def claims(positions: np.ndarray, goals: np.ndarray, goal_radius: float, sense_g
     else:
         nearest, occupant = occupancy
     taken = nearest <= goal_radius
+    if seat_speed:
+        taken[taken] = speeds[occupant[taken]] < seat_speed
     seated = np.zeros(n, dtype=bool)
     seated[occupant[taken]] = True
     out[occupant[taken]] = np.flatnonzero(taken)

@@ -324,7 +324,8 @@ def free_goal_knn(goals: np.ndarray, nearest: np.ndarray, occupant: np.ndarray,
 
 def neighbourhoods(config: WorldConfig, positions: np.ndarray, goals: np.ndarray,
                    obstacles: np.ndarray, goal_trees: list[PointIndex] | None = None,
-                   pool: Executor | None = None, parts: int = 1) -> Neighbourhoods:
+                   pool: Executor | None = None, parts: int = 1,
+                   velocities: np.ndarray | None = None) -> Neighbourhoods:
     """kNN of robots/goals/obstacles, goal coverage distances and contacts, batched.
 
     `goal_trees` (one PointIndex per episode) may be passed for large episodes: goals do not
@@ -333,9 +334,14 @@ def neighbourhoods(config: WorldConfig, positions: np.ndarray, goals: np.ndarray
     Large episodes compute only what the step needs: `goal_nearest_robot` is exact within
     `goal_radius` (coverage and occupancy) and, unless the reward is the shaped one (which
     needs every distance), inf beyond it. `pool` / `parts`: split the large episodes' queries
-    over a thread pool (see `PointIndex`); the answers are the same.
+    over a thread pool (see `PointIndex`); the answers are the same. `velocities` (B,N,d):
+    what `claim_seat_speed` reads (a robot passing through a goal does not keep it).
     """
     b, n = positions.shape[:2]
+    if config.goal_claims and config.claim_seat_speed and velocities is None:
+        raise ValueError("claim_seat_speed > 0 reads the robots' speeds: pass velocities")
+    speeds = (np.linalg.norm(velocities, axis=-1) if config.goal_claims
+              and config.claim_seat_speed else None)
     k_rob = max(config.sense_robots, config.degree)
     if n <= DENSE_MAX:
         rr = pairwise_sq(positions, positions)
@@ -351,7 +357,7 @@ def neighbourhoods(config: WorldConfig, positions: np.ndarray, goals: np.ndarray
         if config.goal_claims and config.sense_goals:
             for e in range(b):
                 claim_first(g_idx[e], g_dist[e], positions[e], goals[e], config,
-                            (nearest[e], occupant[e]))
+                            (nearest[e], occupant[e]), None if speeds is None else speeds[e])
     else:
         r_idx = np.empty((b, n, k_rob), dtype=np.int64)
         r_dist = np.empty((b, n, k_rob))
@@ -370,7 +376,7 @@ def neighbourhoods(config: WorldConfig, positions: np.ndarray, goals: np.ndarray
                                                     config.goal_radius, pool, parts)
                 if config.goal_claims and config.sense_goals:
                     claim_first(g_idx[e], g_dist[e], positions[e], goals[e], config,
-                                (nearest[e], occupant))
+                                (nearest[e], occupant), None if speeds is None else speeds[e])
             else:
                 goal_tree = PointIndex(goals[e]) if goal_trees is None else goal_trees[e]
                 g_idx[e], g_dist[e] = goal_tree.query(positions[e], config.sense_goals)
@@ -384,17 +390,19 @@ def neighbourhoods(config: WorldConfig, positions: np.ndarray, goals: np.ndarray
 
 
 def claim_first(idx: np.ndarray, dist: np.ndarray, positions: np.ndarray, goals: np.ndarray,
-                config: WorldConfig, occupancy: tuple[np.ndarray, np.ndarray]) -> None:
+                config: WorldConfig, occupancy: tuple[np.ndarray, np.ndarray],
+                speeds: np.ndarray | None = None) -> None:
     """`goal_claims`: put each robot's claimed goal (`claims.claims`) in its first goal slot,
     in place on one episode's (N, M) slots; the others keep their order by distance (the
     last drops out when the claim was not among them). `occupancy`: each goal's nearest-robot
-    distance and index, as the neighbourhood search found them."""
+    distance and index, as the neighbourhood search found them; `speeds` (N,): the robots'
+    speeds, for `claim_seat_speed`."""
     from gpg_mujoco.sim.claims import claims
 
     mine = claims(positions, goals, config.goal_radius, config.goal_claims,
                   config.goal_claims, occupancy=occupancy, cost=config.claim_cost,
                   hand_off=config.claim_hand_off, clearance=2 * config.robot_radius,
-                  rounds=config.claim_rounds)
+                  rounds=config.claim_rounds, speeds=speeds, seat_speed=config.claim_seat_speed)
     rows = np.flatnonzero((mine >= 0) & (idx[:, 0] != mine))
     if not len(rows):
         return
@@ -433,7 +441,7 @@ def observe(config: WorldConfig, positions: np.ndarray, velocities: np.ndarray,
     "features" (B,N,layout.size) float32, the flat vector the policies take.
     """
     if nb is None:
-        nb = neighbourhoods(config, positions, goals, obstacles)
+        nb = neighbourhoods(config, positions, goals, obstacles, velocities=velocities)
     b, n = positions.shape[:2]
     ms = config.sense_robots
     rob, rob_mask = _relative(positions, nb.robot_idx[:, :, :ms], nb.robot_dist[:, :, :ms],

@@ -279,7 +279,7 @@ class DiskWorld:
                 self._goal_trees[e] = PointIndex(self.goals[e], self._pool, self.threads)
         trees = [self._goal_trees[e] for e in rows] if self._goal_trees else None
         nb = neighbourhoods(cfg, pos, self.goals[rows], self.obstacles[rows], trees,
-                            self._pool, self.threads)
+                            self._pool, self.threads, self._qvel[rows])
         obs = observe(cfg, pos, self._qvel[rows].copy(), self.goals[rows], self.obstacles[rows],
                       nb)
         if len(rows) == self.batch_size:
@@ -377,7 +377,7 @@ class DiskWorld:
 
     def _neighbourhoods(self, positions: np.ndarray) -> Neighbourhoods:
         return neighbourhoods(self.config, positions, self.goals, self.obstacles,
-                              self._goal_trees or None, self._pool, self.threads)
+                              self._goal_trees or None, self._pool, self.threads, self._qvel)
 
     def simulate(self) -> np.ndarray:
         """The physics of one control step from the current state and controls, without

@@ -524,7 +524,8 @@ def time_gpg(policy: torch.nn.Module, cfg: WorldConfig, starts: np.ndarray, goal
     big = starts.shape[0] > DENSE_MAX
 
     def sense() -> dict[str, np.ndarray]:
-        nb = neighbourhoods(cfg, pos, gl, obst, [PointIndex(goals)] if big else None)
+        nb = neighbourhoods(cfg, pos, gl, obst, [PointIndex(goals)] if big else None,
+                            velocities=vel)
         return observe(cfg, pos, vel, gl, obst, nb)
 
     obs = sense()

@@ -37,7 +37,7 @@ from gpg_mujoco.evaluation import code_version, rollout
 from gpg_mujoco.gpg.policy import load_policy
 from gpg_mujoco.protocol import TRANSFER_FIRST_SEED
 from gpg_mujoco.resources import policies_dir
-from gpg_mujoco.sim.config import FormationSpec, WorldConfig
+from gpg_mujoco.sim.config import CLAIM_FIELDS, FormationSpec, WorldConfig
 from gpg_mujoco.sim.formations import sample_formation
 from gpg_mujoco.sim.observation import ObservationLayout
 from gpg_mujoco.studies.paper import DEFAULT_POLICY as DEFAULT_POLICY_NAME
@@ -88,7 +88,7 @@ POLICY_METHODS = ("gpg", "gpg_vo")  # methods driven by the policy (gpg_vo: + VO
 # the world and CAPT plans from it, so their episodes run without them (the same records; at
 # N = 10,000 the claims are most of a step's cost).
 CLAIMS_OFF = {f.name: f.default for f in dataclasses.fields(WorldConfig)
-              if f.name in ("goal_claims", "claim_cost", "claim_hand_off", "claim_rounds")}
+              if f.name in CLAIM_FIELDS}
 
 
 def layout(formation: str, n: int, seed: int, config: WorldConfig, gap: float = 2.0
