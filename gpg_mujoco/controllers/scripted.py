@@ -182,8 +182,8 @@ def local_matching_controller(world: DiskWorld, sense_goals: int = 32, sense_rob
 
 
 # `local_assignment`: the claims of the shipped claims policy (squared cost, hand-off, one
-# exchange of claims between neighbours).
-ASSIGNMENT_CLAIMS = {"cost": "squared", "hand_off": 0.5, "rounds": 2, "seat_speed": 0.0}
+# exchange of claims between neighbours, seated only once slower than 0.75 m/s).
+ASSIGNMENT_CLAIMS = {"cost": "squared", "hand_off": 0.5, "rounds": 2, "seat_speed": 0.75}
 
 
 def local_assignment_controller(world: DiskWorld, **kwargs: Any) -> np.ndarray:
