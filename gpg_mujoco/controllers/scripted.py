@@ -149,7 +149,7 @@ def local_matching_targets(world: DiskWorld, sense_goals: int = 32, sense_robots
     goal left stays put."""
     out = world.positions.copy()
     cfg = world.config
-    speeds = np.linalg.norm(world.velocities, axis=-1)
+    speeds = np.linalg.norm(world.velocities, axis=-1) if seat_speed else [None] * world.batch_size
     for b in range(world.batch_size):
         mine = claims(world.positions[b], world.goals[b], cfg.goal_radius, sense_goals,
                       sense_robots, unmatched, cost=cost, hand_off=hand_off,

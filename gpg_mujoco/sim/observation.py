@@ -338,10 +338,11 @@ def neighbourhoods(config: WorldConfig, positions: np.ndarray, goals: np.ndarray
     what `claim_seat_speed` reads (a robot passing through a goal does not keep it).
     """
     b, n = positions.shape[:2]
-    if config.goal_claims and config.claim_seat_speed and velocities is None:
-        raise ValueError("claim_seat_speed > 0 reads the robots' speeds: pass velocities")
-    speeds = (np.linalg.norm(velocities, axis=-1) if config.goal_claims
-              and config.claim_seat_speed else None)
+    speeds = None
+    if config.claim_seat_speed:    # WorldConfig allows it only with goal claims on
+        if velocities is None:
+            raise ValueError("claim_seat_speed > 0 reads the robots' speeds: pass velocities")
+        speeds = np.linalg.norm(velocities, axis=-1)
     k_rob = max(config.sense_robots, config.degree)
     if n <= DENSE_MAX:
         rr = pairwise_sq(positions, positions)

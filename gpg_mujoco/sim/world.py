@@ -278,10 +278,10 @@ class DiskWorld:
             for e in rows:
                 self._goal_trees[e] = PointIndex(self.goals[e], self._pool, self.threads)
         trees = [self._goal_trees[e] for e in rows] if self._goal_trees else None
+        vel = self._qvel[rows]                  # rows index an array: a copy
         nb = neighbourhoods(cfg, pos, self.goals[rows], self.obstacles[rows], trees,
-                            self._pool, self.threads, self._qvel[rows])
-        obs = observe(cfg, pos, self._qvel[rows].copy(), self.goals[rows], self.obstacles[rows],
-                      nb)
+                            self._pool, self.threads, vel)
+        obs = observe(cfg, pos, vel, self.goals[rows], self.obstacles[rows], nb)
         if len(rows) == self.batch_size:
             self.observation = obs
         else:
