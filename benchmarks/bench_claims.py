@@ -6,9 +6,10 @@ transfer study's first step (its start block below the goals, `studies.transfer.
 validation seed 0) under each claim rule, the rules side by side in one run (the machine is
 shared: compare within a row, not across runs). Best of `--repeats`. It also counts the
 distinct goals claimed in that call: robots whose neighbourhoods disagree claim the same goal,
-which is what the exchanges of claims (`rounds`) remove. `--threads 1 2`: each row once per
-thread count of the claims' assignments (`sim.claims.threads`, read from OMP_NUM_THREADS at
-every call), side by side; the claims are the same in every one.
+which is what the exchanges of claims (`rounds`, over two hops or the whole swarm) remove.
+`--threads 1 2`: each row once per thread count of the claims' assignments
+(`sim.claims.threads`, read from OMP_NUM_THREADS at every call), side by side; the claims are
+the same in every one.
 
     python benchmarks/bench_claims.py [--ns 100 1000 10000] [--formations random curve]
         [--threads 1] [--repeats 3] [--json results/bench_claims.json]
@@ -35,12 +36,13 @@ from gpg_mujoco.sim.claims import claims  # noqa: E402
 from gpg_mujoco.studies.transfer import FORMATIONS, base_config, layout  # noqa: E402
 
 K = 32  # the shipped claims policy's goal_claims: its 32 nearest free goals and movers
-RULES = {  # name: (cost, hand_off in m, rounds)
-    "greedy": ("greedy", 0.0, 1),
-    "squared": ("squared", 0.0, 1),
-    "squared_hand": ("squared", 0.5, 1),
-    "squared_hand_rounds2": ("squared", 0.5, 2),  # the shipped transfer_free_goals_claims
-    "squared_hand_rounds3": ("squared", 0.5, 3),
+RULES = {  # name: (cost, hand_off in m, rounds, reach)
+    "greedy": ("greedy", 0.0, 1, "two_hops"),
+    "squared": ("squared", 0.0, 1, "two_hops"),
+    "squared_hand": ("squared", 0.5, 1, "two_hops"),
+    "squared_hand_rounds2": ("squared", 0.5, 2, "two_hops"),
+    "squared_hand_rounds3": ("squared", 0.5, 3, "two_hops"),
+    "squared_hand_rounds2_swarm": ("squared", 0.5, 2, "swarm"),
 }
 
 
@@ -52,12 +54,13 @@ def time_rules(formation: str, n: int, repeats: int, threads: int
     goals, starts = layout(formation, n, 0, config)
     os.environ["OMP_NUM_THREADS"] = str(threads)   # what sim.claims.threads() reads
     row = {}
-    for name, (cost, hand_off, rounds) in RULES.items():
+    for name, (cost, hand_off, rounds, reach) in RULES.items():
         best = np.inf
         for _ in range(repeats):
             t = time.perf_counter()
             mine = claims(starts, goals, config.goal_radius, K, K, cost=cost,
-                          hand_off=hand_off, clearance=2 * config.robot_radius, rounds=rounds)
+                          hand_off=hand_off, clearance=2 * config.robot_radius, rounds=rounds,
+                          reach=reach)
             best = min(best, time.perf_counter() - t)
         row[name] = {"seconds": best, "distinct_goals": int(len(np.unique(mine[mine >= 0])))}
     return row

@@ -321,6 +321,8 @@ def test_squared_cost_left_over_robot_takes_the_unmatched_rule(unmatched, left_o
                                       ({"claim_rounds": 9}, "claim_rounds"),
                                       ({"claim_rounds": 1.5}, "claim_rounds"),
                                       ({"goal_claims": 0, "claim_rounds": 2}, "goal_claims"),
+                                      ({"claim_reach": "all"}, "claim_reach"),
+                                      ({"goal_claims": 0, "claim_reach": "swarm"}, "goal_claims"),
                                       ({"claim_seat_speed": -0.5}, "claim_seat_speed"),
                                       ({"claim_seat_speed": float("inf")}, "claim_seat_speed"),
                                       ({"goal_claims": 0, "claim_seat_speed": 0.5},
@@ -338,7 +340,8 @@ def test_claim_options_bad_values_name_the_parameter(kw, name):
                                           ({"hand_off": 0.5, "clearance": 0.0}, "clearance"),
                                           ({"rounds": 0}, "rounds"),
                                           ({"seat_speed": -1.0}, "seat_speed"),
-                                          ({"seat_speed": 0.5}, "speeds")])
+                                          ({"seat_speed": 0.5}, "speeds"),
+                                          ({"reach": "three_hops"}, "reach")])
 def test_claims_bad_arguments_name_the_parameter(kwargs, name):
     from gpg_mujoco.sim.claims import claims
 
@@ -395,6 +398,46 @@ def test_claim_rounds_see_a_shared_claim_two_hops_away_not_three(sense_robots, g
                                _neighbours(pos, sense_robots + 1), "far", "squared")
     assert changed == gives_up
     assert out.tolist() == ([0, 1, 2, 3] if gives_up else [0, 1, 2, 0])
+
+
+def test_swarm_reach_sends_a_file_behind_a_claimed_row_on_to_the_far_goals():
+    # a file of 12 robots, each seeing 3 goals and its nearest robot, behind a row of 6 near
+    # goals with 6 more 60 m on: within two hops the back of the file never learns that the
+    # front claims every near goal, and several robots keep claiming one goal. Compared over
+    # the swarm, the 6 nearest robots keep the near goals and the rest go on, one goal each
+    from gpg_mujoco.sim.claims import claims
+
+    pos = np.array([[-1.0 * i, 0.0] for i in range(1, 13)])
+    goals = np.array([[0.5 * i, 0.0] for i in range(6)] + [[60 + 0.5 * i, 0.0] for i in range(6)])
+    hops = claims(pos, goals, 0.1, 3, 1, cost="squared", rounds=8, reach="two_hops")
+    swarm = claims(pos, goals, 0.1, 3, 1, cost="squared", rounds=8, reach="swarm")
+    assert len(np.unique(hops)) < 12
+    assert sorted(swarm.tolist()) == list(range(12))
+    assert set(swarm[:6].tolist()) == set(range(6))
+    # in one exchange each claimed goal stays with its nearest claimant, and the others move
+    # to goals nobody kept: robot 0 alone claims goal 1, robots 1-11 goal 0
+    first = claims(pos, goals, 0.1, 3, 1, cost="squared")
+    assert first.tolist() == [1] + [0] * 11
+    once = claims(pos, goals, 0.1, 3, 1, cost="squared", rounds=2, reach="swarm")
+    assert once[:2].tolist() == [1, 0] and not np.isin(once[2:], [0, 1]).any()
+
+
+def test_claim_reach_reaches_the_observation():
+    # the policy's first goal slot shows the claim under claim_reach, as the scripted rule has
+    pos = np.array([[-1.0 * i, 0.0] for i in range(1, 13)])
+    goals = np.array([[0.5 * i, 0.0] for i in range(6)] + [[60 + 0.5 * i, 0.0] for i in range(6)])
+    kw = {"n_robots": 12, "sense_goals": 3, "sense_robots": 1, "degree": 1,
+          "sense_free_goals": True, "min_goal_separation": 0.29, "goal_claims": 3,
+          "claim_cost": "squared", "claim_rounds": 8}
+    for reach in ("two_hops", "swarm"):
+        world = DiskWorld(WorldConfig(**kw, claim_reach=reach), batch_size=1, goals=goals,
+                          starts=pos)
+        obs = world.reset()
+        target = local_matching_targets(world, sense_goals=3, sense_robots=3, cost="squared",
+                                        rounds=8, reach=reach)[0]
+        np.testing.assert_allclose(obs["goals"][0, :, 0], target - world.positions[0],
+                                   atol=1e-12)
+    assert (obs["goals"][0, 6:, 0, 0] > 50).all()   # under "swarm" the back goes on
 
 
 def test_claim_rounds_spread_a_block_start_over_more_goals():

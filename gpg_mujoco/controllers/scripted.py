@@ -141,10 +141,10 @@ def local_greedy_controller(world: DiskWorld, tau: float = 0.15, robot_margin: f
 def local_matching_targets(world: DiskWorld, sense_goals: int = 32, sense_robots: int = 32,
                            unmatched: str = "far", cost: str = "greedy",
                            hand_off: float = 0.0, rounds: int = 1,
-                           seat_speed: float = 0.0) -> np.ndarray:
+                           seat_speed: float = 0.0, reach: str = "two_hops") -> np.ndarray:
     """Each robot's goal under an assignment of its own neighbourhood (B, N, d): its
     `sense_goals` nearest free goals and `sense_robots` nearest robots not on a goal, at
-    `cost`, with `hand_off`, `rounds` and `seat_speed` (`claims.claims`; a robot on a goal
+    `cost`, with `hand_off`, `rounds`, `seat_speed` and `reach` (`claims.claims`; a robot on a goal
     keeps it unless handed on or, with `seat_speed`, passing through). A robot with no free
     goal left stays put."""
     out = world.positions.copy()
@@ -154,7 +154,7 @@ def local_matching_targets(world: DiskWorld, sense_goals: int = 32, sense_robots
         mine = claims(world.positions[b], world.goals[b], cfg.goal_radius, sense_goals,
                       sense_robots, unmatched, cost=cost, hand_off=hand_off,
                       clearance=2 * cfg.robot_radius, rounds=rounds, speeds=speeds[b],
-                      seat_speed=seat_speed)
+                      seat_speed=seat_speed, reach=reach)
         out[b, mine >= 0] = world.goals[b, mine[mine >= 0]]
     return out
 
@@ -165,15 +165,15 @@ def local_matching_controller(world: DiskWorld, sense_goals: int = 32, sense_rob
                               safety: bool = True, robot_push: float = 0.0,
                               obstacle_push: float = 0.0, cost: str = "greedy",
                               hand_off: float = 0.0, rounds: int = 1,
-                              seat_speed: float = 0.0) -> np.ndarray:
+                              seat_speed: float = 0.0, reach: str = "two_hops") -> np.ndarray:
     """Decentralised reference: full speed to the goal of an assignment of the robot's own
     neighbourhood (`local_matching_targets`), with `local_greedy_controller`'s safety
     rules. Memoryless, so also a DAgger expert: the goal it heads for is the first goal slot
     of a policy that senses `goal_claims = sense_goals = sense_robots` with the same
-    `claim_cost`, `claim_hand_off`, `claim_rounds` and `claim_seat_speed`."""
+    `claim_cost`, `claim_hand_off`, `claim_rounds`, `claim_seat_speed` and `claim_reach`."""
     cfg = world.config
     target = local_matching_targets(world, sense_goals, sense_robots, unmatched, cost, hand_off,
-                                    rounds, seat_speed)
+                                    rounds, seat_speed, reach)
     v = _goal_seeking(target - world.positions, cfg.max_speed, tau)
     if safety:
         v = avoid_obstacles(world, v, margin=obstacle_margin, push=obstacle_push)

@@ -19,7 +19,17 @@ when the nearer one sits down. `rounds` > 1 passes the claims between neighbours
 whose claim a nearer neighbour shares gives it up, and the robots that gave theirs up solve
 their neighbourhoods again among themselves, without the goals their neighbours kept. Each
 round is one exchange of claims with the movers two hops away in the graph of each mover's
-`sense_robots` nearest movers.
+`sense_robots` nearest movers (`reach = "two_hops"`).
+
+Two hops see a crowd, not a formation. A block of 1000 robots below a word 130 m wide sends
+more robots to the near letters than they have goals: a robot streaming in behind others
+cannot see that those ahead, farther than two hops, already claim every goal it sees, and
+learns it only once they sit down, 100 m from the goals still free. `reach = "swarm"`
+compares every mover's claim with every other's: each goal's nearest claimant keeps it, and
+the others take the nearest goals no claimant kept, at any distance. That is the claims
+relayed through the swarm (each robot passes on, for each goal, the nearest claim it has
+heard of: a minimum over the communication graph, which settles in as many control steps
+as the graph has hops), taken as settled within the step.
 
 A robot within goal_radius of a goal sits on it and keeps it. `seat_speed` > 0 asks more: a
 robot keeps its goal only while it is slower than that. Under CAPT's cost the front of a crowd
@@ -42,7 +52,7 @@ from concurrent.futures import ThreadPoolExecutor
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
-from gpg_mujoco.sim.config import CLAIM_COSTS, is_finite_number
+from gpg_mujoco.sim.config import CLAIM_COSTS, CLAIM_REACHES, is_finite_number
 from gpg_mujoco.sim.observation import PointIndex, pairwise_sq
 
 UNMATCHED = ("far", "near")
@@ -59,7 +69,8 @@ def claims(positions: np.ndarray, goals: np.ndarray, goal_radius: float, sense_g
            sense_robots: int, unmatched: str = "far",
            occupancy: tuple[np.ndarray, np.ndarray] | None = None, cost: str = "greedy",
            hand_off: float = 0.0, clearance: float = 0.0, rounds: int = 1,
-           speeds: np.ndarray | None = None, seat_speed: float = 0.0) -> np.ndarray:
+           speeds: np.ndarray | None = None, seat_speed: float = 0.0,
+           reach: str = "two_hops") -> np.ndarray:
     """Index (N,) of the goal each robot of one episode claims; -1 where no goal is free.
 
     A robot within goal_radius of a goal keeps it (unless `hand_off` moves it on), and with
@@ -71,12 +82,15 @@ def claims(positions: np.ndarray, goals: np.ndarray, goal_radius: float, sense_g
     goal's nearest-robot distance and index (G,), (G,), where the caller has them already (the
     observation's neighbourhoods do); else found here. `hand_off` > 0 needs `clearance`, the
     centre distance at which two robots touch (2 robot radii). `rounds`: exchanges of claims
-    between neighbouring movers (module docstring; 1: none).
+    between neighbouring movers (module docstring; 1: none), each comparing the claims of
+    the movers within `reach` ("two_hops" or "swarm").
     """
     if unmatched not in UNMATCHED:
         raise ValueError(f"unmatched must be one of {UNMATCHED}, got {unmatched!r}")
     if cost not in CLAIM_COSTS:
         raise ValueError(f"cost must be one of {CLAIM_COSTS}, got {cost!r}")
+    if reach not in CLAIM_REACHES:
+        raise ValueError(f"reach must be one of {CLAIM_REACHES}, got {reach!r}")
     for name, k in (("sense_goals", sense_goals), ("sense_robots", sense_robots),
                     ("rounds", rounds)):
         if not (isinstance(k, int | np.integer) and not isinstance(k, bool) and k >= 1):
@@ -110,9 +124,9 @@ def claims(positions: np.ndarray, goals: np.ndarray, goal_radius: float, sense_g
         ri = _neighbours(positions[movers], min(sense_robots + 1, len(movers)))
         out[movers] = free[match_locally(positions[movers], goals[free],
                                          min(sense_goals, len(free)), ri, unmatched, cost)]
+        settle = settle_conflicts if reach == "two_hops" else settle_swarm
         for _ in range(rounds - 1):
-            if not settle_conflicts(positions, goals, out, movers, free, sense_goals, ri,
-                                    unmatched, cost):
+            if not settle(positions, goals, out, movers, free, sense_goals, ri, unmatched, cost):
                 break
         if hand_off:
             hand_over(positions, goals, out, seated, hand_off, clearance)
@@ -222,6 +236,37 @@ def settle_conflicts(positions: np.ndarray, goals: np.ndarray, out: np.ndarray,
     open_ = np.argsort(barred, axis=1, kind="stable")[:, :min(k, int(n_open[ok].min()))]
     gi = np.take_along_axis(ci, open_, axis=1)                   # first open goals in order
     slot = assign(mp[losers], goals, gi, _neighbours(mp[losers], min(kr, len(losers))),
+                  unmatched, cost)
+    out[movers[losers]] = gi[np.arange(len(losers)), slot]
+    return True
+
+
+def settle_swarm(positions: np.ndarray, goals: np.ndarray, out: np.ndarray,
+                 movers: np.ndarray, free: np.ndarray, k: int, ri: np.ndarray,
+                 unmatched: str, cost: str) -> bool:
+    """One exchange of claims over the whole swarm, in place on `out` (`reach = "swarm"`):
+    each claimed goal stays with its nearest claimant (the lower index on a tie); the others
+    assign themselves (their kr nearest such robots, kr = ri.shape[1]) to the k nearest
+    free goals no claimant kept, however far. False when no claim was given up; a mover
+    keeps its claim for this step when no free goal is left unclaimed."""
+    mp, mine = positions[movers], out[movers]
+    dist = np.linalg.norm(goals[mine] - mp, axis=1)
+    rank = np.lexsort((np.arange(len(movers)), dist))            # nearer first, then index
+    _, first = np.unique(mine[rank], return_index=True)          # each goal's first claimant
+    lose = np.ones(len(movers), dtype=bool)
+    lose[rank[first]] = False
+    if not lose.any():
+        return False
+    kept = np.zeros(len(goals), dtype=bool)
+    kept[mine[~lose]] = True
+    open_ = free[~kept[free]]
+    if not len(open_):
+        return True
+    losers = np.flatnonzero(lose)
+    q = min(k, len(open_))
+    gi, _ = PointIndex(goals[open_]).query(mp[losers], q)
+    gi = open_[gi.reshape(len(losers), q)]
+    slot = assign(mp[losers], goals, gi, _neighbours(mp[losers], min(ri.shape[1], len(losers))),
                   unmatched, cost)
     out[movers[losers]] = gi[np.arange(len(losers)), slot]
     return True

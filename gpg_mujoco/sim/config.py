@@ -20,8 +20,12 @@ DYNAMICS = ("point_mass", "single_integrator")
 # How a goal claim assigns a neighbourhood (sim/claims.py): closest pair first, or the least
 # summed squared distance (CAPT's cost).
 CLAIM_COSTS = ("greedy", "squared")
+# Whose claims an exchange compares (sim/claims.py): the movers within two hops of the claims'
+# neighbourhood graph, or every mover, the claims relayed through the swarm.
+CLAIM_REACHES = ("two_hops", "swarm")
 # The WorldConfig fields of goal claims (`claims.py`): off together at their defaults.
-CLAIM_FIELDS = ("goal_claims", "claim_cost", "claim_hand_off", "claim_rounds", "claim_seat_speed")
+CLAIM_FIELDS = ("goal_claims", "claim_cost", "claim_hand_off", "claim_rounds", "claim_seat_speed",
+                "claim_reach")
 MAX_ACTUATOR_FORCE = 1e9  # N; MuJoCo zeroes a control above mjMAXVAL = 1e10 with a warning
 
 
@@ -140,6 +144,7 @@ class WorldConfig:
     claim_hand_off: float = 0.0        # metres; > 0: a seated robot in a mover's way moves on
     claim_rounds: int = 1              # exchanges of claims between neighbours (1: none)
     claim_seat_speed: float = 0.0      # m/s; > 0: a robot on a goal keeps it only when slower
+    claim_reach: str = "two_hops"      # whose claims an exchange compares: "two_hops" or "swarm"
     degree: int = 2                    # communication graph: nearest robots besides self
     goals: FormationSpec = field(default_factory=FormationSpec)
     starts: FormationSpec = field(default_factory=FormationSpec)
@@ -252,14 +257,18 @@ class WorldConfig:
         _require(is_finite_number(self.claim_seat_speed) and 0 <= self.claim_seat_speed <= 100,
                  f"claim_seat_speed must be a speed in [0, 100] m/s (0: off), got "
                  f"{self.claim_seat_speed!r}")
+        _require(self.claim_reach in CLAIM_REACHES,
+                 f"claim_reach must be one of {CLAIM_REACHES}, got {self.claim_reach!r}")
         _require(self.goal_claims > 0 or (self.claim_cost == "greedy"
                                           and self.claim_hand_off == 0
                                           and self.claim_rounds == 1
-                                          and self.claim_seat_speed == 0),
+                                          and self.claim_seat_speed == 0
+                                          and self.claim_reach == "two_hops"),
                  f"claim_cost={self.claim_cost!r}, claim_hand_off={self.claim_hand_off!r}, "
-                 f"claim_rounds={self.claim_rounds!r} and claim_seat_speed="
-                 f"{self.claim_seat_speed!r} shape goal claims, which are off: set "
-                 f"goal_claims > 0, or leave them at 'greedy', 0, 1 and 0")
+                 f"claim_rounds={self.claim_rounds!r}, claim_seat_speed="
+                 f"{self.claim_seat_speed!r} and claim_reach={self.claim_reach!r} shape goal "
+                 f"claims, which are off: set goal_claims > 0, or leave them at 'greedy', 0, "
+                 f"1, 0 and 'two_hops'")
         _require(self.push_headway == 0 or self.sense_robot_velocities,
                  "push_headway needs the neighbours' velocities: set "
                  "sense_robot_velocities = true")

@@ -403,7 +403,8 @@ def claim_first(idx: np.ndarray, dist: np.ndarray, positions: np.ndarray, goals:
     mine = claims(positions, goals, config.goal_radius, config.goal_claims,
                   config.goal_claims, occupancy=occupancy, cost=config.claim_cost,
                   hand_off=config.claim_hand_off, clearance=2 * config.robot_radius,
-                  rounds=config.claim_rounds, speeds=speeds, seat_speed=config.claim_seat_speed)
+                  rounds=config.claim_rounds, speeds=speeds, seat_speed=config.claim_seat_speed,
+                  reach=config.claim_reach)
     rows = np.flatnonzero((mine >= 0) & (idx[:, 0] != mine))
     if not len(rows):
         return
