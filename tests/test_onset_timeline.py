@@ -5,6 +5,7 @@ import importlib.util
 import json
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
 
@@ -56,3 +57,30 @@ def test_timeline_refuses_vo_options_without_the_layer(tmp_path, capsys):
         onset_timeline.main(["--policy", str(ROOT / POLICY), "--vo", "horizon=0.5",
                              "--formation", "clusters", "--n", "30", "--out", str(tmp_path)])
     assert "gpg_vo" in capsys.readouterr().err
+
+
+def test_claims_snapshots_draw_the_claims_the_policy_senses(tmp_path):
+    """train/claims_snapshots.py: at each time the movers and free goals it counts are the
+    episode's (every goal free or covered, every robot a mover or seated on a goal)."""
+    spec = importlib.util.spec_from_file_location("claims_snapshots",
+                                                  ROOT / "train" / "claims_snapshots.py")
+    snaps = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(snaps)
+    policy = ROOT / "assets/policies/transfer_free_goals_claims"
+    assert snaps.main(["--policy", str(policy), "--formation", "word", "--n", "30",
+                       "--seed", "0", "--times", "1", "2", "--out", str(tmp_path)]) == 0
+    rows = json.loads((tmp_path / "snapshots.json").read_text())["rows"]
+    assert [r["time"] for r in rows] == pytest.approx([1.0, 2.0])
+    for r in rows:
+        covered = round(r["coverage"] * 30)
+        assert r["free_goals"] == 30 - covered and r["movers"] >= 30 - covered
+        assert 0 < r["mean_trip"] <= r["longest_trip"]
+        assert 1 <= r["relay_hops"] < 30          # 30 robots, connected on 32 nearest
+    assert rows[1]["mean_trip"] < rows[0]["mean_trip"]      # the movers close in
+    assert (tmp_path / "snapshots.png").stat().st_size > 10_000
+    line = np.array([[1.1 ** i, 0.0] for i in range(10)])   # gaps widening outwards
+    assert snaps.relay_hops(line, 1) == 9                   # a chain: one hop per robot
+    assert snaps.relay_hops(line, 9) == 1
+    assert snaps.relay_hops(np.array([[0.0, 0], [1, 0], [50, 0], [51, 0]]), 1) == -1
+    with pytest.raises(SystemExit):
+        snaps.main(["--policy", str(policy), "--times", "0", "--out", str(tmp_path)])
