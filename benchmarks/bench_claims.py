@@ -40,7 +40,7 @@ RULES = {  # name: (cost, hand_off in m, rounds, reach)
     "greedy": ("greedy", 0.0, 1, "two_hops"),
     "squared": ("squared", 0.0, 1, "two_hops"),
     "squared_hand": ("squared", 0.5, 1, "two_hops"),
-    "squared_hand_rounds2": ("squared", 0.5, 2, "two_hops"),
+    "squared_hand_rounds2": ("squared", 0.5, 2, "two_hops"),  # transfer_free_goals_claims
     "squared_hand_rounds3": ("squared", 0.5, 3, "two_hops"),
     "squared_hand_rounds2_swarm": ("squared", 0.5, 2, "swarm"),
 }
