@@ -75,10 +75,7 @@ def relay_hops(pos: np.ndarray, k: int, sources: int = 2000) -> int:
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--policy", default=transfer.DEFAULT_POLICY)
-    p.add_argument("--formation", choices=sorted(transfer.FORMATIONS), default="word")
-    p.add_argument("--n", type=int, default=1000)
-    p.add_argument("--seed", type=int, default=0)
+    transfer.add_episode_arguments(p)
     p.add_argument("--times", type=float, nargs="+", required=True, help="seconds")
     p.add_argument("--out", type=Path, required=True)
     args = p.parse_args(argv)
@@ -87,9 +84,7 @@ def main(argv: list[str] | None = None) -> int:
     torch.set_num_threads(1)  # one episode: threads only add overhead at this size
     policy, meta = transfer._policy(transfer._resolve(args.policy))
     control = make_controller("gpg", policy)
-    base = transfer.base_config(args.formation, args.n, meta)
-    goals, starts = transfer.layout(args.formation, args.n, args.seed, base)
-    cfg = base.replace(episode_steps=transfer.episode_steps(goals, starts, base, 4.0))
+    cfg, goals, starts = transfer.episode(args.formation, args.n, args.seed, meta)
     steps = sorted({max(1, round(t / cfg.control_timestep)) for t in args.times})
     if steps[-1] > cfg.episode_steps:
         horizon = cfg.episode_steps * cfg.control_timestep

@@ -41,10 +41,7 @@ from gpg_mujoco.studies import transfer  # noqa: E402
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--policy", default=transfer.DEFAULT_POLICY)
-    p.add_argument("--formation", choices=sorted(transfer.FORMATIONS), default="word")
-    p.add_argument("--n", type=int, default=1000)
-    p.add_argument("--seed", type=int, default=0)
+    transfer.add_episode_arguments(p)
     p.add_argument("--crossings", type=float, default=transfer.CROSSINGS)
     p.add_argument("--method", choices=transfer.POLICY_METHODS, default="gpg")
     p.add_argument("--vo", nargs="+", default=[], metavar="KEY=VALUE",
@@ -59,9 +56,7 @@ def main(argv: list[str] | None = None) -> int:
     except ValueError as e:
         p.error(str(e))
     layer = control if args.method == "gpg_vo" else None
-    base = transfer.base_config(args.formation, args.n, meta)
-    goals, starts = transfer.layout(args.formation, args.n, args.seed, base)
-    cfg = base.replace(episode_steps=transfer.episode_steps(goals, starts, base, args.crossings))
+    cfg, goals, starts = transfer.episode(args.formation, args.n, args.seed, meta, args.crossings)
     world = DiskWorld(cfg, batch_size=1, seed=args.seed, goals=goals, starts=starts)
     tree = cKDTree(goals)
     obs = world.reset()

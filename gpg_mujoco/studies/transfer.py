@@ -184,6 +184,23 @@ def base_config(formation: str, n: int, meta: dict[str, Any] | None) -> WorldCon
     return task_config("disks", FORMATIONS[formation][0], n_robots=n, **overrides)
 
 
+def episode(formation: str, n: int, seed: int, meta: dict[str, Any] | None,
+            crossings: float = CROSSINGS) -> tuple[WorldConfig, np.ndarray, np.ndarray]:
+    """(config with the study's horizon, goals, starts) of one episode on a named formation:
+    the cell's own, which the diagnostics in train/ replay step by step."""
+    base = base_config(formation, n, meta)
+    goals, starts = layout(formation, n, seed, base)
+    return base.replace(episode_steps=episode_steps(goals, starts, base, crossings)), goals, starts
+
+
+def add_episode_arguments(p: argparse.ArgumentParser) -> None:
+    """--policy, --formation, --n and --seed: the episode a diagnostic in train/ replays."""
+    p.add_argument("--policy", default=DEFAULT_POLICY)
+    p.add_argument("--formation", choices=sorted(FORMATIONS), default="word")
+    p.add_argument("--n", type=int, default=1000)
+    p.add_argument("--seed", type=int, default=0)
+
+
 def own_config(own: OwnLayout, meta: dict[str, Any] | None, crossings: float
                ) -> tuple[WorldConfig, Any]:
     """(config, starts) of your layout on `OWN_TASK`'s physics, sensing what the policy was
@@ -210,11 +227,9 @@ def transfer_cell(cell: dict[str, Any]) -> dict[str, Any]:
         goals = own.goals
         short = own_config(own, meta, min(2.0, crossings))[0].episode_steps
     else:
-        base = base_config(formation, n, meta)
-        goals, starts = layout(formation, n, seed, base)
-        cfg = base.replace(episode_steps=episode_steps(goals, starts, base, crossings))
+        cfg, goals, starts = episode(formation, n, seed, meta, crossings)
         # Coverage after 2 crossings: the horizon of earlier versions of this study.
-        short = episode_steps(goals, starts, base, min(2.0, crossings))
+        short = episode_steps(goals, starts, cfg, min(2.0, crossings))
     cfg = config_for(method, cfg)
     controller = make_controller(method, policy if method in POLICY_METHODS else None,
                                  vo=cell.get("vo"))
