@@ -29,7 +29,9 @@ compares every mover's claim with every other's: each goal's nearest claimant ke
 the others take the nearest goals no claimant kept, at any distance. That is the claims
 relayed through the swarm (each robot passes on, for each goal, the nearest claim it has
 heard of: a minimum over the communication graph, which settles in as many control steps
-as the graph has hops), taken as settled within the step.
+as the graph has hops), taken as settled within the step: an upper bound on what such a
+relay buys, since relayed as late as the swarm is wide the gain is gone (measured in
+docs/results/local_matching.md).
 
 A robot within goal_radius of a goal sits on it and keeps it. `seat_speed` > 0 asks more: a
 robot keeps its goal only while it is slower than that. Under CAPT's cost the front of a crowd
