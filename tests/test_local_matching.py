@@ -400,6 +400,13 @@ def test_claim_rounds_see_a_shared_claim_two_hops_away_not_three(sense_robots, g
     assert out.tolist() == ([0, 1, 2, 3] if gives_up else [0, 1, 2, 0])
 
 
+def file_behind_row() -> tuple[np.ndarray, np.ndarray]:
+    """A file of 12 robots 1 m apart behind a row of 6 goals, and 6 more goals 60 m on."""
+    pos = np.array([[-1.0 * i, 0.0] for i in range(1, 13)])
+    goals = np.array([[0.5 * i, 0.0] for i in range(6)] + [[60 + 0.5 * i, 0.0] for i in range(6)])
+    return pos, goals
+
+
 def test_swarm_reach_sends_a_file_behind_a_claimed_row_on_to_the_far_goals():
     # a file of 12 robots, each seeing 3 goals and its nearest robot, behind a row of 6 near
     # goals with 6 more 60 m on: within two hops the back of the file never learns that the
@@ -407,8 +414,7 @@ def test_swarm_reach_sends_a_file_behind_a_claimed_row_on_to_the_far_goals():
     # the swarm, the 6 nearest robots keep the near goals and the rest go on, one goal each
     from gpg_mujoco.sim.claims import claims
 
-    pos = np.array([[-1.0 * i, 0.0] for i in range(1, 13)])
-    goals = np.array([[0.5 * i, 0.0] for i in range(6)] + [[60 + 0.5 * i, 0.0] for i in range(6)])
+    pos, goals = file_behind_row()
     hops = claims(pos, goals, 0.1, 3, 1, cost="squared", rounds=8, reach="two_hops")
     swarm = claims(pos, goals, 0.1, 3, 1, cost="squared", rounds=8, reach="swarm")
     assert len(np.unique(hops)) < 12
@@ -424,8 +430,7 @@ def test_swarm_reach_sends_a_file_behind_a_claimed_row_on_to_the_far_goals():
 
 def test_claim_reach_reaches_the_observation():
     # the policy's first goal slot shows the claim under claim_reach, as the scripted rule has
-    pos = np.array([[-1.0 * i, 0.0] for i in range(1, 13)])
-    goals = np.array([[0.5 * i, 0.0] for i in range(6)] + [[60 + 0.5 * i, 0.0] for i in range(6)])
+    pos, goals = file_behind_row()
     kw = {"n_robots": 12, "sense_goals": 3, "sense_robots": 1, "degree": 1,
           "sense_free_goals": True, "min_goal_separation": 0.29, "goal_claims": 3,
           "claim_cost": "squared", "claim_rounds": 8}

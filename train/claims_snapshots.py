@@ -31,9 +31,9 @@ from scipy.sparse.csgraph import shortest_path  # noqa: E402
 from tqdm import tqdm  # noqa: E402
 
 from gpg_mujoco.controllers import make_controller  # noqa: E402
-from gpg_mujoco.sim.claims import claims  # noqa: E402
+from gpg_mujoco.sim.claims import seats  # noqa: E402
 from gpg_mujoco.sim.config import WorldConfig  # noqa: E402
-from gpg_mujoco.sim.observation import PointIndex  # noqa: E402
+from gpg_mujoco.sim.observation import PointIndex, config_claims  # noqa: E402
 from gpg_mujoco.sim.world import DiskWorld  # noqa: E402
 from gpg_mujoco.studies import transfer  # noqa: E402
 
@@ -44,19 +44,12 @@ def snapshot(cfg: WorldConfig, pos: np.ndarray, vel: np.ndarray, goals: np.ndarr
     episode's state, as the policy's sensing sees it."""
     speed = np.linalg.norm(vel, axis=1)
     occupant, nearest = PointIndex(pos).query(goals, 1, bound=cfg.goal_radius)
-    covered = nearest[:, 0] <= cfg.goal_radius
-    sits = covered.copy()                # the goals whose robot is seated on them
-    if cfg.claim_seat_speed:
-        sits[covered] = speed[occupant[covered, 0]] < cfg.claim_seat_speed
-    seated = np.zeros(len(pos), dtype=bool)
-    seated[occupant[sits, 0]] = True
-    mine = np.full(len(pos), -1)
-    if cfg.goal_claims:
-        mine = claims(pos, goals, cfg.goal_radius, cfg.goal_claims, cfg.goal_claims,
-                      cost=cfg.claim_cost, hand_off=cfg.claim_hand_off,
-                      clearance=2 * cfg.robot_radius, rounds=cfg.claim_rounds, speeds=speed,
-                      seat_speed=cfg.claim_seat_speed, reach=cfg.claim_reach)
-    return {"covered": covered, "seated": seated, "speed": speed, "claims": mine}
+    occupancy = (nearest[:, 0], occupant[:, 0])
+    _, seated = seats(*occupancy, len(pos), cfg.goal_radius, speed, cfg.claim_seat_speed)
+    mine = (config_claims(pos, goals, cfg, occupancy, speed) if cfg.goal_claims
+            else np.full(len(pos), -1))
+    return {"covered": occupancy[0] <= cfg.goal_radius, "seated": seated, "speed": speed,
+            "claims": mine}
 
 
 def relay_hops(pos: np.ndarray, k: int, sources: int = 2000) -> int:

@@ -115,11 +115,7 @@ def claims(positions: np.ndarray, goals: np.ndarray, goal_radius: float, sense_g
         nearest, occupant = nearest[:, 0], occupant[:, 0]
     else:
         nearest, occupant = occupancy
-    taken = nearest <= goal_radius
-    if seat_speed:
-        taken[taken] = speeds[occupant[taken]] < seat_speed
-    seated = np.zeros(n, dtype=bool)
-    seated[occupant[taken]] = True
+    taken, seated = seats(nearest, occupant, n, goal_radius, speeds, seat_speed)
     out[occupant[taken]] = np.flatnonzero(taken)
     free, movers = np.flatnonzero(~taken), np.flatnonzero(~seated)
     if len(free) and len(movers):
@@ -133,6 +129,20 @@ def claims(positions: np.ndarray, goals: np.ndarray, goal_radius: float, sense_g
         if hand_off:
             hand_over(positions, goals, out, seated, hand_off, clearance)
     return out
+
+
+def seats(nearest: np.ndarray, occupant: np.ndarray, n: int, goal_radius: float,
+          speeds: np.ndarray | None = None, seat_speed: float = 0.0
+          ) -> tuple[np.ndarray, np.ndarray]:
+    """(goals held (G,), robots seated (n,)) from each goal's nearest-robot distance and index:
+    a goal is held by the robot within goal_radius of it, with `seat_speed` > 0 only while
+    that robot is slower (`speeds`, (n,) m/s). Seated robots keep their goals; the rest move."""
+    taken = nearest <= goal_radius
+    if seat_speed:
+        taken[taken] = speeds[occupant[taken]] < seat_speed
+    seated = np.zeros(n, dtype=bool)
+    seated[occupant[taken]] = True
+    return taken, seated
 
 
 def match_locally(robots: np.ndarray, goals: np.ndarray, k: int, ri: np.ndarray,

@@ -390,6 +390,20 @@ def neighbourhoods(config: WorldConfig, positions: np.ndarray, goals: np.ndarray
     return Neighbourhoods(r_idx, r_dist, g_idx, g_dist, o_idx, o_dist, nearest)
 
 
+def config_claims(positions: np.ndarray, goals: np.ndarray, config: WorldConfig,
+                  occupancy: tuple[np.ndarray, np.ndarray] | None = None,
+                  speeds: np.ndarray | None = None) -> np.ndarray:
+    """Each robot's claimed goal (N,) in one episode under `config`'s claim options
+    (`claims.claims` with k = goal_claims goals and robots); -1 where none is free."""
+    from gpg_mujoco.sim.claims import claims
+
+    return claims(positions, goals, config.goal_radius, config.goal_claims,
+                  config.goal_claims, occupancy=occupancy, cost=config.claim_cost,
+                  hand_off=config.claim_hand_off, clearance=2 * config.robot_radius,
+                  rounds=config.claim_rounds, speeds=speeds, seat_speed=config.claim_seat_speed,
+                  reach=config.claim_reach)
+
+
 def claim_first(idx: np.ndarray, dist: np.ndarray, positions: np.ndarray, goals: np.ndarray,
                 config: WorldConfig, occupancy: tuple[np.ndarray, np.ndarray],
                 speeds: np.ndarray | None = None) -> None:
@@ -398,13 +412,7 @@ def claim_first(idx: np.ndarray, dist: np.ndarray, positions: np.ndarray, goals:
     last drops out when the claim was not among them). `occupancy`: each goal's nearest-robot
     distance and index, as the neighbourhood search found them; `speeds` (N,): the robots'
     speeds, for `claim_seat_speed`."""
-    from gpg_mujoco.sim.claims import claims
-
-    mine = claims(positions, goals, config.goal_radius, config.goal_claims,
-                  config.goal_claims, occupancy=occupancy, cost=config.claim_cost,
-                  hand_off=config.claim_hand_off, clearance=2 * config.robot_radius,
-                  rounds=config.claim_rounds, speeds=speeds, seat_speed=config.claim_seat_speed,
-                  reach=config.claim_reach)
+    mine = config_claims(positions, goals, config, occupancy, speeds)
     rows = np.flatnonzero((mine >= 0) & (idx[:, 0] != mine))
     if not len(rows):
         return
