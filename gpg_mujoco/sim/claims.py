@@ -50,12 +50,14 @@ from __future__ import annotations
 
 import os
 from concurrent.futures import ThreadPoolExecutor
+from functools import partial
 
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
 from gpg_mujoco.sim.config import CLAIM_COSTS, CLAIM_REACHES, is_finite_number
 from gpg_mujoco.sim.observation import PointIndex, pairwise_sq
+from gpg_mujoco.sim.relay import ClaimRelay
 
 UNMATCHED = ("far", "near")
 # Seated robots nearest a mover that `hand_off` checks its straight line against: enough for
@@ -72,7 +74,8 @@ def claims(positions: np.ndarray, goals: np.ndarray, goal_radius: float, sense_g
            occupancy: tuple[np.ndarray, np.ndarray] | None = None, cost: str = "greedy",
            hand_off: float = 0.0, clearance: float = 0.0, rounds: int = 1,
            speeds: np.ndarray | None = None, seat_speed: float = 0.0,
-           reach: str = "two_hops") -> np.ndarray:
+           reach: str = "two_hops", relay: ClaimRelay | None = None,
+           step: int = 0) -> np.ndarray:
     """Index (N,) of the goal each robot of one episode claims; -1 where no goal is free.
 
     A robot within goal_radius of a goal keeps it (unless `hand_off` moves it on), and with
@@ -85,7 +88,9 @@ def claims(positions: np.ndarray, goals: np.ndarray, goal_radius: float, sense_g
     observation's neighbourhoods do); else found here. `hand_off` > 0 needs `clearance`, the
     centre distance at which two robots touch (2 robot radii). `rounds`: exchanges of claims
     between neighbouring movers (module docstring; 1: none), each comparing the claims of
-    the movers within `reach` ("two_hops" or "swarm").
+    the movers within `reach` ("two_hops", "swarm", or "relay": two hops within the step and
+    beyond them the claims the episode's `relay` has passed on by control step `step`; the
+    claims settled here are recorded in it).
     """
     if unmatched not in UNMATCHED:
         raise ValueError(f"unmatched must be one of {UNMATCHED}, got {unmatched!r}")
@@ -93,6 +98,9 @@ def claims(positions: np.ndarray, goals: np.ndarray, goal_radius: float, sense_g
         raise ValueError(f"cost must be one of {CLAIM_COSTS}, got {cost!r}")
     if reach not in CLAIM_REACHES:
         raise ValueError(f"reach must be one of {CLAIM_REACHES}, got {reach!r}")
+    if (reach == "relay") != (relay is not None):
+        raise ValueError("reach='relay' and a relay go together: the episode's ClaimRelay "
+                         f"(sim/relay.py) with reach='relay' only, got reach={reach!r}")
     for name, k in (("sense_goals", sense_goals), ("sense_robots", sense_robots),
                     ("rounds", rounds)):
         if not (isinstance(k, int | np.integer) and not isinstance(k, bool) and k >= 1):
@@ -122,12 +130,21 @@ def claims(positions: np.ndarray, goals: np.ndarray, goal_radius: float, sense_g
         ri = _neighbours(positions[movers], min(sense_robots + 1, len(movers)))
         out[movers] = free[match_locally(positions[movers], goals[free],
                                          min(sense_goals, len(free)), ri, unmatched, cost)]
-        settle = settle_conflicts if reach == "two_hops" else settle_swarm
+        if reach == "relay":
+            settle = partial(settle_relayed, heard=relay.heard(step),
+                             previous=relay.previous(step))
+        else:
+            settle = settle_conflicts if reach == "two_hops" else settle_swarm
         for _ in range(rounds - 1):
             if not settle(positions, goals, out, movers, free, sense_goals, ri, unmatched, cost):
                 break
         if hand_off:
             hand_over(positions, goals, out, seated, hand_off, clearance)
+    if relay is not None:
+        held = out >= 0
+        dist = np.full(n, np.inf)
+        dist[held] = np.linalg.norm(goals[out[held]] - positions[held], axis=1)
+        relay.record(step, out, dist, _neighbours(positions, min(sense_robots + 1, n)))
     return out
 
 
@@ -279,6 +296,94 @@ def settle_swarm(positions: np.ndarray, goals: np.ndarray, out: np.ndarray,
     gi, _ = PointIndex(goals[open_]).query(mp[losers], q)
     gi = open_[gi.reshape(len(losers), q)]
     slot = assign(mp[losers], goals, gi, _neighbours(mp[losers], min(ri.shape[1], len(losers))),
+                  unmatched, cost)
+    out[movers[losers]] = gi[np.arange(len(losers)), slot]
+    return True
+
+
+def settle_relayed(positions: np.ndarray, goals: np.ndarray, out: np.ndarray,
+                   movers: np.ndarray, free: np.ndarray, k: int, ri: np.ndarray,
+                   unmatched: str, cost: str, heard: tuple[np.ndarray, np.ndarray],
+                   previous: np.ndarray) -> bool:
+    """One exchange of claims, in place on `out` (`reach = "relay"`): `settle_conflicts`'s
+    within two hops, and beyond them the claims each mover has heard of (`heard`: goal and
+    claimant's distance then, (N, N) over every robot, from `ClaimRelay.heard`). A mover
+    gives its claim up also to a claim heard of that was nearer to the goal; those that gave
+    theirs up assign themselves (their kr nearest such robots) to the k nearest free goals
+    that no claim they know of holds (kept within two hops, or heard of), however far. False
+    when no claim was given up; a mover with no such goal left keeps its claim this step."""
+    hgoal, hdist = heard
+    mp, mine = positions[movers], out[movers]
+    m, kr = len(movers), ri.shape[1]
+    dist = np.linalg.norm(goals[mine] - mp, axis=1)
+    rank = np.lexsort((np.arange(m), dist))                     # nearer first, then index
+    order = np.empty(m, dtype=np.int64)
+    order[rank] = np.arange(m)
+    lose = np.empty(m, dtype=bool)
+    beyond = np.empty((m, len(positions)), dtype=np.int64)     # claims heard past two hops
+    beyond_d = hdist[movers]                                    # and their claimants' distance
+    for lo in range(0, m, CHUNK):
+        own = slice(lo, lo + CHUNK)
+        hop = _two_hops(ri, np.arange(m)[own])
+        rows = hgoal[movers[own]]                               # a copy: fancy indexing
+        rows[np.arange(len(hop))[:, None], movers[hop]] = -1    # within two hops: this step's
+        beyond[own] = rows
+        heard_nearer = (rows == mine[own, None]) & (beyond_d[own] < dist[own, None])
+        lose[own] = (((mine[hop] == mine[own, None]) & (order[hop] < order[own, None])).any(1)
+                     | heard_nearer.any(1))
+    if not lose.any():
+        return False
+    losers = np.flatnonzero(lose)
+    g, at = len(goals), np.arange(len(losers))[:, None]
+    barred = np.zeros((len(losers), g + 1), dtype=bool)       # column g: no claim (-1)
+    hop = _two_hops(ri, losers)
+    barred[at, np.where(lose[hop], -1, mine[hop])] = True       # kept within two hops
+    nearest_heard = np.full((len(losers), g + 1), np.inf)       # each goal's claim heard of
+    np.minimum.at(nearest_heard, (np.broadcast_to(at, beyond[losers].shape), beyond[losers]),
+                  beyond_d[losers])
+    d = np.sqrt(pairwise_sq(mp[losers][None], goals[free][None])[0])       # (L, F)
+    # a goal is open to a loser that no kept claim within two hops holds, and that no
+    # claimant heard of is nearer to
+    d = np.where(barred[:, free] | (nearest_heard[:, free] <= d), np.inf, d)
+    n_open = np.isfinite(d).sum(axis=1)
+    ok = n_open > 0
+    if not ok.any():
+        return True
+    losers, d, n_open = losers[ok], d[ok], n_open[ok]
+    # a loser whose claim of the step before (`previous`, (N,)) is open to it takes it again:
+    # re-solved from scratch, neighbours that hear of each other a step late swap goals
+    slot_of = np.full(g + 1, -1)
+    slot_of[free] = np.arange(len(free))
+    prev = slot_of[previous[movers[losers]]]
+    again = (prev >= 0) & np.isfinite(d[np.arange(len(losers)), prev])
+    retake = np.full(m, -1)                   # the slot in `free` each mover takes again
+    retake[losers[again]] = prev[again]
+    gap = np.full(m, np.inf)                  # and its distance to it
+    gap[losers[again]] = d[np.arange(len(losers))[again], prev[again]]
+    hop = _two_hops(ri, losers)
+    # two that take one goal again within two hops: the nearer keeps it (then the index)
+    beaten = ((retake[hop] == retake[losers, None]) & (retake[hop] >= 0)
+              & ((gap[hop] < gap[losers, None])
+                 | ((gap[hop] == gap[losers, None]) & (hop < losers[:, None])))).any(1)
+    again &= ~beaten
+    retake[losers[beaten]] = -1
+    out[movers[losers[again]]] = free[prev[again]]
+    rest = ~again
+    taken_near = retake[hop[rest]]            # goals taken again within two hops: not open
+    d = d[rest]
+    rows = np.broadcast_to(np.arange(len(d))[:, None], taken_near.shape)
+    d[rows[taken_near >= 0], taken_near[taken_near >= 0]] = np.inf
+    losers, n_open = losers[rest], np.isfinite(d).sum(axis=1)
+    keep = n_open > 0
+    losers, d, n_open = losers[keep], d[keep], n_open[keep]
+    if not len(losers):
+        return True
+    q = min(k, int(n_open.min()))
+    near = np.argpartition(d, q - 1, axis=1)[:, :q] if q < len(free) else \
+        np.broadcast_to(np.arange(len(free)), d.shape)
+    near = np.take_along_axis(near, np.argsort(np.take_along_axis(d, near, 1), 1), 1)
+    gi = free[near]                                             # nearest open goals in order
+    slot = assign(mp[losers], goals, gi, _neighbours(mp[losers], min(kr, len(losers))),
                   unmatched, cost)
     out[movers[losers]] = gi[np.arange(len(losers)), slot]
     return True

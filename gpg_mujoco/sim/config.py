@@ -21,11 +21,14 @@ DYNAMICS = ("point_mass", "single_integrator")
 # summed squared distance (CAPT's cost).
 CLAIM_COSTS = ("greedy", "squared")
 # Whose claims an exchange compares (sim/claims.py): the movers within two hops of the claims'
-# neighbourhood graph, or every mover, the claims relayed through the swarm.
-CLAIM_REACHES = ("two_hops", "swarm")
+# neighbourhood graph; every mover, as if the claims were relayed through the swarm within the
+# step; or two hops and beyond them the claims relayed hop by hop (sim/relay.py).
+CLAIM_REACHES = ("two_hops", "swarm", "relay")
 # The WorldConfig fields of goal claims (`claims.py`): off together at their defaults.
 CLAIM_FIELDS = ("goal_claims", "claim_cost", "claim_hand_off", "claim_rounds", "claim_seat_speed",
                 "claim_reach")
+from gpg_mujoco.sim.relay import MAX_ROBOTS as RELAY_MAX_ROBOTS  # noqa: E402
+
 MAX_ACTUATOR_FORCE = 1e9  # N; MuJoCo zeroes a control above mjMAXVAL = 1e10 with a warning
 
 
@@ -144,7 +147,7 @@ class WorldConfig:
     claim_hand_off: float = 0.0        # metres; > 0: a seated robot in a mover's way moves on
     claim_rounds: int = 1              # exchanges of claims between neighbours (1: none)
     claim_seat_speed: float = 0.0      # m/s; > 0: a robot on a goal keeps it only when slower
-    claim_reach: str = "two_hops"      # whose claims an exchange compares: "two_hops" or "swarm"
+    claim_reach: str = "two_hops"      # whose claims an exchange compares (CLAIM_REACHES)
     degree: int = 2                    # communication graph: nearest robots besides self
     goals: FormationSpec = field(default_factory=FormationSpec)
     starts: FormationSpec = field(default_factory=FormationSpec)
@@ -259,6 +262,9 @@ class WorldConfig:
                  f"{self.claim_seat_speed!r}")
         _require(self.claim_reach in CLAIM_REACHES,
                  f"claim_reach must be one of {CLAIM_REACHES}, got {self.claim_reach!r}")
+        _require(self.claim_reach != "relay" or self.n_robots <= RELAY_MAX_ROBOTS,
+                 f"claim_reach='relay' keeps an (N, N) table of heard claims: n_robots must be "
+                 f"in [1, {RELAY_MAX_ROBOTS}] with it, got {self.n_robots}")
         _require(self.goal_claims > 0 or (self.claim_cost == "greedy"
                                           and self.claim_hand_off == 0
                                           and self.claim_rounds == 1

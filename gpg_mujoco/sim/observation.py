@@ -21,6 +21,7 @@ from pykdtree.kdtree import KDTree
 from scipy.spatial import cKDTree
 
 from gpg_mujoco.sim.config import WorldConfig
+from gpg_mujoco.sim.relay import ClaimRelay
 
 DENSE_MAX = 128  # above this many robots per episode, neighbour search uses a KD-tree
 _MIN_SPLIT = 2000  # fewer query points than this are not worth a hand-off to other threads
@@ -325,7 +326,9 @@ def free_goal_knn(goals: np.ndarray, nearest: np.ndarray, occupant: np.ndarray,
 def neighbourhoods(config: WorldConfig, positions: np.ndarray, goals: np.ndarray,
                    obstacles: np.ndarray, goal_trees: list[PointIndex] | None = None,
                    pool: Executor | None = None, parts: int = 1,
-                   velocities: np.ndarray | None = None) -> Neighbourhoods:
+                   velocities: np.ndarray | None = None,
+                   relays: list[ClaimRelay] | None = None,
+                   steps: np.ndarray | None = None) -> Neighbourhoods:
     """kNN of robots/goals/obstacles, goal coverage distances and contacts, batched.
 
     `goal_trees` (one PointIndex per episode) may be passed for large episodes: goals do not
@@ -336,6 +339,8 @@ def neighbourhoods(config: WorldConfig, positions: np.ndarray, goals: np.ndarray
     needs every distance), inf beyond it. `pool` / `parts`: split the large episodes' queries
     over a thread pool (see `PointIndex`); the answers are the same. `velocities` (B,N,d):
     what `claim_seat_speed` reads (a robot passing through a goal does not keep it).
+    `relays`, `steps` (B,): each episode's relay of claims and control step, what
+    `claim_reach = "relay"` reads and writes (`relay.py`).
     """
     b, n = positions.shape[:2]
     speeds = None
@@ -343,6 +348,10 @@ def neighbourhoods(config: WorldConfig, positions: np.ndarray, goals: np.ndarray
         if velocities is None:
             raise ValueError("claim_seat_speed > 0 reads the robots' speeds: pass velocities")
         speeds = np.linalg.norm(velocities, axis=-1)
+    relayed = config.claim_reach == "relay"
+    if relayed and (relays is None or steps is None or len(relays) != b or len(steps) != b):
+        raise ValueError("claim_reach='relay' reads each episode's relay of claims: pass "
+                         f"relays and steps, one per episode ({b})")
     k_rob = max(config.sense_robots, config.degree)
     if n <= DENSE_MAX:
         rr = pairwise_sq(positions, positions)
@@ -358,7 +367,8 @@ def neighbourhoods(config: WorldConfig, positions: np.ndarray, goals: np.ndarray
         if config.goal_claims and config.sense_goals:
             for e in range(b):
                 claim_first(g_idx[e], g_dist[e], positions[e], goals[e], config,
-                            (nearest[e], occupant[e]), None if speeds is None else speeds[e])
+                            (nearest[e], occupant[e]), None if speeds is None else speeds[e],
+                            relays[e] if relayed else None, int(steps[e]) if relayed else 0)
     else:
         r_idx = np.empty((b, n, k_rob), dtype=np.int64)
         r_dist = np.empty((b, n, k_rob))
@@ -377,7 +387,8 @@ def neighbourhoods(config: WorldConfig, positions: np.ndarray, goals: np.ndarray
                                                     config.goal_radius, pool, parts)
                 if config.goal_claims and config.sense_goals:
                     claim_first(g_idx[e], g_dist[e], positions[e], goals[e], config,
-                                (nearest[e], occupant), None if speeds is None else speeds[e])
+                                (nearest[e], occupant), None if speeds is None else speeds[e],
+                                relays[e] if relayed else None, int(steps[e]) if relayed else 0)
             else:
                 goal_tree = PointIndex(goals[e]) if goal_trees is None else goal_trees[e]
                 g_idx[e], g_dist[e] = goal_tree.query(positions[e], config.sense_goals)
@@ -392,27 +403,31 @@ def neighbourhoods(config: WorldConfig, positions: np.ndarray, goals: np.ndarray
 
 def config_claims(positions: np.ndarray, goals: np.ndarray, config: WorldConfig,
                   occupancy: tuple[np.ndarray, np.ndarray] | None = None,
-                  speeds: np.ndarray | None = None) -> np.ndarray:
+                  speeds: np.ndarray | None = None, relay: ClaimRelay | None = None,
+                  step: int = 0) -> np.ndarray:
     """Each robot's claimed goal (N,) in one episode under `config`'s claim options
-    (`claims.claims` with k = goal_claims goals and robots); -1 where none is free."""
+    (`claims.claims` with k = goal_claims goals and robots); -1 where none is free.
+    `relay`, `step`: the episode's relay of claims and its control step (`claim_reach =
+    "relay"`)."""
     from gpg_mujoco.sim.claims import claims
 
     return claims(positions, goals, config.goal_radius, config.goal_claims,
                   config.goal_claims, occupancy=occupancy, cost=config.claim_cost,
                   hand_off=config.claim_hand_off, clearance=2 * config.robot_radius,
                   rounds=config.claim_rounds, speeds=speeds, seat_speed=config.claim_seat_speed,
-                  reach=config.claim_reach)
+                  reach=config.claim_reach, relay=relay, step=step)
 
 
 def claim_first(idx: np.ndarray, dist: np.ndarray, positions: np.ndarray, goals: np.ndarray,
                 config: WorldConfig, occupancy: tuple[np.ndarray, np.ndarray],
-                speeds: np.ndarray | None = None) -> None:
+                speeds: np.ndarray | None = None, relay: ClaimRelay | None = None,
+                step: int = 0) -> None:
     """`goal_claims`: put each robot's claimed goal (`claims.claims`) in its first goal slot,
     in place on one episode's (N, M) slots; the others keep their order by distance (the
     last drops out when the claim was not among them). `occupancy`: each goal's nearest-robot
     distance and index, as the neighbourhood search found them; `speeds` (N,): the robots'
-    speeds, for `claim_seat_speed`."""
-    mine = config_claims(positions, goals, config, occupancy, speeds)
+    speeds, for `claim_seat_speed`; `relay`, `step`: as `config_claims` takes them."""
+    mine = config_claims(positions, goals, config, occupancy, speeds, relay, step)
     rows = np.flatnonzero((mine >= 0) & (idx[:, 0] != mine))
     if not len(rows):
         return

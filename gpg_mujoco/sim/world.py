@@ -39,6 +39,7 @@ from gpg_mujoco.sim.observation import (
     per_axis,
     row_norm,
 )
+from gpg_mujoco.sim.relay import ClaimRelay
 from gpg_mujoco.sim.scene import compile_scene
 
 _MAX_OBSTACLE_TRIES = 50
@@ -169,6 +170,8 @@ class DiskWorld:
         self._pool = ThreadPoolExecutor(self.threads) if self.threads > 1 else None
         self.observation: dict[str, np.ndarray] = {}
         self._goal_trees: list = []   # per-episode PointIndex of the (static) goals, large N
+        # Per-episode relay of goal claims (claim_reach = "relay"): what each robot has heard.
+        self._relays: list[ClaimRelay] = []
 
     def seed_episodes(self, seed: int | list[int] | tuple[int, ...], first: int = 0) -> None:
         """Number the episodes reset from now on first, first + 1, ... under `seed` (an
@@ -266,6 +269,10 @@ class DiskWorld:
             self._touched_codes[e] = set()
             self._touched_dense[e] = False
             self._unstable[e] = False
+            if cfg.claim_reach == "relay":
+                if len(self._relays) != self.batch_size:
+                    self._relays = [ClaimRelay(n) for _ in range(self.batch_size)]
+                self._relays[e] = ClaimRelay(n)
         # Only the reset episodes' observations are recomputed.
         if episodes is None or not self.observation:
             rows = np.arange(self.batch_size)
@@ -279,8 +286,9 @@ class DiskWorld:
                 self._goal_trees[e] = PointIndex(self.goals[e], self._pool, self.threads)
         trees = [self._goal_trees[e] for e in rows] if self._goal_trees else None
         vel = self._qvel[rows]                  # rows index an array: a copy
+        relays = [self._relays[e] for e in rows] if self._relays else None
         nb = neighbourhoods(cfg, pos, self.goals[rows], self.obstacles[rows], trees,
-                            self._pool, self.threads, vel)
+                            self._pool, self.threads, vel, relays, self.steps[rows])
         obs = observe(cfg, pos, vel, self.goals[rows], self.obstacles[rows], nb)
         if len(rows) == self.batch_size:
             self.observation = obs
@@ -377,7 +385,8 @@ class DiskWorld:
 
     def _neighbourhoods(self, positions: np.ndarray) -> Neighbourhoods:
         return neighbourhoods(self.config, positions, self.goals, self.obstacles,
-                              self._goal_trees or None, self._pool, self.threads, self._qvel)
+                              self._goal_trees or None, self._pool, self.threads, self._qvel,
+                              self._relays or None, self.steps)
 
     def simulate(self) -> np.ndarray:
         """The physics of one control step from the current state and controls, without
