@@ -131,8 +131,7 @@ def claims(positions: np.ndarray, goals: np.ndarray, goal_radius: float, sense_g
         out[movers] = free[match_locally(positions[movers], goals[free],
                                          min(sense_goals, len(free)), ri, unmatched, cost)]
         if reach == "relay":
-            settle = partial(settle_relayed, heard=relay.heard(step),
-                             previous=relay.previous(step))
+            settle = partial(settle_relayed, heard=relay.heard(step))
         else:
             settle = settle_conflicts if reach == "two_hops" else settle_swarm
         for _ in range(rounds - 1):
@@ -303,8 +302,7 @@ def settle_swarm(positions: np.ndarray, goals: np.ndarray, out: np.ndarray,
 
 def settle_relayed(positions: np.ndarray, goals: np.ndarray, out: np.ndarray,
                    movers: np.ndarray, free: np.ndarray, k: int, ri: np.ndarray,
-                   unmatched: str, cost: str, heard: tuple[np.ndarray, np.ndarray],
-                   previous: np.ndarray) -> bool:
+                   unmatched: str, cost: str, heard: tuple[np.ndarray, np.ndarray]) -> bool:
     """One exchange of claims, in place on `out` (`reach = "relay"`): `settle_conflicts`'s
     within two hops, and beyond them the claims each mover has heard of (`heard`: goal and
     claimant's distance then, (N, N) over every robot, from `ClaimRelay.heard`). A mover
@@ -350,34 +348,6 @@ def settle_relayed(positions: np.ndarray, goals: np.ndarray, out: np.ndarray,
     if not ok.any():
         return True
     losers, d, n_open = losers[ok], d[ok], n_open[ok]
-    # a loser whose claim of the step before (`previous`, (N,)) is open to it takes it again:
-    # re-solved from scratch, neighbours that hear of each other a step late swap goals
-    slot_of = np.full(g + 1, -1)
-    slot_of[free] = np.arange(len(free))
-    prev = slot_of[previous[movers[losers]]]
-    again = (prev >= 0) & np.isfinite(d[np.arange(len(losers)), prev])
-    retake = np.full(m, -1)                   # the slot in `free` each mover takes again
-    retake[losers[again]] = prev[again]
-    gap = np.full(m, np.inf)                  # and its distance to it
-    gap[losers[again]] = d[np.arange(len(losers))[again], prev[again]]
-    hop = _two_hops(ri, losers)
-    # two that take one goal again within two hops: the nearer keeps it (then the index)
-    beaten = ((retake[hop] == retake[losers, None]) & (retake[hop] >= 0)
-              & ((gap[hop] < gap[losers, None])
-                 | ((gap[hop] == gap[losers, None]) & (hop < losers[:, None])))).any(1)
-    again &= ~beaten
-    retake[losers[beaten]] = -1
-    out[movers[losers[again]]] = free[prev[again]]
-    rest = ~again
-    taken_near = retake[hop[rest]]            # goals taken again within two hops: not open
-    d = d[rest]
-    rows = np.broadcast_to(np.arange(len(d))[:, None], taken_near.shape)
-    d[rows[taken_near >= 0], taken_near[taken_near >= 0]] = np.inf
-    losers, n_open = losers[rest], np.isfinite(d).sum(axis=1)
-    keep = n_open > 0
-    losers, d, n_open = losers[keep], d[keep], n_open[keep]
-    if not len(losers):
-        return True
     q = min(k, int(n_open.min()))
     near = np.argpartition(d, q - 1, axis=1)[:, :q] if q < len(free) else \
         np.broadcast_to(np.arange(len(free)), d.shape)

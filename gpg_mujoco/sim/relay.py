@@ -8,6 +8,13 @@ other robot, the newest claim of that robot heard so far. A claim made h hops aw
 heard ceil(h / RATE) steps after it was made; the robots within two hops compare claims
 within the step already.
 
+A robot's claim is solved afresh each step from its neighbourhood, so a crowd's claims
+change from step to step, and a claim heard late is often one its claimant has dropped: a
+mover that gave way to such claims left the dense layouts slower than with no relay at all
+(docs/results/local_matching.md). A claim heard counts only when its claimant had held it,
+by the time it made it, for at least as many steps as the claim took to arrive: a claim that
+has lasted as long as its journey is likely to last it out.
+
 Each robot keeps the claim table of the whole swarm, N^2 entries, which limits it to
 `MAX_ROBOTS` (a real robot would keep the table of the goals, G entries; the swarm's
 tables side by side are what the simulation holds).
@@ -44,6 +51,9 @@ class ClaimRelay:
         self.ages = np.full((n, n), UNKNOWN, dtype=np.uint8)
         self.goal = np.full((DEPTH, n), -1, dtype=np.int32)   # the claims of past steps
         self.dist = np.full((DEPTH, n), np.inf, dtype=np.float32)  # each claimant's distance then
+        self.held = np.zeros((DEPTH, n), dtype=np.int64)       # steps it had held it then
+        self._since = np.zeros(n, dtype=np.int64)             # the step each claim began
+        self._last = np.full(n, -1, dtype=np.int64)           # the claims last passed on
         self.now: int | None = None                           # the latest step seen
         self._pending: tuple[int, np.ndarray, np.ndarray, np.ndarray] | None = None
 
@@ -56,21 +66,16 @@ class ClaimRelay:
 
     def heard(self, step: int) -> tuple[np.ndarray, np.ndarray]:
         """At `step`: the claim each robot j knows of each robot i, goal (N, N) (-1: none
-        heard) and that claimant's distance to it then (N, N) (inf where none)."""
+        heard, or held for fewer steps than it took to arrive: module docstring) and that
+        claimant's distance to it then (N, N) (inf where none)."""
         self._advance(step)
-        known = self.ages < UNKNOWN
-        slot = (step - self.ages.astype(np.int64)) % DEPTH
+        age = self.ages.astype(np.int64)
+        slot = (step - age) % DEPTH
         cols = np.broadcast_to(np.arange(self.n), slot.shape)
+        known = (self.ages < UNKNOWN) & (self.held[slot, cols] >= age)
         goal = np.where(known, self.goal[slot, cols], -1)
         dist = np.where(known, self.dist[slot, cols], np.inf)
         return goal, dist
-
-    def previous(self, step: int) -> np.ndarray:
-        """Each robot's own claim (N,) of the step before `step`, -1 where none was recorded."""
-        self._advance(step)
-        if step < 1 or not (self.ages.diagonal() == 1).all():
-            return np.full(self.n, -1, dtype=np.int64)
-        return self.goal[(step - 1) % DEPTH].astype(np.int64)
 
     def _advance(self, step: int) -> None:
         """Pass the pending record on when `step` is later than it: the robots' knowledge
@@ -83,6 +88,9 @@ class ClaimRelay:
             return
         made, goal, dist, graph = self._pending
         self.goal[made % DEPTH], self.dist[made % DEPTH] = goal, dist
+        changed = goal != self._last
+        self._since[changed], self._last = made, goal.astype(np.int64)
+        self.held[made % DEPTH] = made - self._since
         gone = step - made
         ages = np.minimum(self.ages.astype(np.int16) + gone, int(UNKNOWN)).astype(np.uint8)
         np.fill_diagonal(ages, gone)
