@@ -7,6 +7,9 @@ validation seed 0) under each claim rule, the rules side by side in one run (the
 shared: compare within a row, not across runs). Best of `--repeats`. It also counts the
 distinct goals claimed in that call: robots whose neighbourhoods disagree claim the same goal,
 which is what the exchanges of claims (`rounds`, over two hops or the whole swarm) remove.
+The relay of claims (`reach = "relay"`, `sim/relay.py`) keeps state between steps, so its
+row times the call of the step after `RELAY_WARM` steps on the same positions (the claims
+of the first steps passed on), and is skipped above the relay's `MAX_ROBOTS`.
 `--threads 1 2`: each row once per thread count of the claims' assignments
 (`sim.claims.threads`, read from OMP_NUM_THREADS at every call), side by side; the claims are
 the same in every one.
@@ -33,6 +36,7 @@ import numpy as np  # noqa: E402
 
 from gpg_mujoco.evaluation import code_version  # noqa: E402
 from gpg_mujoco.sim.claims import claims  # noqa: E402
+from gpg_mujoco.sim.relay import MAX_ROBOTS, ClaimRelay  # noqa: E402
 from gpg_mujoco.studies.transfer import FORMATIONS, base_config, layout  # noqa: E402
 
 K = 32  # the shipped claims policy's goal_claims: its 32 nearest free goals and movers
@@ -43,7 +47,9 @@ RULES = {  # name: (cost, hand_off in m, rounds, reach)
     "squared_hand_rounds2": ("squared", 0.5, 2, "two_hops"),  # transfer_free_goals_claims
     "squared_hand_rounds3": ("squared", 0.5, 3, "two_hops"),
     "squared_hand_rounds2_swarm": ("squared", 0.5, 2, "swarm"),
+    "squared_hand_rounds2_relay": ("squared", 0.5, 2, "relay"),
 }
+RELAY_WARM = 4
 
 
 def time_rules(formation: str, n: int, repeats: int, threads: int
@@ -55,12 +61,19 @@ def time_rules(formation: str, n: int, repeats: int, threads: int
     os.environ["OMP_NUM_THREADS"] = str(threads)   # what sim.claims.threads() reads
     row = {}
     for name, (cost, hand_off, rounds, reach) in RULES.items():
+        if reach == "relay" and n > MAX_ROBOTS:
+            continue
+        kw = {"cost": cost, "hand_off": hand_off, "clearance": 2 * config.robot_radius,
+              "rounds": rounds, "reach": reach}
         best = np.inf
         for _ in range(repeats):
+            if reach == "relay":
+                relay = ClaimRelay(n)
+                for step in range(RELAY_WARM):
+                    claims(starts, goals, config.goal_radius, K, K, relay=relay, step=step, **kw)
+                kw.update(relay=relay, step=RELAY_WARM)
             t = time.perf_counter()
-            mine = claims(starts, goals, config.goal_radius, K, K, cost=cost,
-                          hand_off=hand_off, clearance=2 * config.robot_radius, rounds=rounds,
-                          reach=reach)
+            mine = claims(starts, goals, config.goal_radius, K, K, **kw)
             best = min(best, time.perf_counter() - t)
         row[name] = {"seconds": best, "distinct_goals": int(len(np.unique(mine[mine >= 0])))}
     return row
@@ -91,8 +104,8 @@ def main(argv: list[str] | None = None) -> int:
                 row = time_rules(formation, n, 1 if n >= 10000 else args.repeats, threads)
                 rows.append({"formation": formation, "n_robots": n, "threads": threads, **row})
                 print(f"{formation:>14s} {n:6d} {threads:7d} " + " ".join(
-                    f"{row[r]['seconds']:12.3e} / {row[r]['distinct_goals']:6d}"
-                    for r in RULES), flush=True)
+                    f"{row[r]['seconds']:12.3e} / {row[r]['distinct_goals']:6d}" if r in row
+                    else f"{'-':>21s}" for r in RULES), flush=True)
     path = Path(args.json)
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps({

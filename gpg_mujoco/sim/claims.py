@@ -27,11 +27,12 @@ cannot see that those ahead, farther than two hops, already claim every goal it 
 learns it only once they sit down, 100 m from the goals still free. `reach = "swarm"`
 compares every mover's claim with every other's: each goal's nearest claimant keeps it, and
 the others take the nearest goals no claimant kept, at any distance. That is the claims
-relayed through the swarm (each robot passes on, for each goal, the nearest claim it has
-heard of: a minimum over the communication graph, which settles in as many control steps
-as the graph has hops), taken as settled within the step: an upper bound on what such a
-relay buys, since relayed as late as the swarm is wide the gain is gone (measured in
-docs/results/local_matching.md).
+relayed through the swarm taken as settled within the step: an upper bound on what such a
+relay buys. `reach = "relay"` is that relay, hop by hop (`relay.py`): two hops compared
+within the step as over two hops, and beyond them the claims each robot has heard of, as
+many steps late as their hops take: a mover gives way to a claim heard of that was nearer
+to its goal, and one that gave way takes the nearest goals it could keep. Measured in
+docs/results/local_matching.md.
 
 A robot within goal_radius of a goal sits on it and keeps it. `seat_speed` > 0 asks more: a
 robot keeps its goal only while it is slower than that. Under CAPT's cost the front of a crowd
