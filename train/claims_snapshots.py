@@ -34,19 +34,21 @@ from gpg_mujoco.controllers import make_controller  # noqa: E402
 from gpg_mujoco.sim.claims import seats  # noqa: E402
 from gpg_mujoco.sim.config import WorldConfig  # noqa: E402
 from gpg_mujoco.sim.observation import PointIndex, config_claims  # noqa: E402
+from gpg_mujoco.sim.relay import ClaimRelay  # noqa: E402
 from gpg_mujoco.sim.world import DiskWorld  # noqa: E402
 from gpg_mujoco.studies import transfer  # noqa: E402
 
 
-def snapshot(cfg: WorldConfig, pos: np.ndarray, vel: np.ndarray, goals: np.ndarray
-             ) -> dict[str, np.ndarray]:
+def snapshot(cfg: WorldConfig, pos: np.ndarray, vel: np.ndarray, goals: np.ndarray,
+             relay: ClaimRelay | None = None, step: int = 0) -> dict[str, np.ndarray]:
     """Covered goals, seated robots, speeds and the claims (-1: none, or claims off) of one
-    episode's state, as the policy's sensing sees it."""
+    episode's state, as the policy's sensing sees it (`relay`, `step`: the episode's relay
+    of claims and its step, under `claim_reach = "relay"`)."""
     speed = np.linalg.norm(vel, axis=1)
     occupant, nearest = PointIndex(pos).query(goals, 1, bound=cfg.goal_radius)
     occupancy = (nearest[:, 0], occupant[:, 0])
     _, seated = seats(*occupancy, len(pos), cfg.goal_radius, speed, cfg.claim_seat_speed)
-    mine = (config_claims(pos, goals, cfg, occupancy, speed) if cfg.goal_claims
+    mine = (config_claims(pos, goals, cfg, occupancy, speed, relay, step) if cfg.goal_claims
             else np.full(len(pos), -1))
     return {"covered": occupancy[0] <= cfg.goal_radius, "seated": seated, "speed": speed,
             "claims": mine}
@@ -90,7 +92,8 @@ def main(argv: list[str] | None = None) -> int:
         obs = res.observation
         if step in steps:
             pos, vel = world.positions[0].copy(), world.velocities[0].copy()
-            shots.append((step * cfg.control_timestep, pos, snapshot(cfg, pos, vel, goals)))
+            shots.append((step * cfg.control_timestep, pos,
+                          snapshot(cfg, pos, vel, goals, world.claim_relay(0), step)))
     rows = []
     fig, axes = plt.subplots(len(shots), 1, figsize=(12, 4.2 * len(shots)), squeeze=False)
     for ax, (t, pos, s) in zip(axes[:, 0], shots, strict=True):

@@ -132,7 +132,7 @@ def claims(positions: np.ndarray, goals: np.ndarray, goal_radius: float, sense_g
         out[movers] = free[match_locally(positions[movers], goals[free],
                                          min(sense_goals, len(free)), ri, unmatched, cost)]
         if reach == "relay":
-            settle = partial(settle_relayed, heard=relay.heard(step))
+            settle = partial(settle_relayed, heard=relay.heard(step, movers))
         else:
             settle = settle_conflicts if reach == "two_hops" else settle_swarm
         for _ in range(rounds - 1):
@@ -306,11 +306,13 @@ def settle_relayed(positions: np.ndarray, goals: np.ndarray, out: np.ndarray,
                    unmatched: str, cost: str, heard: tuple[np.ndarray, np.ndarray]) -> bool:
     """One exchange of claims, in place on `out` (`reach = "relay"`): `settle_conflicts`'s
     within two hops, and beyond them the claims each mover has heard of (`heard`: goal and
-    claimant's distance then, (N, N) over every robot, from `ClaimRelay.heard`). A mover
-    gives its claim up also to a claim heard of that was nearer to the goal; those that gave
-    theirs up assign themselves (their kr nearest such robots) to the k nearest free goals
-    that no claim they know of holds (kept within two hops, or heard of), however far. False
-    when no claim was given up; a mover with no such goal left keeps its claim this step."""
+    claimant's distance then, (M, N): each mover's of every robot, `ClaimRelay.heard`). A
+    mover gives its claim up also to a claim heard of that was nearer to the goal; those that
+    gave theirs up assign themselves (their kr nearest such robots) to the k nearest free
+    goals they could keep, however far: none that a claim kept within two hops holds, and
+    none that a claimant heard of is as near to (a farther one will hear of them and give
+    way). False when no claim was given up; a mover with no such goal left keeps its claim
+    this step."""
     hgoal, hdist = heard
     mp, mine = positions[movers], out[movers]
     m, kr = len(movers), ri.shape[1]
@@ -320,11 +322,11 @@ def settle_relayed(positions: np.ndarray, goals: np.ndarray, out: np.ndarray,
     order[rank] = np.arange(m)
     lose = np.empty(m, dtype=bool)
     beyond = np.empty((m, len(positions)), dtype=np.int64)     # claims heard past two hops
-    beyond_d = hdist[movers]                                    # and their claimants' distance
+    beyond_d = hdist                                            # and their claimants' distance
     for lo in range(0, m, CHUNK):
         own = slice(lo, lo + CHUNK)
         hop = _two_hops(ri, np.arange(m)[own])
-        rows = hgoal[movers[own]]                               # a copy: fancy indexing
+        rows = hgoal[own].copy()
         rows[np.arange(len(hop))[:, None], movers[hop]] = -1    # within two hops: this step's
         beyond[own] = rows
         heard_nearer = (rows == mine[own, None]) & (beyond_d[own] < dist[own, None])

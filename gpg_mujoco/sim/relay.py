@@ -64,17 +64,18 @@ class ClaimRelay:
         self._pending = (int(step), np.asarray(claims).copy(), np.asarray(dist).copy(),
                          np.asarray(graph))
 
-    def heard(self, step: int) -> tuple[np.ndarray, np.ndarray]:
-        """At `step`: the claim each robot j knows of each robot i, goal (N, N) (-1: none
-        heard, or held for fewer steps than it took to arrive: module docstring) and that
-        claimant's distance to it then (N, N) (inf where none)."""
+    def heard(self, step: int, rows: np.ndarray | None = None
+              ) -> tuple[np.ndarray, np.ndarray]:
+        """At `step`: the claim each robot j (of `rows`, all by default) knows of each robot
+        i, goal (R, N) (-1: none heard, or held for fewer steps than it took to arrive:
+        module docstring) and that claimant's distance to it then (R, N) (inf where none)."""
         self._advance(step)
-        age = self.ages.astype(np.int64)
-        slot = (step - age) % DEPTH
-        cols = np.broadcast_to(np.arange(self.n), slot.shape)
-        known = (self.ages < UNKNOWN) & (self.held[slot, cols] >= age)
-        goal = np.where(known, self.goal[slot, cols], -1)
-        dist = np.where(known, self.dist[slot, cols], np.inf)
+        ages = self.ages if rows is None else self.ages[rows]
+        age = ages.astype(np.int64)
+        at = (step - age) % DEPTH * self.n + np.arange(self.n)   # into the (DEPTH, N) records
+        known = (ages < UNKNOWN) & (np.take(self.held, at) >= age)
+        goal = np.where(known, np.take(self.goal, at), -1)
+        dist = np.where(known, np.take(self.dist, at), np.inf)
         return goal, dist
 
     def _advance(self, step: int) -> None:

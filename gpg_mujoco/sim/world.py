@@ -326,6 +326,11 @@ class DiskWorld:
         self._place(episode)
         self.reset_contacts()
 
+    def claim_relay(self, episode: int) -> ClaimRelay | None:
+        """Episode `episode`'s relay of goal claims (`claim_reach = "relay"`), else None: what
+        a caller that recomputes the claims of the current step passes on to them."""
+        return self._relays[episode] if self._relays else None
+
     def reset_contacts(self) -> None:
         """Recompute observations from the current positions (after moving things by hand).
 
