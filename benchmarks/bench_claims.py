@@ -67,13 +67,14 @@ def time_rules(formation: str, n: int, repeats: int, threads: int
               "rounds": rounds, "reach": reach}
         best = np.inf
         for _ in range(repeats):
+            state = {}
             if reach == "relay":
-                relay = ClaimRelay(n)
+                state["relay"] = ClaimRelay(n)
                 for step in range(RELAY_WARM):
-                    claims(starts, goals, config.goal_radius, K, K, relay=relay, step=step, **kw)
-                kw.update(relay=relay, step=RELAY_WARM)
+                    claims(starts, goals, config.goal_radius, K, K, step=step, **state, **kw)
+                state["step"] = RELAY_WARM
             t = time.perf_counter()
-            mine = claims(starts, goals, config.goal_radius, K, K, **kw)
+            mine = claims(starts, goals, config.goal_radius, K, K, **state, **kw)
             best = min(best, time.perf_counter() - t)
         row[name] = {"seconds": best, "distinct_goals": int(len(np.unique(mine[mine >= 0])))}
     return row
