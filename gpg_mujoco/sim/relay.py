@@ -15,9 +15,8 @@ mover that gave way to such claims left the dense layouts slower than with no re
 by the time it made it, for at least as many steps as the claim took to arrive: a claim that
 has lasted as long as its journey is likely to last it out.
 
-Each robot keeps the claim table of the whole swarm, N^2 entries, which limits it to
-`MAX_ROBOTS` (a real robot would keep the table of the goals, G entries; the swarm's
-tables side by side are what the simulation holds).
+Each robot keeps one claim per robot, N entries, so an episode holds N^2, which limits the
+relay to `MAX_ROBOTS`.
 """
 
 from __future__ import annotations
@@ -94,7 +93,7 @@ class ClaimRelay:
         self.held[made % DEPTH] = made - self._since
         gone = step - made
         ages = np.minimum(self.ages.astype(np.int16) + gone, int(UNKNOWN)).astype(np.uint8)
-        np.fill_diagonal(ages, gone)
+        np.fill_diagonal(ages, min(gone, int(UNKNOWN)))
         for _ in range(RATE):
             new = ages.copy()
             for c in range(graph.shape[1]):
