@@ -236,15 +236,11 @@ def settle_conflicts(positions: np.ndarray, goals: np.ndarray, out: np.ndarray,
     most of what the whole swarm's claims would."""
     mp, mine = positions[movers], out[movers]
     kr = ri.shape[1]
-    dist = np.linalg.norm(goals[mine] - mp, axis=1)
-    rank = np.lexsort((np.arange(len(movers)), dist))           # nearer first, then index
-    order = np.empty(len(movers), dtype=np.int64)
-    order[rank] = np.arange(len(movers))
+    order = _nearer_first(np.linalg.norm(goals[mine] - mp, axis=1))
     lose = np.empty(len(movers), dtype=bool)
     for lo in range(0, len(movers), CHUNK):
         own = slice(lo, lo + CHUNK)
-        hop = _two_hops(ri, np.arange(len(movers))[own])
-        lose[own] = ((mine[hop] == mine[own, None]) & (order[hop] < order[own, None])).any(1)
+        lose[own] = _beaten_within_two_hops(ri, mine, order, own)[1]
     if not lose.any():
         return False
     losers = np.flatnonzero(lose)
@@ -264,9 +260,7 @@ def settle_conflicts(positions: np.ndarray, goals: np.ndarray, out: np.ndarray,
     losers, ci, barred = losers[ok], ci[ok], barred[ok]
     open_ = np.argsort(barred, axis=1, kind="stable")[:, :min(k, int(n_open[ok].min()))]
     gi = np.take_along_axis(ci, open_, axis=1)                   # first open goals in order
-    slot = assign(mp[losers], goals, gi, _neighbours(mp[losers], min(kr, len(losers))),
-                  unmatched, cost)
-    out[movers[losers]] = gi[np.arange(len(losers)), slot]
+    _take_goals(out, movers[losers], mp[losers], goals, gi, kr, unmatched, cost)
     return True
 
 
@@ -295,9 +289,7 @@ def settle_swarm(positions: np.ndarray, goals: np.ndarray, out: np.ndarray,
     q = min(k, len(open_))
     gi, _ = PointIndex(goals[open_]).query(mp[losers], q)
     gi = open_[gi.reshape(len(losers), q)]
-    slot = assign(mp[losers], goals, gi, _neighbours(mp[losers], min(ri.shape[1], len(losers))),
-                  unmatched, cost)
-    out[movers[losers]] = gi[np.arange(len(losers)), slot]
+    _take_goals(out, movers[losers], mp[losers], goals, gi, ri.shape[1], unmatched, cost)
     return True
 
 
@@ -317,21 +309,16 @@ def settle_relayed(positions: np.ndarray, goals: np.ndarray, out: np.ndarray,
     mp, mine = positions[movers], out[movers]
     m, kr = len(movers), ri.shape[1]
     dist = np.linalg.norm(goals[mine] - mp, axis=1)
-    rank = np.lexsort((np.arange(m), dist))                     # nearer first, then index
-    order = np.empty(m, dtype=np.int64)
-    order[rank] = np.arange(m)
+    order = _nearer_first(dist)
     lose = np.empty(m, dtype=bool)
     beyond = np.empty((m, len(positions)), dtype=np.int64)     # claims heard past two hops
-    beyond_d = hdist                                            # and their claimants' distance
     for lo in range(0, m, CHUNK):
         own = slice(lo, lo + CHUNK)
-        hop = _two_hops(ri, np.arange(m)[own])
+        hop, beaten = _beaten_within_two_hops(ri, mine, order, own)
         rows = hgoal[own].copy()
         rows[np.arange(len(hop))[:, None], movers[hop]] = -1    # within two hops: this step's
         beyond[own] = rows
-        heard_nearer = (rows == mine[own, None]) & (beyond_d[own] < dist[own, None])
-        lose[own] = (((mine[hop] == mine[own, None]) & (order[hop] < order[own, None])).any(1)
-                     | heard_nearer.any(1))
+        lose[own] = beaten | ((rows == mine[own, None]) & (hdist[own] < dist[own, None])).any(1)
     if not lose.any():
         return False
     losers = np.flatnonzero(lose)
@@ -341,7 +328,7 @@ def settle_relayed(positions: np.ndarray, goals: np.ndarray, out: np.ndarray,
     barred[at, np.where(lose[hop], -1, mine[hop])] = True       # kept within two hops
     nearest_heard = np.full((len(losers), g + 1), np.inf)       # each goal's claim heard of
     np.minimum.at(nearest_heard, (np.broadcast_to(at, beyond[losers].shape), beyond[losers]),
-                  beyond_d[losers])
+                  hdist[losers])
     d = np.sqrt(pairwise_sq(mp[losers][None], goals[free][None])[0])       # (L, F)
     # a goal is open to a loser that no kept claim within two hops holds, and that no
     # claimant heard of is nearer to
@@ -356,10 +343,34 @@ def settle_relayed(positions: np.ndarray, goals: np.ndarray, out: np.ndarray,
         np.broadcast_to(np.arange(len(free)), d.shape)
     near = np.take_along_axis(near, np.argsort(np.take_along_axis(d, near, 1), 1), 1)
     gi = free[near]                                             # nearest open goals in order
-    slot = assign(mp[losers], goals, gi, _neighbours(mp[losers], min(kr, len(losers))),
-                  unmatched, cost)
-    out[movers[losers]] = gi[np.arange(len(losers)), slot]
+    _take_goals(out, movers[losers], mp[losers], goals, gi, kr, unmatched, cost)
     return True
+
+
+def _nearer_first(dist: np.ndarray) -> np.ndarray:
+    """Each mover's place (M,) when the movers are ranked by `dist` to their claims, nearer
+    first, then by index: who keeps a goal two movers claim."""
+    order = np.empty(len(dist), dtype=np.int64)
+    order[np.lexsort((np.arange(len(dist)), dist))] = np.arange(len(dist))
+    return order
+
+
+def _beaten_within_two_hops(ri: np.ndarray, mine: np.ndarray, order: np.ndarray,
+                            own: slice) -> tuple[np.ndarray, np.ndarray]:
+    """For the movers `own`: those within two hops of each (`_two_hops`), and whether one of
+    them claims its goal and comes first in `order` (`_nearer_first`)."""
+    hop = _two_hops(ri, np.arange(len(mine))[own])
+    return hop, ((mine[hop] == mine[own, None]) & (order[hop] < order[own, None])).any(1)
+
+
+def _take_goals(out: np.ndarray, robots: np.ndarray, positions: np.ndarray,
+                goals: np.ndarray, gi: np.ndarray, kr: int, unmatched: str, cost: str) -> None:
+    """In place on `out`: the movers that gave their claims up (`robots`, at `positions`)
+    each take the goal of gi (L, q) that the assignment of it and its kr nearest such robots
+    gives it, at `cost`."""
+    slot = assign(positions, goals, gi, _neighbours(positions, min(kr, len(robots))),
+                  unmatched, cost)
+    out[robots] = gi[np.arange(len(robots)), slot]
 
 
 def _two_hops(ri: np.ndarray, rows: np.ndarray) -> np.ndarray:

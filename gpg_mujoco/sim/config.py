@@ -16,6 +16,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from gpg_mujoco.sim.relay import MAX_ROBOTS as RELAY_MAX_ROBOTS
+
 DYNAMICS = ("point_mass", "single_integrator")
 # How a goal claim assigns a neighbourhood (sim/claims.py): closest pair first, or the least
 # summed squared distance (CAPT's cost).
@@ -27,8 +29,6 @@ CLAIM_REACHES = ("two_hops", "swarm", "relay")
 # The WorldConfig fields of goal claims (`claims.py`): off together at their defaults.
 CLAIM_FIELDS = ("goal_claims", "claim_cost", "claim_hand_off", "claim_rounds", "claim_seat_speed",
                 "claim_reach")
-from gpg_mujoco.sim.relay import MAX_ROBOTS as RELAY_MAX_ROBOTS  # noqa: E402
-
 MAX_ACTUATOR_FORCE = 1e9  # N; MuJoCo zeroes a control above mjMAXVAL = 1e10 with a warning
 
 
