@@ -315,9 +315,9 @@ def settle_relayed(positions: np.ndarray, goals: np.ndarray, out: np.ndarray,
     for lo in range(0, m, CHUNK):
         own = slice(lo, lo + CHUNK)
         hop, beaten = _beaten_within_two_hops(ri, mine, order, own)
-        rows = hgoal[own].copy()
+        rows = beyond[own]                                      # a view: filled in place
+        rows[:] = hgoal[own]
         rows[np.arange(len(hop))[:, None], movers[hop]] = -1    # within two hops: this step's
-        beyond[own] = rows
         lose[own] = beaten | ((rows == mine[own, None]) & (hdist[own] < dist[own, None])).any(1)
     if not lose.any():
         return False
